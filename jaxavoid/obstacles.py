@@ -1,0 +1,85 @@
+"""Moving obstacles (eq 10): discs moving at constant velocity, padded to a fixed capacity with a ``valid`` mask.
+
+    ẋ = v_obs cos φ_obs,   ẏ = v_obs sin φ_obs                                               (eq 10)
+
+stored as a velocity vector (v_obs cos φ_obs, v_obs sin φ_obs). Invalid rows are padding: every function here
+masks them out, so adding padding or permuting rows never changes a result.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax.numpy as jnp
+
+from jaxavoid._pytree import pytree_dataclass
+from jaxavoid.geometry import safe_norm
+
+
+@pytree_dataclass
+class Obstacles:
+    """position (N, 2) m, velocity (N, 2) m/s, radius (N,) m, valid (N,) bool."""
+
+    position: Any
+    velocity: Any
+    radius: Any
+    valid: Any
+
+    @property
+    def capacity(self) -> int:
+        return self.radius.shape[-1]
+
+
+def step_obstacles(obstacles: Obstacles, dt) -> Obstacles:
+    """One Euler step of eq 10 (exact for constant velocity)."""
+    return Obstacles(obstacles.position + dt * obstacles.velocity, obstacles.velocity, obstacles.radius,
+                     obstacles.valid)
+
+
+def predict_positions(obstacles: Obstacles, vehicle_position, vehicle_speed, vehicle_radius, min_speed, horizon):
+    """Where each obstacle will be when the vehicle reaches it, by eq 10.
+
+    τ_i = min(max(d_i − r_i − r_v, 0) / max(v, v_min), horizon), predicted position q_i + τ_i·u_i, with d_i the
+    current centre distance. Returns (N, 2).
+    """
+    distance = safe_norm(obstacles.position - vehicle_position)
+    gap = jnp.maximum(distance - obstacles.radius - vehicle_radius, 0.0)
+    time_to_reach = jnp.minimum(gap / jnp.maximum(vehicle_speed, min_speed), horizon)
+    return obstacles.position + time_to_reach[:, None] * obstacles.velocity
+
+
+def clearances(obstacles: Obstacles, vehicle_position, vehicle_radius):
+    """Surface distance of each obstacle, ‖q_i − p‖ − r_i − r_v; +inf for padding rows. (N,)"""
+    distance = safe_norm(obstacles.position - vehicle_position) - obstacles.radius - vehicle_radius
+    return jnp.where(obstacles.valid, distance, jnp.inf)
+
+
+def time_to_collision(obstacles: Obstacles, vehicle_position, vehicle_velocity, vehicle_radius):
+    """Time until each disc touches the vehicle disc if both keep their velocities; 0 if they overlap,
+    +inf if they never touch or for padding rows. (N,)
+
+    Solves ‖e + w·t‖ = R for the smallest t ≥ 0, e = q_i − p, w = u_i − v_vehicle, R = r_i + r_v.
+    """
+    offset = obstacles.position - vehicle_position
+    relative_velocity = obstacles.velocity - vehicle_velocity
+    reach = obstacles.radius + vehicle_radius
+    c = jnp.sum(offset * offset, axis=-1) - reach**2
+    b = jnp.sum(offset * relative_velocity, axis=-1)
+    a = jnp.sum(relative_velocity * relative_velocity, axis=-1)
+    discriminant = b * b - a * c
+    approaching = (b < 0.0) & (a >= 1e-12) & (discriminant >= 0.0)
+    root = jnp.sqrt(jnp.where(approaching, discriminant, 0.0))
+    ttc = jnp.where(approaching, (-b - root) / jnp.where(approaching, a, 1.0), jnp.inf)
+    ttc = jnp.where(c <= 0.0, 0.0, ttc)
+    return jnp.where(obstacles.valid, ttc, jnp.inf)
+
+
+def blocks_ray(obstacles: Obstacles, origin, direction, length, vehicle_radius, sensing_range):
+    """Whether any sensed obstacle disc, enlarged by the vehicle radius, meets the segment from ``origin`` along the
+    world angle ``direction`` with the given ``length``: the method-independent "threat" event."""
+    unit = jnp.stack([jnp.cos(direction), jnp.sin(direction)])
+    offset = obstacles.position - origin
+    along = jnp.clip(offset @ unit, 0.0, length)
+    miss = safe_norm(offset - along[:, None] * unit)
+    sensed = obstacles.valid & (safe_norm(offset) - obstacles.radius <= sensing_range)
+    return jnp.any(sensed & (miss <= obstacles.radius + vehicle_radius))

@@ -1,0 +1,237 @@
+"""Parameters (traced pytrees) and the static simulation configuration.
+
+Everything numeric one might sweep or tune is a traced leaf of :class:`Params`, so ``vmap`` over a leading
+parameter axis evaluates many parameter sets at once and ``grad`` differentiates through them. Sizes, step
+length and mode flags live in the hashable :class:`SimConfig`, a static argument of ``jit``.
+
+Angles are in radians, lengths in metres, times in seconds (SI throughout).
+Defaults marked *addition* are not in the paper; each docstring says why it is there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxavoid._pytree import pytree_dataclass
+from jaxavoid.validation import (
+    ANY,
+    NON_NEGATIVE,
+    POSITIVE,
+    Interval,
+    ValidationError,
+    check_choice,
+    check_float,
+    check_int,
+    check_less,
+    check_values,
+)
+
+
+def _param(default: float, allowed: Interval, unit: str, doc: str):
+    return dataclasses.field(default=default, metadata={"allowed": allowed, "unit": unit, "doc": doc})
+
+
+@pytree_dataclass
+class VehicleParams:
+    """Kinematic bicycle model, eq 8–9. ``max_steer = 0.5`` is the paper's Table 1 "rotation angle";
+    ``max_steer_rate = 1`` is the paper's Ω_max = 1."""
+
+    wheelbase: Any = _param(2.7, POSITIVE, "m", "L_w, front-to-rear axle distance")
+    radius: Any = _param(1.0, NON_NEGATIVE, "m", "radius of the disc that bounds the vehicle")
+    max_steer: Any = _param(0.5, Interval(0.0, math.pi / 2, True, True), "rad", "δ_max")
+    max_speed: Any = _param(15.0, POSITIVE, "m/s", "v_max (the paper's road: 15 m/s)")
+    max_accel: Any = _param(4.0, POSITIVE, "m/s²", "a_max")
+    max_steer_rate: Any = _param(1.0, POSITIVE, "rad/s", "Ω_max (the paper sets 1)")
+
+
+@pytree_dataclass
+class TrackingParams:
+    """Sub-target motion (eq 3–5), tracking law (eq 6–7), low-level mapping and the eq 1–2 thresholds.
+
+    ``speed_gain`` (k_v in V_ref = k_v·ρ·cos Δφ), ``accel_gain``, ``steer_gain`` and ``min_steer_speed`` are
+    *additions*. With ṡ = v_n·e^(−αρ) the cruise gap ρ* solves k_v·ρ* = v_n·e^(−αρ*): about 7.0 m and 10.4 m/s here.
+    """
+
+    k: Any = _param(4.0, NON_NEGATIVE, "1/s", "k of eq 6, gain on the heading error Δφ")
+    alpha: Any = _param(0.02, NON_NEGATIVE, "1/m", "α of eq 3, guiding coefficient: the sub-target slows as ρ grows")
+    nominal_speed: Any = _param(12.0, POSITIVE, "m/s", "v_n of eq 3, nominal cruise speed of the sub-target")
+    speed_gain: Any = _param(1.5, POSITIVE, "1/s", "k_v: V_ref = k_v·ρ·cos Δφ (eq 7 with a gain)")
+    accel_gain: Any = _param(2.0, POSITIVE, "1/s", "k_a: a = k_a·(V_ref − v)")
+    steer_gain: Any = _param(10.0, POSITIVE, "1/s", "k_δ: ω = k_δ·(δ_ref − δ)")
+    min_steer_speed: Any = _param(1.0, POSITIVE, "m/s", "speed floor in δ_ref = atan(ω_ref·L_w / max(v, ·))")
+    d_rho: Any = _param(10.0, POSITIVE, "m", "d_ρ of eq 1, the gap threshold monitored")
+    d_theta: Any = _param(0.5, POSITIVE, "rad", "d_θ of eq 2, the heading threshold monitored")
+
+
+@pytree_dataclass
+class PlannerParams:
+    """Free sectors and the choice of direction, eq 18–20.
+
+    k1–k3 default to VFH+'s (5, 2, 2), which satisfy k1 > k2 + k3 so that the sub-target direction wins whenever
+    it is free. ``prediction_horizon`` caps the time-to-reach at which each obstacle is predicted (eq 10);
+    ``side_bias`` is an *addition* that breaks exact left/right ties (perfectly symmetric scenes) toward the left.
+    """
+
+    k1: Any = _param(5.0, NON_NEGATIVE, "", "weight of Δ(φ_c, φ_T), the sub-target direction")
+    k2: Any = _param(2.0, NON_NEGATIVE, "", "weight of Δ(φ_c, φ_{s−1}), the previous choice")
+    k3: Any = _param(2.0, NON_NEGATIVE, "", "weight of Δ(φ_c, φ_v), the current heading")
+    theta_min: Any = _param(0.05, Interval(0.0, 2 * math.pi), "rad", "narrower free sectors give no candidate")
+    theta_mid: Any = _param(0.6, Interval(0.0, 2 * math.pi, True), "rad", "wider free sectors give both boundaries")
+    safety_margin: Any = _param(1.0, NON_NEGATIVE, "m", "enlargement of each obstacle beyond both radii")
+    sensing_range: Any = _param(30.0, POSITIVE, "m", "obstacles farther (surface distance) are not seen")
+    fov: Any = _param(math.pi, Interval(0.0, 2 * math.pi, True), "rad", "full width of the field of view")
+    prediction_horizon: Any = _param(3.0, NON_NEGATIVE, "s", "cap of the time-to-reach used for prediction")
+    side_bias: Any = _param(1e-3, ANY, "1/rad", "tie-break: cost −= side_bias·(candidate angle from heading)")
+
+
+@pytree_dataclass
+class RewardParams:
+    """The gradient-guided reward, eq 12–17. The paper's printed constants are garbled; these follow DESIGN.md
+    (terminal rewards ±15 as in Long et al., ICRA 2018)."""
+
+    r_goal: Any = _param(15.0, ANY, "", "r^g of eq 13")
+    r_collision: Any = _param(-15.0, ANY, "", "r^c of eq 14")
+    r_time: Any = _param(-0.01, ANY, "", "r^t of eq 15, per step")
+    eta: Any = _param(-2.0, ANY, "1/m", "η of eq 16 (negative: progress is rewarded)")
+    beta: Any = _param(-0.2, ANY, "1/rad", "β of eq 17 (negative: large swings cost)")
+    goal_radius: Any = _param(0.3, POSITIVE, "m", "goal reached within this distance (eq 13, 15, 16)")
+    angle_threshold: Any = _param(0.9, Interval(0.0, math.pi), "rad", "eq 17 applies above this change")
+    collision_margin: Any = _param(0.0, ANY, "m", "'collision risk' of eq 14: clearance below this")
+
+
+@pytree_dataclass
+class Params:
+    """All traced parameters, in four groups. ``Params()`` gives the defaults.
+
+    Leaves are scalars for one parameter set, or arrays with a common leading axis P for P sets
+    (see :func:`stack_params`).
+    """
+
+    vehicle: VehicleParams = dataclasses.field(default_factory=VehicleParams)
+    tracking: TrackingParams = dataclasses.field(default_factory=TrackingParams)
+    planner: PlannerParams = dataclasses.field(default_factory=PlannerParams)
+    reward: RewardParams = dataclasses.field(default_factory=RewardParams)
+
+    def replace(self, **changes) -> Params:
+        """A copy with dotted fields changed: ``params.replace(**{"planner.k1": 3.0, "reward.eta": -1.0})``."""
+        groups = {name: getattr(self, name) for name in PARAM_GROUPS}
+        for dotted, value in changes.items():
+            group, field = split_name(dotted)
+            groups[group] = dataclasses.replace(groups[group], **{field: value})
+        return Params(**groups)
+
+    def flat(self) -> dict[str, Any]:
+        """``{"vehicle.wheelbase": value, ...}`` for every field."""
+        return {
+            f"{group}.{field.name}": getattr(getattr(self, group), field.name)
+            for group in PARAM_GROUPS
+            for field in dataclasses.fields(PARAM_GROUPS[group])
+        }
+
+    @classmethod
+    def from_flat(cls, values: dict[str, Any]) -> Params:
+        """Defaults updated with dotted names (unknown names are refused)."""
+        return cls().replace(**values)
+
+
+PARAM_GROUPS = {"vehicle": VehicleParams, "tracking": TrackingParams, "planner": PlannerParams, "reward": RewardParams}
+
+
+def parameter_names() -> list[str]:
+    """Every dotted parameter name, e.g. ``"planner.k1"``."""
+    return list(Params().flat())
+
+
+def split_name(dotted: str) -> tuple[str, str]:
+    group, _, field = dotted.partition(".")
+    if group not in PARAM_GROUPS or field not in {f.name for f in dataclasses.fields(PARAM_GROUPS[group])}:
+        raise ValidationError(f"unknown parameter {dotted!r}; known parameters: {', '.join(parameter_names())}")
+    return group, field
+
+
+def stack_params(parameter_sets) -> Params:
+    """Stack P parameter sets into one :class:`Params` whose leaves have a leading axis P."""
+    parameter_sets = list(parameter_sets)
+    if not parameter_sets:
+        raise ValidationError("stack_params needs at least one parameter set")
+    return jax.tree_util.tree_map(lambda *leaves: jnp.stack([jnp.asarray(x) for x in leaves]), *parameter_sets)
+
+
+def param_batch_size(params: Params) -> int | None:
+    """P if ``params`` holds a leading parameter axis, None for a single set; mixed shapes are refused."""
+    shapes = {name: np.shape(value) for name, value in params.flat().items()}
+    ranks = {len(shape) for shape in shapes.values()}
+    if ranks == {0}:
+        return None
+    sizes = {shape[0] for shape in shapes.values() if len(shape) == 1}
+    if ranks - {0, 1} or len(sizes) != 1:
+        detail = ", ".join(f"{n}{s}" for n, s in shapes.items() if s != ())
+        raise ValidationError(
+            "params leaves must all be scalars (one set) or all have shape (P,) for P sets; got " + detail
+        )
+    if 0 in ranks:
+        scalars = [n for n, s in shapes.items() if s == ()]
+        raise ValidationError(
+            f"params leaves must all be scalars or all have shape (P,); scalar: {', '.join(scalars[:5])}"
+        )
+    return sizes.pop()
+
+
+def validate_params(params: Params) -> None:
+    """Refuse NaN/inf, values outside each field's range, and θ_min ≥ θ_mid, naming the field."""
+    if not isinstance(params, Params):
+        raise ValidationError(f"params must be a jaxavoid.Params, got {type(params).__name__}")
+    param_batch_size(params)
+    for group_name, group_type in PARAM_GROUPS.items():
+        group = getattr(params, group_name)
+        for field in dataclasses.fields(group_type):
+            check_values(f"{group_name}.{field.name}", getattr(group, field.name), field.metadata["allowed"],
+                         unit=field.metadata["unit"])
+    check_less("planner.theta_min", params.planner.theta_min, "planner.theta_mid", params.planner.theta_mid)
+
+
+CANDIDATE_RULES = ("nearest", "all")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Static configuration (hashable; a change recompiles).
+
+    Attributes:
+        dt: Euler step Δt of eq 11, s.
+        horizon: number of steps of one episode.
+        obstacle_capacity: N, the padded number of obstacle rows.
+        record: also return whole trajectories (memory O(horizon)); metrics alone are O(1) in the horizon.
+        candidates: ``"nearest"`` (the paper: the free sector nearest the sub-target direction on each side) or
+            ``"all"`` (every free sector gives candidates).
+        avoid_tolerance: rad; a command counts as *avoiding* when the chosen direction differs from the sub-target
+            direction by more than this (or the planner brakes). Used by reaction time and manoeuvre counts.
+        reversal_deadband: rad; steering angles inside ±deadband count as straight for steering reversals.
+    """
+
+    dt: float = 0.05
+    horizon: int = 400
+    obstacle_capacity: int = 8
+    record: bool = False
+    candidates: str = "nearest"
+    avoid_tolerance: float = 0.02
+    reversal_deadband: float = 0.02
+
+    def __post_init__(self):
+        check_float("config.dt", self.dt, POSITIVE, unit="s")
+        check_int("config.horizon", self.horizon, 1)
+        check_int("config.obstacle_capacity", self.obstacle_capacity, 1)
+        if not isinstance(self.record, bool):
+            raise ValidationError(f"config.record must be True or False, got {self.record!r}")
+        check_choice("config.candidates", self.candidates, CANDIDATE_RULES)
+        check_float("config.avoid_tolerance", self.avoid_tolerance, NON_NEGATIVE, unit="rad")
+        check_float("config.reversal_deadband", self.reversal_deadband, NON_NEGATIVE, unit="rad")
+
+    def replace(self, **changes) -> SimConfig:
+        return dataclasses.replace(self, **changes)
