@@ -6,6 +6,32 @@ The public surface re-exports the building blocks; each concept lives in its own
 ``scenarios`` (builders) and ``params`` (parameters and configuration).
 """
 
+import os as _os
+
+import jax as _jax
+
+
+def _use_every_cpu_core() -> None:
+    """Split the CPU into one JAX device per core, so that ``evaluate`` shards scenarios over all of them.
+
+    ``JAXAVOID_CPU_DEVICES=N`` asks for N devices (1 turns this off). Nothing is changed when the user already chose
+    (``jax_num_cpu_devices``, or ``--xla_force_host_platform_device_count`` in ``XLA_FLAGS``) or when JAX has already
+    started its backends (jaxavoid imported after a first JAX computation). Accelerators are not affected.
+    """
+    wanted = _os.environ.get("JAXAVOID_CPU_DEVICES", "")
+    count = int(wanted) if wanted.strip().isdigit() else (_os.cpu_count() or 1)
+    if count <= 1 or _jax.config.jax_num_cpu_devices != -1:
+        return
+    if "xla_force_host_platform_device_count" in _os.environ.get("XLA_FLAGS", ""):
+        return
+    try:
+        _jax.config.update("jax_num_cpu_devices", count)
+    except RuntimeError:
+        pass  # backends already initialised: keep what the user has
+
+
+_use_every_cpu_core()
+
 from jaxavoid import dynamics, geometry, obstacles, path, reward, scenarios, sectors
 from jaxavoid import rollout as rollout_module
 from jaxavoid.dynamics import Control, VehicleState

@@ -36,10 +36,53 @@ def safe_norm(vector, axis=-1):
     return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, squared, 1.0)), 0.0)
 
 
+# Minimax coefficients of atan(t) = t + t·z·P(z), z = t², on |t| ≤ tan(π/8) (the classic single-precision
+# rational-free form): with the range reduction below the error is about 1e-7 rad, float32 resolution.
+_ATAN_COEFFICIENTS = (8.05374449538e-2, -1.38776856032e-1, 1.99777106478e-1, -3.33329491539e-1)
+_TAN_PI_8 = 0.41421356237309503
+
+
+def _atan2_float32(y, x):
+    """atan2 from multiplies, one division and selects: XLA's CPU atan2 is a scalar library call, about 30× slower
+    per element, and dominated the planner's run time."""
+    abs_x, abs_y = jnp.abs(x), jnp.abs(y)
+    small, large = jnp.minimum(abs_x, abs_y), jnp.maximum(abs_x, abs_y)
+    t = small / jnp.where(large > 0.0, large, 1.0)  # in [0, 1]
+    reduced = t > _TAN_PI_8
+    t = jnp.where(reduced, (t - 1.0) / (t + 1.0), t)
+    z = t * t
+    poly = _ATAN_COEFFICIENTS[0]
+    for coefficient in _ATAN_COEFFICIENTS[1:]:
+        poly = poly * z + coefficient
+    angle = t + t * z * poly + jnp.where(reduced, 0.25 * jnp.pi, 0.0)
+    angle = jnp.where(abs_y > abs_x, 0.5 * jnp.pi - angle, angle)
+    angle = jnp.where(x < 0.0, jnp.pi - angle, angle)
+    return jnp.where(jnp.signbit(y), -angle, angle)
+
+
+def arctan2(y, x):
+    """atan2(y, x) in [−π, π]: the fast kernel in float32, ``jnp.arctan2`` (exact to float64) otherwise."""
+    y, x = jnp.asarray(y), jnp.asarray(x)
+    if jnp.result_type(y, x) == jnp.float32:
+        return _atan2_float32(y, x)
+    return jnp.arctan2(y, x)
+
+
+def arcsin_unit(ratio):
+    """asin(r) for r in [0, 1), as atan2(r, √(1 − r²)) so that it shares the fast kernel."""
+    return arctan2(ratio, jnp.sqrt(jnp.maximum(1.0 - ratio * ratio, 0.0)))
+
+
+def safe_sqrt(value):
+    """√max(value, 0) with gradient 0 instead of inf at 0."""
+    positive = value > 0.0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, value, 1.0)), 0.0)
+
+
 def safe_atan2(y, x, fallback=0.0):
     """``atan2(y, x)``, or ``fallback`` where (x, y) is (numerically) the zero vector; gradients stay finite."""
     nonzero = x * x + y * y > _TINY_SQUARED
-    angle = jnp.arctan2(jnp.where(nonzero, y, 0.0), jnp.where(nonzero, x, 1.0))
+    angle = arctan2(jnp.where(nonzero, y, 0.0), jnp.where(nonzero, x, 1.0))
     return jnp.where(nonzero, angle, fallback)
 
 

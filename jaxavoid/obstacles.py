@@ -13,7 +13,6 @@ from typing import Any
 import jax.numpy as jnp
 
 from jaxavoid._pytree import pytree_dataclass
-from jaxavoid.geometry import safe_norm
 
 
 @pytree_dataclass
@@ -42,16 +41,27 @@ def predict_positions(obstacles: Obstacles, vehicle_position, vehicle_speed, veh
     τ_i = min(max(d_i − r_i − r_v, 0) / max(v, v_min), horizon), predicted position q_i + τ_i·u_i, with d_i the
     current centre distance. Returns (N, 2).
     """
-    distance = safe_norm(obstacles.position - vehicle_position)
+    distance = _hypot(*_offsets(obstacles, vehicle_position))
     gap = jnp.maximum(distance - obstacles.radius - vehicle_radius, 0.0)
     time_to_reach = jnp.minimum(gap / jnp.maximum(vehicle_speed, min_speed), horizon)
     return obstacles.position + time_to_reach[:, None] * obstacles.velocity
 
 
+def _offsets(obstacles: Obstacles, point):
+    """x and y components of q_i − p, (N,) each: separate components vectorise better than (N, 2) rows."""
+    return obstacles.position[:, 0] - point[0], obstacles.position[:, 1] - point[1]
+
+
+def _hypot(x, y):
+    squared = x * x + y * y
+    nonzero = squared > 1e-18
+    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, squared, 1.0)), 0.0)
+
+
 def clearances(obstacles: Obstacles, vehicle_position, vehicle_radius):
     """Surface distance of each obstacle, ‖q_i − p‖ − r_i − r_v; +inf for padding rows. (N,)"""
-    distance = safe_norm(obstacles.position - vehicle_position) - obstacles.radius - vehicle_radius
-    return jnp.where(obstacles.valid, distance, jnp.inf)
+    dx, dy = _offsets(obstacles, vehicle_position)
+    return jnp.where(obstacles.valid, _hypot(dx, dy) - obstacles.radius - vehicle_radius, jnp.inf)
 
 
 def time_to_collision(obstacles: Obstacles, vehicle_position, vehicle_velocity, vehicle_radius):
@@ -60,12 +70,13 @@ def time_to_collision(obstacles: Obstacles, vehicle_position, vehicle_velocity, 
 
     Solves ‖e + w·t‖ = R for the smallest t ≥ 0, e = q_i − p, w = u_i − v_vehicle, R = r_i + r_v.
     """
-    offset = obstacles.position - vehicle_position
-    relative_velocity = obstacles.velocity - vehicle_velocity
+    ex, ey = _offsets(obstacles, vehicle_position)
+    wx = obstacles.velocity[:, 0] - vehicle_velocity[0]
+    wy = obstacles.velocity[:, 1] - vehicle_velocity[1]
     reach = obstacles.radius + vehicle_radius
-    c = jnp.sum(offset * offset, axis=-1) - reach**2
-    b = jnp.sum(offset * relative_velocity, axis=-1)
-    a = jnp.sum(relative_velocity * relative_velocity, axis=-1)
+    c = ex * ex + ey * ey - reach * reach
+    b = ex * wx + ey * wy
+    a = wx * wx + wy * wy
     discriminant = b * b - a * c
     approaching = (b < 0.0) & (a >= 1e-12) & (discriminant >= 0.0)
     root = jnp.sqrt(jnp.where(approaching, discriminant, 0.0))
@@ -74,12 +85,11 @@ def time_to_collision(obstacles: Obstacles, vehicle_position, vehicle_velocity, 
     return jnp.where(obstacles.valid, ttc, jnp.inf)
 
 
-def blocks_ray(obstacles: Obstacles, origin, direction, length, vehicle_radius, sensing_range):
-    """Whether any sensed obstacle disc, enlarged by the vehicle radius, meets the segment from ``origin`` along the
-    world angle ``direction`` with the given ``length``: the method-independent "threat" event."""
-    unit = jnp.stack([jnp.cos(direction), jnp.sin(direction)])
-    offset = obstacles.position - origin
-    along = jnp.clip(offset @ unit, 0.0, length)
-    miss = safe_norm(offset - along[:, None] * unit)
-    sensed = obstacles.valid & (safe_norm(offset) - obstacles.radius <= sensing_range)
-    return jnp.any(sensed & (miss <= obstacles.radius + vehicle_radius))
+def on_collision_course(obstacles: Obstacles, origin, direction, speed, vehicle_radius, sensing_range):
+    """The method-independent *threat* event: some sensed obstacle would touch a vehicle that drove from ``origin``
+    straight along the world angle ``direction`` at ``speed`` (> 0) before it crossed the sensing range, all at
+    constant velocity: time-to-collision ≤ sensing_range / speed."""
+    velocity = speed * jnp.stack([jnp.cos(direction), jnp.sin(direction)])
+    ttc = time_to_collision(obstacles, origin, velocity, vehicle_radius)
+    sensed = _hypot(*_offsets(obstacles, origin)) - obstacles.radius <= sensing_range
+    return jnp.any(sensed & (ttc <= sensing_range / speed))

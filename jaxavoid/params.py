@@ -92,8 +92,14 @@ class PlannerParams:
 
 @pytree_dataclass
 class RewardParams:
-    """The gradient-guided reward, eq 12–17. The paper's printed constants are garbled; these follow DESIGN.md
-    (terminal rewards ±15 as in Long et al., ICRA 2018)."""
+    """The gradient-guided reward, eq 12–17. The paper's printed constants are garbled; r^g = 15, r^c = −15 follow
+    the terminal rewards of Long et al. (ICRA 2018), with r^t = −0.01, η = −2, β = −0.2.
+
+    ``finish_half_width`` is an *addition*: eq 13 alone asks a car whose turning circle has a 4.9 m radius to pass
+    within 0.3 m of a point, and after a late avoidance manoeuvre it circles the goal until the horizon. Crossing
+    the finish line (through g, normal to the path's end) within half a lane of g counts as reaching it too.
+    Set it to 0 for the paper's test alone.
+    """
 
     r_goal: Any = _param(15.0, ANY, "", "r^g of eq 13")
     r_collision: Any = _param(-15.0, ANY, "", "r^c of eq 14")
@@ -103,6 +109,8 @@ class RewardParams:
     goal_radius: Any = _param(0.3, POSITIVE, "m", "goal reached within this distance (eq 13, 15, 16)")
     angle_threshold: Any = _param(0.9, Interval(0.0, math.pi), "rad", "eq 17 applies above this change")
     collision_margin: Any = _param(0.0, ANY, "m", "'collision risk' of eq 14: clearance below this")
+    finish_half_width: Any = _param(1.75, NON_NEGATIVE, "m",
+                                    "goal also reached crossing the finish line this close to g (0: eq 13 alone)")
 
 
 @pytree_dataclass

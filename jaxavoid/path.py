@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxavoid._pytree import pytree_dataclass
-from jaxavoid.geometry import point_segment_distance, safe_atan2, safe_norm, wrap_angle
+from jaxavoid.geometry import safe_atan2, safe_norm, wrap_angle
 
 # A floor on ρ² in the bearing rate φ̇_d (eq 6): (0.5 m)², so that φ̇_d stays bounded as the car reaches the
 # sub-target instead of blowing up like 1/ρ.
@@ -45,6 +45,11 @@ class Path:
         """g, the path's last point (eq 13–17)."""
         return self.points[..., -1, :]
 
+    @property
+    def goal_direction(self):
+        """t_g, the unit tangent of the last segment: the finish line through g is normal to it."""
+        return self.tangent[..., -1, :]
+
 
 def make_path(points) -> Path:
     """Build a :class:`Path` from (M, 2) vertices (traceable; validate on the host first)."""
@@ -66,22 +71,49 @@ def make_path(points) -> Path:
 
 
 def segment_index(path: Path, s):
-    """Index j of the segment holding arc length ``s`` (clipped to [0, L])."""
+    """Index j of the segment holding arc length ``s``: j = clip(#{k ≥ 1 : c_k ≤ s}, 0, M − 2)."""
     segments = path.tangent.shape[-2]
-    return jnp.clip(jnp.searchsorted(path.arc_length, s, side="right") - 1, 0, segments - 1)
+    return jnp.clip(jnp.sum(path.arc_length[1:] <= s), 0, segments - 1)
 
 
 def point_at(path: Path, s):
-    """P(s) and P′(s): the point at arc length ``s`` (clipped to [0, L]) and the unit tangent there."""
-    s = jnp.clip(s, 0.0, path.length)
-    j = segment_index(path, s)
-    tangent = path.tangent[j]
-    return path.points[j] + (s - path.arc_length[j]) * tangent, tangent
+    """P(s) and P′(s): the point at arc length ``s`` and the unit tangent there.
+
+    s < 0 is clipped to 0. Beyond L the path runs on straight along its last tangent (the *run-out*, an
+    *addition*): the sub-target drives through the goal rather than parking on it, so the vehicle crosses the goal
+    at cruise speed instead of having to stop on a point it may not be able to reach.
+
+    The segment is picked by a one-hot mask rather than a gather: for the small M of road paths, M multiply-adds
+    vectorise across a batch far better than a batched gather.
+    """
+    s = jnp.maximum(s, 0.0)
+    one_hot = (jnp.arange(path.tangent.shape[-2]) == segment_index(path, s)).astype(path.points.dtype)
+    start = one_hot @ path.points[:-1]
+    tangent = one_hot @ path.tangent
+    return start + (s - one_hot @ path.arc_length[:-1]) * tangent, tangent
 
 
 def distance_to_path(path: Path, point):
-    """Lateral deviation: distance from ``point`` (2,) to the polyline."""
-    return jnp.min(point_segment_distance(point, path.points[:-1], path.points[1:]))
+    """Lateral deviation: distance from ``point`` (2,) to the polyline continued by its run-out (the ray from g
+    along the last tangent), so that driving on through the goal is no deviation."""
+    sx, sy = path.points[:-1, 0], path.points[:-1, 1]
+    vx, vy = path.points[1:, 0] - sx, path.points[1:, 1] - sy
+    px, py = point[0] - sx, point[1] - sy
+    squared = vx * vx + vy * vy
+    long_enough = squared > 1e-12
+    fraction = jnp.where(long_enough, jnp.clip((px * vx + py * vy) / jnp.where(long_enough, squared, 1.0), 0.0, 1.0),
+                         0.0)
+    gx, gy = px - fraction * vx, py - fraction * vy
+    to_goal = point - path.goal
+    beyond = jnp.maximum(jnp.dot(to_goal, path.goal_direction), 0.0)
+    ray = to_goal - beyond * path.goal_direction
+    return _min_hypot(jnp.append(gx, ray[0]), jnp.append(gy, ray[1]))
+
+
+def _min_hypot(x, y):
+    smallest = jnp.min(x * x + y * y)
+    nonzero = smallest > 1e-18
+    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, smallest, 1.0)), 0.0)
 
 
 def subtarget_speed(rho, tangent, nominal_speed, alpha):

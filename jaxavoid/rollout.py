@@ -2,11 +2,12 @@
 
 One step (Δt = ``config.dt``), from the state at t_n = n·Δt:
 
-1. sub-target: P(s), ρ = ‖P(s) − p‖, φ_d its bearing; ṡ = v_n·e^(−αρ) (eq 3–5), 0 once s = L; φ̇_d (eq 6).
+1. sub-target: P(s), ρ = ‖P(s) − p‖, φ_d its bearing; ṡ = v_n·e^(−αρ) (eq 3–5), past L along the run-out; φ̇_d
+   (eq 6).
 2. planner: φ_s and has_candidate from the free sectors around the obstacles' current and predicted positions
    (eq 10, 18–20), with φ_T = φ_d and φ_{s−1} the previous choice.
 3. tracking law (eq 6–7) toward φ_s, then the low-level mapping to (a, ω).
-4. bicycle step (eq 8, 9, 11); obstacles step (eq 10); s ← min(s + Δt·ṡ, L).
+4. bicycle step (eq 8, 9, 11); obstacles step (eq 10); s ← s + Δt·ṡ.
 5. clearance after the step, reward (eq 12–17), termination: the goal reached or a collision (clearance < 0).
 
 Once an episode is done its state is frozen: no reward, no metric updates. The normative description of every
@@ -27,8 +28,8 @@ from jax.sharding import NamedSharding, PartitionSpec
 
 from jaxavoid._pytree import pytree_dataclass
 from jaxavoid.dynamics import Control, VehicleState, bicycle_step, clip_control, lateral_acceleration, low_level_control
-from jaxavoid.geometry import angle_difference, safe_norm
-from jaxavoid.obstacles import Obstacles, blocks_ray, clearances, step_obstacles, time_to_collision
+from jaxavoid.geometry import angle_difference, safe_norm, safe_sqrt
+from jaxavoid.obstacles import Obstacles, clearances, on_collision_course, step_obstacles, time_to_collision
 from jaxavoid.params import Params, SimConfig, param_batch_size, validate_params
 from jaxavoid.path import (
     bearing,
@@ -59,7 +60,8 @@ class Metrics:
         min_ttc: s, smallest time-to-collision at constant velocities.
         steering_reversals: sign changes of δ outside ±``reversal_deadband`` (unnecessary manoeuvres).
         maneuvers_without_threat: avoiding commands started while nothing blocked the line to the sub-target.
-        first_threat_time: s, first time an obstacle blocked the direct line to the sub-target.
+        first_threat_time: s, first time an obstacle was on a collision course with a vehicle driving straight at
+            the sub-target (within the time to cross the sensing range): the method-independent threat event.
         reaction_time: s, from that moment to the first avoiding command.
         rms_jerk: m/s³, RMS of the change of (longitudinal, lateral) acceleration.
         max_lateral_deviation: m, largest distance from the global path.
@@ -189,7 +191,6 @@ def _step(carry: _Carry, scenario: Scenario, params: Params, config: SimConfig):
     target, tangent = point_at(path, carry.subtarget_s)
     rho, target_direction = bearing(position, state.heading, target)
     s_dot, _ = subtarget_speed(rho, tangent, tracking.nominal_speed, tracking.alpha)
-    s_dot = jnp.where(carry.subtarget_s >= path.length, 0.0, s_dot)
     target_rate = bearing_rate(position, state.heading, state.speed, target, s_dot * tangent)
 
     # 2. planner (eq 10, 18-20)
@@ -205,21 +206,21 @@ def _step(carry: _Carry, scenario: Scenario, params: Params, config: SimConfig):
     # 4. integrate (eq 8-11)
     new_state = bicycle_step(state, control, vehicle, dt)
     new_obstacles = step_obstacles(obstacles, dt)
-    new_s = jnp.minimum(carry.subtarget_s + dt * s_dot, path.length)
+    new_s = carry.subtarget_s + dt * s_dot
     new_position = new_state.position
 
     # 5. clearance, reward, termination
     clearance = jnp.min(clearances(new_obstacles, new_position, vehicle.radius))
     reward = step_reward(position, new_position, state.heading, new_state.heading, path.goal, clearance,
-                         params.reward)
+                         params.reward, goal_direction=path.goal_direction)
     collided = clearance < 0.0
     reached = reward.reached
     finished_by_goal = reached & ~collided
 
     # metrics
     time_now = carry.step.astype(rho.dtype) * dt
-    threat = blocks_ray(obstacles, position, target_direction, planner.sensing_range, vehicle.radius,
-                        planner.sensing_range)
+    threat = on_collision_course(obstacles, position, target_direction, jnp.maximum(state.speed,
+                                 tracking.min_steer_speed), vehicle.radius, planner.sensing_range)
     avoiding = ~has_candidate | (angle_difference(direction, target_direction) > config.avoid_tolerance)
     threat_seen = carry.threat_seen | threat
     first_threat_time = jnp.where(threat & ~carry.threat_seen, time_now, carry.first_threat_time)
@@ -286,7 +287,7 @@ def _finalize(carry: _Carry) -> Metrics:
         min_ttc=carry.min_ttc, steering_reversals=carry.steering_reversals,
         maneuvers_without_threat=carry.maneuvers_without_threat, first_threat_time=carry.first_threat_time,
         reaction_time=carry.reaction_time,
-        rms_jerk=jnp.sqrt(carry.jerk_squared_sum / jnp.maximum(carry.jerk_count, 1).astype(per_step.dtype)),
+        rms_jerk=safe_sqrt(carry.jerk_squared_sum / jnp.maximum(carry.jerk_count, 1).astype(per_step.dtype)),
         max_lateral_deviation=carry.max_lateral_deviation, episode_return=carry.episode_return,
         reward_goal=carry.reward_goal, reward_collision=carry.reward_collision, reward_time=carry.reward_time,
         reward_distance=carry.reward_distance, reward_angle=carry.reward_angle,

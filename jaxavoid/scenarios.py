@@ -31,6 +31,7 @@ from jaxavoid.validation import (
     ANY,
     NON_NEGATIVE,
     POSITIVE,
+    Interval,
     ValidationError,
     check_float,
     check_int,
@@ -40,6 +41,8 @@ from jaxavoid.validation import (
 )
 
 ROAD_LENGTH = 150.0  # m, the paper's test section
+# tan δ must stay finite: the bicycle step clips δ to ±max_steer only after using the initial one.
+STEER_RANGE = Interval(-math.pi / 2, math.pi / 2, low_open=True, high_open=True)
 LANE_WIDTH = 3.5  # m
 
 
@@ -118,14 +121,15 @@ def validate_scenario(scenario: Scenario, config: SimConfig, *, batched: bool) -
         ("vehicle.y", scenario.vehicle.y, lead, ANY),
         ("vehicle.heading", scenario.vehicle.heading, lead, ANY),
         ("vehicle.speed", scenario.vehicle.speed, lead, NON_NEGATIVE),
-        ("vehicle.steer", scenario.vehicle.steer, lead, ANY),
+        ("vehicle.steer", scenario.vehicle.steer, lead, STEER_RANGE),
         ("subtarget_s", scenario.subtarget_s, lead, NON_NEGATIVE),
     ]
     for name, value, shape, allowed in checks:
         if np.shape(value) != shape:
             hint = f" (config.obstacle_capacity is {capacity})" if name.startswith("obstacles") else ""
             raise ValidationError(f"{name} must have shape {_shape_text(shape)}, got {np.shape(value)}{hint}")
-        unit = "m/s" if name == "vehicle.speed" else ("m" if "radius" in name or name == "subtarget_s" else "")
+        unit = {"vehicle.speed": "m/s", "vehicle.steer": "rad", "vehicle.heading": "rad"}.get(
+            name, "m" if "radius" in name or name == "subtarget_s" else "")
         check_values(name, value, allowed, unit=unit)
     if np.shape(scenario.obstacles.valid) != lead + (capacity,):
         raise ValidationError(f"obstacles.valid must have shape {_shape_text(lead + (capacity,))}, "
@@ -187,7 +191,7 @@ def from_arrays(path_points, obstacle_position=None, obstacle_velocity=None, obs
     check_values("obstacle_velocity", velocity)
     check_values("obstacle_radius", radius, NON_NEGATIVE, unit="m")
     check_float("start_speed", start_speed, NON_NEGATIVE, unit="m/s")
-    check_float("start_steer", start_steer, ANY, unit="rad")
+    check_float("start_steer", start_steer, STEER_RANGE, unit="rad")
     check_float("subtarget_s", subtarget_s, NON_NEGATIVE, unit="m")
     pad = capacity - count
     dtype = _float_dtype()

@@ -5,18 +5,19 @@ says *world*. For one vehicle and N obstacle rows:
 
 1. Each sensed obstacle, at its position predicted for the time the vehicle needs to reach it (eq 10), enlarged
    by the vehicle radius and the safety margin (R_i = r_i + r_v + d_safe), blocks the angles
-   [β_i − γ_i, β_i + γ_i], γ_i = asin(min(1, R_i / d_i)) (as in VFH+). A shifted copy (β_i ∓ 2π) of every
-   interval handles fields of view wider than π.
-2. Intervals are clipped to the field of view [−F/2, F/2], sorted by their start, and merged with a running
-   maximum of their ends: the free sectors are exactly the gaps between the merged intervals (2N + 1 slots,
-   most of them empty). O(N log N), exact, and the boundaries θ_r < θ_l are smooth in the obstacle positions.
+   [β_i − γ_i, β_i + γ_i], γ_i = asin(min(1, R_i / d_i)) (as in VFH+). Two *wrap* intervals carry what reaches
+   past ±π back into fields of view wider than π.
+2. Intervals are clipped to the field of view [−F/2, F/2]; the free sectors are exactly the gaps between them
+   (N + 2 slots, most of them empty), computed without sorting. Exact, and the boundaries θ_r < θ_l are smooth
+   in the obstacle positions, which matters for gradients (an angular histogram is neither).
 3. A gap of width θ = θ_l − θ_r gives no candidate when θ ≤ θ_min, its midline (θ_l + θ_r)/2 when
    θ_min < θ < θ_mid (narrow, eq 18), and both boundaries θ_l, θ_r when θ ≥ θ_mid (wide, eq 19). With the
    paper's rule (``candidates="nearest"``) only the free sector nearest the sub-target direction φ_T on the left
    and the one nearest on the right contribute; ``"all"`` lets every free sector contribute. The sub-target
    direction itself is a candidate when it lies inside a free sector (*addition*, the VFH+ rule).
 4. Each candidate φ_c costs C = k1·Δ(φ_c, φ_T) + k2·Δ(φ_c, φ_{s−1}) + k3·Δ(φ_c, φ_v) (eq 20), minus
-   ``side_bias``·φ_c to break exact symmetric ties; the cheapest wins (hard argmin, first index among ties).
+   ``side_bias``·φ_c to break exact symmetric ties; the cheapest wins (hard argmin; the leftmost among exact
+   ties).
    With no candidate the previous direction is kept and the vehicle brakes.
 """
 
@@ -24,23 +25,44 @@ from __future__ import annotations
 
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 
 from jaxavoid._pytree import pytree_dataclass
-from jaxavoid.geometry import TWO_PI, angle_difference, safe_atan2, safe_norm, wrap_angle
-from jaxavoid.obstacles import Obstacles, predict_positions
+from jaxavoid.geometry import TWO_PI, angle_difference, arctan2, wrap_angle
+from jaxavoid.obstacles import Obstacles
 from jaxavoid.params import Params
 
 
 @pytree_dataclass
-class SectorAnalysis:
-    """Everything the planner computed for one decision (shapes for N obstacle rows, G = 2N + 1 gaps).
+class BlockedIntervals:
+    """The blocked angle intervals of one decision, vehicle frame, clipped to the view [−W, W], W = F/2.
 
     Attributes:
-        gap_right, gap_left: (G,) boundaries θ_r ≤ θ_l of each gap, vehicle frame (width ≤ 0: no gap).
+        start, end: (N,) one interval per obstacle row; inactive rows (not sensed, or outside the view) hold the
+            empty interval [−W, −W].
+        active: (N,) bool.
+        wrap_left_end: the interval [−W, wrap_left_end] re-entering from past +π (−W when empty).
+        wrap_right_start: the interval [wrap_right_start, W] re-entering from past −π (W when empty).
+    """
+
+    start: Any
+    end: Any
+    active: Any
+    wrap_left_end: Any
+    wrap_right_start: Any
+
+
+@pytree_dataclass
+class SectorAnalysis:
+    """Everything the planner computed for one decision (N obstacle rows, G = N + 2 gap slots).
+
+    Attributes:
+        gap_right, gap_left: (G,) boundaries θ_r ≤ θ_l of each gap slot, vehicle frame (width ≤ 0: no gap).
+            Slots: the one opening at the view's right edge, the one opening after the left wrap interval, then
+            one opening after each obstacle's interval.
         free, narrow, wide, selected: (G,) bool masks.
-        candidate_angle: (3G + 1,) candidate directions, vehicle frame: per gap [midline, θ_r, θ_l], then φ_T.
+        candidate_angle: (3G + 1,) candidate directions, vehicle frame: the G midlines, the G right boundaries,
+            the G left boundaries, then the sub-target direction φ_T.
         candidate_valid: (3G + 1,) bool.
         cost: (3G + 1,) eq 20 (+ tie-break); +inf for invalid candidates.
         target_free: bool, φ_T lies in a free sector.
@@ -62,40 +84,74 @@ class SectorAnalysis:
     has_candidate: Any
 
 
-def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Params):
-    """Step 1: the (2N,) starts, ends and activity mask of the blocked angle intervals, clipped to the view."""
-    planner, vehicle = params.planner, params.vehicle
-    current_distance = safe_norm(obstacles.position - position)
-    sensed = obstacles.valid & (current_distance - obstacles.radius <= planner.sensing_range)
-    predicted = predict_positions(obstacles, position, speed, vehicle.radius, params.tracking.min_steer_speed,
-                                  planner.prediction_horizon)
-    offset = predicted - position
-    distance = safe_norm(offset)
-    centre = wrap_angle(safe_atan2(offset[:, 1], offset[:, 0], fallback=heading) - heading)
-    enlarged = obstacles.radius + vehicle.radius + planner.safety_margin
-    outside = enlarged < distance
-    ratio = jnp.where(outside, enlarged / jnp.where(outside, distance, 1.0), 0.0)
-    half_width = jnp.where(outside, jnp.arcsin(ratio), 0.5 * jnp.pi)
-    centre = jnp.concatenate([centre, centre - TWO_PI * jnp.sign(centre)])
-    half_width = jnp.concatenate([half_width, half_width])
-    sensed = jnp.concatenate([sensed, sensed])
-    half_fov = 0.5 * planner.fov
-    start = jnp.maximum(centre - half_width, -half_fov)
-    end = jnp.minimum(centre + half_width, half_fov)
-    active = sensed & (start < end)
-    return jnp.where(active, start, -half_fov), jnp.where(active, end, -half_fov), active
+def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Params) -> BlockedIntervals:
+    """Step 1 for one vehicle at ``position`` (2,) with world ``heading`` and ``speed``.
 
+    Obstacle i is sensed when valid and ‖q_i − p‖ − r_i ≤ sensing range. It is seen at q_i + τ_i·u_i with
+    τ_i = min(max(‖q_i − p‖ − r_i − r_v, 0) / max(v, v_min), prediction horizon) (eq 10), at centre angle β_i and
+    distance d_i in the vehicle frame, and blocks [β_i − γ_i, β_i + γ_i], γ_i = asin(R_i/d_i) (π/2 when d_i ≤ R_i,
+    the vehicle inside the enlarged disc). The part of an interval past +π re-enters at −π: inside a view of
+    half-width W ≤ π the union of those overhangs is exactly [−W, max_i(β_i + γ_i) − 2π], and symmetrically
+    [min_i(β_i − γ_i) + 2π, W], the same blocked set as a copy of every interval shifted by ∓2π.
 
-def free_gaps(start, end, half_fov):
-    """Step 2: merge the intervals and return the (2N + 1,) gaps (θ_r, θ_l) between them, in angle order.
-
-    Inactive intervals must be passed as the empty interval [−F/2, −F/2]; they sort first and leave empty gaps.
+    Components are handled separately (x and y, no (…, 2) reductions) and the centre angle comes from rotating
+    the offset into the vehicle frame, so no angle needs wrapping: both matter for speed on the CPU.
     """
-    order = jnp.argsort(start)
-    start, end = start[order], end[order]
-    reach = jax.lax.associative_scan(jnp.maximum, jnp.maximum(end, -half_fov))
-    edge = jnp.broadcast_to(half_fov, (1,)).astype(start.dtype)
-    return jnp.concatenate([-edge, reach]), jnp.concatenate([start, edge])
+    planner, vehicle = params.planner, params.vehicle
+    dx = obstacles.position[:, 0] - position[0]
+    dy = obstacles.position[:, 1] - position[1]
+    current_distance = _safe_hypot(dx, dy)
+    sensed = obstacles.valid & (current_distance - obstacles.radius <= planner.sensing_range)
+    gap = jnp.maximum(current_distance - obstacles.radius - vehicle.radius, 0.0)
+    time_to_reach = jnp.minimum(gap / jnp.maximum(speed, params.tracking.min_steer_speed),
+                                planner.prediction_horizon)
+    ex = dx + time_to_reach * obstacles.velocity[:, 0]
+    ey = dy + time_to_reach * obstacles.velocity[:, 1]
+    cos_h, sin_h = jnp.cos(heading), jnp.sin(heading)
+    forward, leftward = cos_h * ex + sin_h * ey, cos_h * ey - sin_h * ex
+    squared = forward * forward + leftward * leftward
+    apart = squared > 1e-18
+    centre = jnp.where(apart, arctan2(jnp.where(apart, leftward, 0.0), jnp.where(apart, forward, 1.0)), 0.0)
+    enlarged = obstacles.radius + vehicle.radius + planner.safety_margin
+    outside = enlarged * enlarged < squared
+    tangent_length = jnp.sqrt(jnp.where(outside, squared - enlarged * enlarged, 1.0))
+    half_width = jnp.where(outside, arctan2(enlarged, tangent_length), 0.5 * jnp.pi)
+    low, high = centre - half_width, centre + half_width
+    half_fov = 0.5 * planner.fov
+    start, end = jnp.maximum(low, -half_fov), jnp.minimum(high, half_fov)
+    active = sensed & (start < end)
+    wrap_left_end = jnp.minimum(jnp.max(jnp.where(sensed, high, -jnp.inf)) - TWO_PI, half_fov)
+    wrap_right_start = jnp.maximum(jnp.min(jnp.where(sensed, low, jnp.inf)) + TWO_PI, -half_fov)
+    return BlockedIntervals(
+        start=jnp.where(active, start, -half_fov), end=jnp.where(active, end, -half_fov), active=active,
+        wrap_left_end=jnp.maximum(wrap_left_end, -half_fov), wrap_right_start=jnp.minimum(wrap_right_start, half_fov),
+    )
+
+
+def free_gaps(blocked: BlockedIntervals, half_fov):
+    """Step 2: the free gaps (θ_r, θ_l) between the blocked intervals, exactly, without sorting.
+
+    A gap opens at the view's right edge −W, at the end of the left wrap interval, or at the end of an active
+    obstacle interval, unless some interval covers that point; it closes at the nearest interval start at or
+    beyond it, or at the left edge W. This is O(N²) comparisons, which vectorise far better than a sort, and gives
+    the same set of gaps as sorting the starts and merging with a running maximum of the ends. Slots that hold no
+    gap get width 0. Returns (right, left), each (N + 2,).
+    """
+    start, end, active = blocked.start, blocked.end, blocked.active
+    left_end, right_start = blocked.wrap_left_end, blocked.wrap_right_start
+    dtype = start.dtype
+    opening = jnp.concatenate([jnp.stack([-half_fov, left_end]).astype(dtype), end])
+    can_open = jnp.concatenate([jnp.ones((1,), bool), (left_end > -half_fov)[None], active])
+    covered = jnp.any(active[None, :] & (start[None, :] <= opening[:, None]) & (opening[:, None] < end[None, :]),
+                      axis=1)
+    covered |= opening < left_end
+    covered |= (right_start <= opening) & (opening < half_fov)
+    next_start = jnp.min(jnp.where(active[None, :] & (start[None, :] >= opening[:, None]), start[None, :], jnp.inf),
+                         axis=1)
+    next_start = jnp.minimum(next_start, jnp.where(right_start >= opening, right_start, jnp.inf))
+    closing = jnp.minimum(next_start, half_fov)
+    is_gap = can_open & ~covered
+    return opening, jnp.where(is_gap, closing, opening)
 
 
 def analyse_sectors(position, heading, speed, obstacles: Obstacles, target_direction, previous_direction,
@@ -103,8 +159,7 @@ def analyse_sectors(position, heading, speed, obstacles: Obstacles, target_direc
     """Steps 1–4 for one vehicle. Directions ``target_direction`` (φ_T) and ``previous_direction`` (φ_{s−1})
     are world angles; see the module docstring for the rules."""
     planner = params.planner
-    start, end, _ = blocked_intervals(position, heading, speed, obstacles, params)
-    right, left = free_gaps(start, end, 0.5 * planner.fov)
+    right, left = free_gaps(blocked_intervals(position, heading, speed, obstacles, params), 0.5 * planner.fov)
     width = left - right
     free = width > planner.theta_min
     narrow = free & (width < planner.theta_mid)
@@ -117,30 +172,28 @@ def analyse_sectors(position, heading, speed, obstacles: Obstacles, target_direc
     elif candidates == "nearest":
         left_distance = jnp.where(free & (left >= target), jnp.maximum(right - target, 0.0), jnp.inf)
         right_distance = jnp.where(free & (right <= target), jnp.maximum(target - left, 0.0), jnp.inf)
-        gap_index = jnp.arange(width.shape[0])
-        nearest_left, nearest_right = jnp.argmin(left_distance), jnp.argmin(right_distance)
-        selected = ((gap_index == nearest_left) & jnp.isfinite(left_distance[nearest_left])) | (
-            (gap_index == nearest_right) & jnp.isfinite(right_distance[nearest_right])
-        )
+        # Comparing with the minimum instead of an argmin (slow on the CPU); two distinct gaps at exactly the same
+        # distance would both be selected, which only happens for duplicated obstacles (identical candidates).
+        selected = (jnp.isfinite(left_distance) & (left_distance == jnp.min(left_distance))) | (
+            jnp.isfinite(right_distance) & (right_distance == jnp.min(right_distance)))
     else:
         raise ValueError(f"candidates must be 'nearest' or 'all', got {candidates!r}")
 
-    midline = 0.5 * (right + left)
-    angle = jnp.concatenate([jnp.stack([midline, right, left], axis=-1).reshape(-1), target[None]])
-    valid = jnp.concatenate([
-        jnp.stack([narrow & selected, wide & selected, wide & selected], axis=-1).reshape(-1), target_free[None]
-    ])
-    world = heading + angle
+    angle = jnp.concatenate([0.5 * (right + left), right, left, target[None]])
+    valid = jnp.concatenate([narrow & selected, wide & selected, wide & selected, target_free[None]])
+    # Candidates are within [−π, π] of the heading, so Δ(θ + c, θ) = |c| needs no wrapping.
     cost = (
-        planner.k1 * angle_difference(world, target_direction)
-        + planner.k2 * angle_difference(world, previous_direction)
-        + planner.k3 * angle_difference(world, heading)
+        planner.k1 * angle_difference(angle, target)
+        + planner.k2 * angle_difference(angle, previous_direction - heading)
+        + planner.k3 * jnp.abs(angle)
         - planner.side_bias * angle
     )
     cost = jnp.where(valid, cost, jnp.inf)
     has_candidate = jnp.any(valid)
-    chosen = jnp.argmin(cost)
-    direction = jnp.where(has_candidate, wrap_angle(heading + angle[chosen]), previous_direction)
+    # The cheapest candidate, without an argmin: among exact ties (duplicated candidates, or a symmetric scene
+    # with side_bias = 0) the leftmost angle wins.
+    best = jnp.max(jnp.where(cost == jnp.min(cost), angle, -jnp.inf))
+    direction = jnp.where(has_candidate, wrap_angle(heading + best), previous_direction)
     return SectorAnalysis(
         gap_right=right, gap_left=left, free=free, narrow=narrow, wide=wide, selected=selected,
         candidate_angle=angle, candidate_valid=valid, cost=cost, target_free=target_free,
@@ -154,3 +207,9 @@ def choose_direction(position, heading, speed, obstacles: Obstacles, target_dire
     analysis = analyse_sectors(position, heading, speed, obstacles, target_direction, previous_direction, params,
                                candidates=candidates)
     return analysis.direction, analysis.has_candidate
+
+
+def _safe_hypot(x, y):
+    squared = x * x + y * y
+    nonzero = squared > 1e-18
+    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, squared, 1.0)), 0.0)

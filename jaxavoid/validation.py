@@ -76,11 +76,12 @@ def check_values(name: str, value, allowed: Interval = ANY, *, unit: str = "") -
     array = host_array(name, value)
     if array is None:
         return
+    unit_text = f" {unit}" if unit else ""
     if not np.all(np.isfinite(array)):
-        raise ValidationError(f"{name} must be finite (no NaN or inf), got {_sample(array[~np.isfinite(array)])}")
+        raise ValidationError(f"{name} must be finite (no NaN or inf) and lie in {allowed.describe()}{unit_text}, "
+                              f"got {_sample(array[~np.isfinite(array)])}")
     bad = allowed.violated(array)
     if np.any(bad):
-        unit_text = f" {unit}" if unit else ""
         raise ValidationError(f"{name} must lie in {allowed.describe()}{unit_text}, got {_sample(array[bad])}")
 
 

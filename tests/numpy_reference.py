@@ -79,6 +79,7 @@ DEFAULT_PARAMS = {
         "goal_radius": 0.3,  # m
         "angle_threshold": 0.9,  # rad
         "collision_margin": 0.0,  # m
+        "finish_half_width": 1.75,  # m
     },
 }
 
@@ -140,10 +141,11 @@ class _Path:
                 tangents[j] = tangents[j + 1 + later[0]]
         self.tangents = tangents
         self.goal = p[-1].copy()
+        self.goal_direction = tangents[-1].copy()
 
     def at(self, s):
-        """(P(s), P'(s)): s clipped to [0, L], j = clip(searchsorted(c, s, 'right') - 1, 0, M-2)."""
-        s = min(max(float(s), 0.0), self.length)
+        """(P(s), P'(s)): s >= 0 (no upper clip: the run-out); j = clip(searchsorted(c, s, "right") - 1, 0, M-2)."""
+        s = max(float(s), 0.0)
         m = self.points.shape[0]
         j = int(np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, m - 2))
         t = self.tangents[j]
@@ -156,7 +158,9 @@ class _Path:
         ab2 = np.sum(ab * ab, axis=1)
         safe = np.where(ab2 > 0.0, ab2, 1.0)
         lam = np.where(ab2 > 0.0, np.clip(np.sum((q - a) * ab, axis=1) / safe, 0.0, 1.0), 0.0)
-        return float(np.min(_norm(q - (a + lam[:, None] * ab))))
+        to_goal = q - self.goal
+        ray = to_goal - max(float(to_goal @ self.goal_direction), 0.0) * self.goal_direction
+        return min(float(np.min(_norm(q - (a + lam[:, None] * ab)))), float(_norm(ray)))
 
 
 def _obstacles(position, velocity, radius, valid):
@@ -177,7 +181,6 @@ def _planner(p, theta, v, q, u, r, valid, phi_t, phi_prev, prm, candidates):
     if candidates not in ("nearest", "all"):
         raise ValueError(f"candidates must be 'nearest' or 'all', not {candidates!r}")
     r_v = veh["radius"]
-    n_obs = r.shape[0]
     with np.errstate(all="ignore"):  # padding rows may hold anything; they are masked below
         # 2.a per-obstacle blocked interval, obstacle seen at its predicted position
         e = q - p
@@ -225,15 +228,14 @@ def _planner(p, theta, v, q, u, r, valid, phi_t, phi_prev, prm, candidates):
     else:
         dl = np.where(free & (b >= t), np.maximum(a - t, 0.0), np.inf)
         dr = np.where(free & (a <= t), np.maximum(t - b, 0.0), np.inf)
-        kl, kr = int(np.argmin(dl)), int(np.argmin(dr))  # first index among ties
-        k = np.arange(2 * n_obs + 1)
-        selected = ((k == kl) & np.isfinite(dl[kl])) | ((k == kr) & np.isfinite(dr[kr]))
+        # every gap at the minimum distance on each side (several only for duplicated gaps)
+        selected = (np.isfinite(dl) & (dl == np.min(dl))) | (np.isfinite(dr) & (dr == np.min(dr)))
     # 2.h gap-major candidate list [midline, a_k, b_k] per gap, then the target direction
     cand = np.concatenate([np.stack([(a + b) / 2.0, a, b], axis=1).reshape(-1), [t]])
     cand_ok = np.concatenate(
         [np.stack([narrow & selected, wide & selected, wide & selected], axis=1).reshape(-1), [target_free]]
     )
-    # 2.i cost (eq 20 plus the side-bias tie-break), first index of the minimum
+    # 2.i cost (eq 20 plus the side-bias tie-break)
     c_w = theta + cand
     cost = (
         pl["k1"] * _delta(c_w, phi_t)
@@ -243,7 +245,9 @@ def _planner(p, theta, v, q, u, r, valid, phi_t, phi_prev, prm, candidates):
     )
     cost = np.where(cand_ok, cost, np.inf)
     has = bool(np.any(cand_ok))
-    direction = float(wrap(theta + cand[int(np.argmin(cost))])) if has else float(phi_prev)
+    # the leftmost (largest) angle among exact ties of the minimum cost
+    best = float(np.max(cand[cost == np.min(cost)])) if has else 0.0
+    direction = float(wrap(theta + best)) if has else float(phi_prev)
     return {
         "direction": direction,
         "has_candidate": has,
@@ -309,13 +313,14 @@ def _goal_bearing(to_goal, heading):
     return float(wrap(math.atan2(to_goal[1], to_goal[0]) - heading))
 
 
-def step_reward(prev_position, position, prev_heading, heading, goal, clearance, reward_params):
+def step_reward(prev_position, position, prev_heading, heading, goal, clearance, reward_params, goal_direction=None):
     """Reward of one step (spec step 10, paper eq 12-17).
 
     Args:
       prev_position p, position p' ((2,) each), prev_heading theta, heading theta', goal g (2,),
       clearance: min over valid obstacles of |q' - p'| - r_i - r_v (+inf if none),
       reward_params: dict like DEFAULT_PARAMS["reward"] (missing entries -> defaults).
+      goal_direction: t_g (2,), the path's final tangent, for the finish-line test (None: no finish line).
 
     Returns dict of floats goal, collision, time, distance, angle, total and the bool reached.
     """
@@ -329,6 +334,12 @@ def step_reward(prev_position, position, prev_heading, heading, goal, clearance,
     seg2 = float(seg @ seg)
     lam = min(max(float((g - p) @ seg) / seg2, 0.0), 1.0) if seg2 > 1e-12 else 0.0
     reached = bool(float(_norm(g - (p + lam * seg))) < rp["goal_radius"])
+    if goal_direction is not None and not reached:
+        t_g = np.asarray(goal_direction, dtype=np.float64).reshape(2)
+        a, a1 = float((p - g) @ t_g), float((p1 - g) @ t_g)
+        if a < 0.0 <= a1:
+            c = p + (a / (a - a1)) * seg - g
+            reached = abs(float(c[0] * t_g[1] - c[1] * t_g[0])) < rp["finish_half_width"]
     r_goal = rp["r_goal"] if reached else 0.0
     r_coll = rp["r_collision"] if clearance < rp["collision_margin"] else 0.0
     r_time = rp["r_time"] if not reached else 0.0
@@ -336,7 +347,7 @@ def step_reward(prev_position, position, prev_heading, heading, goal, clearance,
     ang_prev = _goal_bearing(g - p, theta)
     ang = _goal_bearing(g - p1, theta1)
     change = abs(float(wrap(ang - ang_prev)))
-    r_ang = rp["beta"] * change if change > rp["angle_threshold"] else 0.0
+    r_ang = rp["beta"] * change if (change > rp["angle_threshold"] and not reached) else 0.0
     total = r_goal + r_coll + r_time + r_dist + r_ang
     return {
         "goal": r_goal,
@@ -460,8 +471,7 @@ def simulate(
         rho = math.sqrt(rho2)
         phi_d = math.atan2(rel[1], rel[0]) if rho2 > 1e-12 else theta
         s_dot = trk["nominal_speed"] * math.exp(-trk["alpha"] * rho)
-        s_dot_eff = 0.0 if s >= path.length else s_dot
-        rel_dot = s_dot_eff * tangent - v * np.array([math.cos(theta), math.sin(theta)])
+        rel_dot = s_dot * tangent - v * np.array([math.cos(theta), math.sin(theta)])
         phi_d_dot = (rel[0] * rel_dot[1] - rel[1] * rel_dot[0]) / max(rho2, 0.25)
 
         # 2. planner at the obstacles' current positions
@@ -491,7 +501,7 @@ def simulate(
 
         # 6. obstacles; 7. sub-target; 8. previous direction
         q1 = q + dt * u
-        s1 = min(s + dt * s_dot_eff, path.length)
+        s1 = s + dt * s_dot
 
         # 9. clearance after the step
         with np.errstate(all="ignore"):
@@ -499,7 +509,7 @@ def simulate(
         clearance = float(np.min(gaps_now)) if n_obs else math.inf
 
         # 10. reward; 11. termination
-        rew = step_reward(p, p1, theta, theta1, goal, clearance, prm["reward"])
+        rew = step_reward(p, p1, theta, theta1, goal, clearance, prm["reward"], goal_direction=path.goal_direction)
         reached = rew["reached"]
         collided = clearance < 0.0
 
@@ -515,13 +525,13 @@ def simulate(
             with np.errstate(all="ignore"):
                 ttc = np.where(ok, _ttc(q1 - p1, u - w_v, r + r_v), np.inf)
             min_ttc = min(min_ttc, float(np.min(ttc)))
-        # threat: pre-step geometry along the sub-target direction
-        h = np.array([math.cos(phi_d), math.sin(phi_d)])
+        # threat: a collision course with a vehicle driving straight at the sub-target (pre-step state)
+        v_c = max(v, trk["min_steer_speed"])
+        w_c = v_c * np.array([math.cos(phi_d), math.sin(phi_d)])
         with np.errstate(all="ignore"):
             e = q - p
-            lam = np.clip(e @ h, 0.0, pl["sensing_range"])
-            passes = _norm(e - lam[:, None] * h) <= r + r_v
-            threat = bool(np.any(ok & (_norm(e) - r <= pl["sensing_range"]) & passes))
+            course = _ttc(e, u - w_c, r + r_v) <= pl["sensing_range"] / v_c
+            threat = bool(np.any(ok & (_norm(e) - r <= pl["sensing_range"]) & course))
         avoiding = (not has) or float(_delta(phi_s, phi_d)) > avoid_tolerance
         if threat and math.isnan(first_threat_time):
             first_threat_time = t_n

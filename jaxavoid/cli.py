@@ -1,0 +1,322 @@
+"""The ``jaxavoid`` command line (also ``python -m jaxavoid``).
+
+Subcommands:
+
+``jaxavoid demo [--out DIR] [--scenarios N] [--horizon H] [--seed S]``
+    Rolls out the paper's road (a parked car, a slower car and a crossing pedestrian, each 30, 20 and 10 m ahead)
+    and N random roads (``random_road(jax.random.key(S), N)``) under the default ``Params()`` with H steps of
+    ``SimConfig``'s default Δt; prints the metrics (means with 95 % confidence intervals for the random batch, one
+    line per paper-road scenario) and the batch's wall time and throughput; writes ``DIR/metrics.csv`` (one row per
+    random scenario) and ``DIR/trajectories.png`` (the paper's road and three random roads, recorded again with
+    ``SimConfig(record=True)``).
+
+Bad options or values are refused by argparse before anything runs: a one-line error naming the option, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path as FilePath
+
+import jax
+import numpy as np
+
+from jaxavoid.params import Params, SimConfig
+from jaxavoid.rollout import Metrics, evaluate
+from jaxavoid.scenarios import OBSTACLE_KINDS, concatenate_scenarios, paper_road, random_road
+from jaxavoid.validation import ValidationError
+
+PAPER_DISTANCES = (30.0, 20.0, 10.0)  # m, the paper's response tests
+PLOTTED_RANDOM = 3  # random scenarios drawn in the figure
+Z_95 = 1.96  # normal-approximation 95 % interval: mean ± 1.96·std/√n
+MAX_SEED = 2**32 - 1
+
+METRIC_NAMES = tuple(field.name for field in dataclasses.fields(Metrics))
+OUTCOMES = ("success", "collision", "timeout")
+METRIC_UNITS = {
+    "steps": "steps", "time_to_goal": "s", "path_length": "m", "min_clearance": "m", "min_ttc": "s",
+    "steering_reversals": "count", "maneuvers_without_threat": "count", "first_threat_time": "s",
+    "reaction_time": "s", "rms_jerk": "m/s^3", "max_lateral_deviation": "m", "share_eq1": "fraction",
+    "share_eq2": "fraction",
+}
+
+# Seconds JAX spends tracing, lowering and compiling (its monitoring events), to separate compilation from the
+# batch's run time. Counted only while _compile_clock["on"]; a JAX without these events just reports 0.
+_COMPILE_EVENTS = frozenset({
+    "/jax/core/compile/jaxpr_trace_duration",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration",
+    "/jax/core/compile/backend_compile_duration",
+})
+_compile_clock = {"on": False, "seconds": 0.0, "registered": False}
+
+
+def _on_duration_event(event: str, duration: float, **_) -> None:
+    if _compile_clock["on"] and event in _COMPILE_EVENTS:
+        _compile_clock["seconds"] += float(duration)
+
+
+def _timed(function, *args, **kwargs):
+    """(result ready on the device, wall seconds, of which compile seconds)."""
+    if not _compile_clock["registered"]:
+        try:
+            jax.monitoring.register_event_duration_secs_listener(_on_duration_event)
+        except AttributeError:  # no monitoring hooks in this JAX: compile time is reported as unknown
+            pass
+        _compile_clock["registered"] = True
+    _compile_clock.update(on=True, seconds=0.0)
+    start = time.perf_counter()
+    try:
+        result = jax.block_until_ready(function(*args, **kwargs))
+    finally:
+        _compile_clock["on"] = False
+    return result, time.perf_counter() - start, _compile_clock["seconds"]
+
+
+# ------------------------------------------------------------------------------------------------------- parsing
+
+
+def _integer(low: int, high: int | None = None):
+    """An argparse ``type`` accepting integers in [low, high]; the error names the allowed range."""
+    allowed = f"an integer >= {low}" if high is None else f"an integer in [{low}, {high}]"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}") from None
+        if value < low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}")
+        return value
+
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="jaxavoid", description="Dynamic obstacle avoidance with moving "
+                                     "sub-targets, as a JAX-vectorised batch evaluator.")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    default_horizon = SimConfig().horizon
+    demo = commands.add_parser(
+        "demo", help="roll out the paper's road and a random batch; print metrics, write a CSV and a figure",
+        description="Roll out the paper's road (static, vehicle and pedestrian obstacles at 30/20/10 m) and N "
+                    "random roads under the default parameters; print the metrics and the throughput, and write "
+                    "DIR/metrics.csv (one row per random scenario) and DIR/trajectories.png.")
+    demo.add_argument("--out", metavar="DIR", default="demo-out",
+                      help="folder for metrics.csv and trajectories.png, created if missing (default: demo-out)")
+    demo.add_argument("--scenarios", metavar="N", type=_integer(1), default=1024,
+                      help="number of random scenarios, >= 1 (default: 1024)")
+    demo.add_argument("--horizon", metavar="H", type=_integer(1), default=default_horizon,
+                      help=f"steps per episode, >= 1, of {SimConfig().dt:g} s each (default: {default_horizon})")
+    demo.add_argument("--seed", metavar="S", type=_integer(0, MAX_SEED), default=0,
+                      help=f"PRNG seed of the random roads, in [0, {MAX_SEED}] (default: 0)")
+    demo.set_defaults(handler=_demo, command_parser=demo)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``jaxavoid`` console script; returns the exit status (argparse exits 2 on bad input)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    return args.handler(args, args.command_parser)
+
+
+# ---------------------------------------------------------------------------------------------------- statistics
+
+
+def summarize(values) -> tuple[int, float, float, float]:
+    """(n, mean, low, high) of the finite values: a normal-approximation 95 % interval mean ± 1.96·std/√n.
+
+    NaN ("did not happen") and ±inf ("no obstacle") are left out, so n counts the episodes where the metric is
+    defined. The interval is NaN for n < 2, and everything but n is NaN for n = 0.
+    """
+    values = np.asarray(values, dtype=float).ravel()
+    values = values[np.isfinite(values)]
+    n = int(values.size)
+    if n == 0:
+        return 0, math.nan, math.nan, math.nan
+    mean = float(values.mean())
+    if n < 2:
+        return n, mean, math.nan, math.nan
+    half = Z_95 * float(values.std(ddof=1)) / math.sqrt(n)
+    return n, mean, mean - half, mean + half
+
+
+def _decimals(*values: float) -> int:
+    scale = max((abs(v) for v in values if math.isfinite(v)), default=0.0)
+    if scale == 0.0:
+        return 2
+    return int(min(4, max(0, 3 - math.floor(math.log10(scale)))))
+
+
+def _number(value: float, decimals: int) -> str:
+    return "n/a" if not math.isfinite(value) else f"{value:.{decimals}f}"
+
+
+def _interval(low: float, high: float, decimals: int, scale: float = 1.0, unit: str = "") -> str:
+    if not (math.isfinite(low) and math.isfinite(high)):
+        return "n/a"
+    return f"[{low * scale:.{decimals}f}{unit}, {high * scale:.{decimals}f}{unit}]"
+
+
+def _seconds(value: float) -> str:
+    return "-" if not math.isfinite(value) else f"{value:.2f} s"
+
+
+# ----------------------------------------------------------------------------------------------------- the demo
+
+
+def _host_metrics(metrics: Metrics) -> dict[str, np.ndarray]:
+    return {name: np.asarray(getattr(metrics, name)) for name in METRIC_NAMES}
+
+
+def _paper_table(kinds, metrics: dict[str, np.ndarray]) -> list[str]:
+    lines = [f"  {'obstacle':<11}{'ahead':>6}  {'outcome':<10}{'time to goal':>13}{'min clearance':>15}"
+             f"{'reaction time':>15}"]
+    for row, (kind, distance) in enumerate((k, d) for k in kinds for d in PAPER_DISTANCES):
+        outcome = next(name for name in OUTCOMES if metrics[name][row])
+        reaction = float(metrics["reaction_time"][row])
+        if math.isfinite(reaction):
+            reaction_text = f"{reaction:.2f} s"
+        else:
+            threat = math.isfinite(float(metrics["first_threat_time"][row]))
+            reaction_text = "no reaction" if threat else "no threat"
+        clearance = float(metrics["min_clearance"][row])
+        lines.append(f"  {kind:<11}{distance:>4.0f} m  {outcome:<10}{_seconds(float(metrics['time_to_goal'][row])):>13}"
+                     f"{('-' if not math.isfinite(clearance) else f'{clearance:.2f} m'):>15}{reaction_text:>15}")
+    lines.append("  reaction time: from the first step the obstacle blocks the straight line to the sub-target to the "
+                 "first avoiding command;")
+    lines.append("  'no threat': it never blocked that line (the planner may still steer around its predicted "
+                 "position)")
+    return lines
+
+
+def _random_table(metrics: dict[str, np.ndarray]) -> list[str]:
+    count = int(np.size(metrics["success"]))
+    lines = [f"  {'outcome':<11}{'count':>6}{'rate':>9}  95% CI"]
+    for name in OUTCOMES:
+        n, mean, low, high = summarize(metrics[name].astype(float))
+        lines.append(f"  {name:<11}{int(metrics[name].sum()):>6}{mean * 100:>8.1f}%  "
+                     f"{_interval(low, high, 1, 100.0, '%')}")
+    lines.append("")
+    lines.append(f"  {'metric':<26}{'n':>5} {'mean':>12}  {'95% CI':<24}unit")
+    for name in METRIC_NAMES:
+        if name in OUTCOMES:
+            continue
+        n, mean, low, high = summarize(metrics[name])
+        decimals = _decimals(mean, high - mean if math.isfinite(high) else math.nan)
+        marker = "*" if n < count else " "
+        lines.append(f"  {name:<26}{n:>5}{marker}{_number(mean, decimals):>12}  "
+                     f"{_interval(low, high, decimals):<24}{METRIC_UNITS.get(name, '')}".rstrip())
+    lines.append("  * averaged over the n episodes where the metric is defined (NaN: the event did not happen; "
+                 "inf: no obstacle)")
+    return lines
+
+
+def _plotted_indices(metrics: dict[str, np.ndarray], count: int) -> list[int]:
+    """The first success, the first collision and the first timeout (where there are any), topped up in order."""
+    chosen = [int(np.argmax(metrics[name])) for name in OUTCOMES if metrics[name].any()]
+    chosen = list(dict.fromkeys(chosen))
+    for index in range(count):
+        if len(chosen) >= min(PLOTTED_RANDOM, count):
+            break
+        if index not in chosen:
+            chosen.append(index)
+    return chosen[:PLOTTED_RANDOM]
+
+
+def _cell(value) -> str | int:
+    """A CSV cell: booleans as 0/1, integers as such, floats at their dtype's shortest round-trip ("nan", "inf")."""
+    if isinstance(value, (bool, np.bool_)):
+        return int(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    return str(value)  # NumPy's shortest repr for the value's own precision (float32: "14.95", not 14.9499998...)
+
+
+def _write_csv(path: FilePath, metrics: dict[str, np.ndarray]) -> int:
+    """One row per scenario: "scenario" (its index in the batch), then one column per metric."""
+    columns = [metrics[name] for name in METRIC_NAMES]
+    count = int(np.size(columns[0]))
+    with path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(("scenario",) + METRIC_NAMES)
+        for row in range(count):
+            writer.writerow([row] + [_cell(column[row]) for column in columns])
+    return count
+
+
+def _prepare_out(parser: argparse.ArgumentParser, out: str) -> FilePath:
+    folder = FilePath(out)
+    if folder.exists() and not folder.is_dir():
+        parser.error(f"argument --out: {out!r} exists and is not a directory")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        parser.error(f"argument --out: cannot create directory {out!r}: {error.strerror or error}")
+    return folder
+
+
+def _demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """``jaxavoid demo``; ``parser`` is the demo subparser (its errors name ``jaxavoid demo``)."""
+    from jaxavoid import plotting  # matplotlib only when a figure is drawn
+
+    folder = _prepare_out(parser, args.out)
+    params = Params()
+    config = SimConfig(horizon=args.horizon)
+    recording = config.replace(record=True)
+    devices = jax.devices()
+    print(f"jaxavoid demo: default Params(), dt {config.dt:g} s, horizon {config.horizon} steps "
+          f"({config.horizon * config.dt:g} s); JAX {jax.__version__} on {devices[0].platform} "
+          f"({len(devices)} device{'s' if len(devices) > 1 else ''})")
+    try:
+        kinds = OBSTACLE_KINDS
+        paper = concatenate_scenarios([paper_road(PAPER_DISTANCES, kind=kind) for kind in kinds])
+        paper_episode = evaluate(paper, params, recording)
+        paper_metrics = _host_metrics(paper_episode.metrics)
+
+        scenarios = jax.block_until_ready(random_road(jax.random.key(args.seed), args.scenarios))
+        episode, wall, compile_seconds = _timed(evaluate, scenarios, params, config)
+        metrics = _host_metrics(episode.metrics)
+
+        shown = _plotted_indices(metrics, args.scenarios)
+        shown_scenarios = scenarios[np.asarray(shown)]
+        shown_episode = evaluate(shown_scenarios, params, recording)
+    except ValidationError as error:
+        print(f"{parser.prog}: error: {error}", file=sys.stderr)
+        return 2
+
+    print()
+    print(f"Paper road: {paper.path.length[0]:g} m straight, start at {float(paper.vehicle.speed[0]):g} m/s, "
+          f"one obstacle per scenario")
+    print("\n".join(_paper_table(kinds, paper_metrics)))
+    print()
+    vehicle_steps = args.scenarios * config.horizon
+    active = int(metrics["steps"].sum())
+    print(f"Random roads: {args.scenarios} scenarios (seed {args.seed})")
+    run_seconds = wall - compile_seconds
+    if compile_seconds > 0.0 and run_seconds > 0.0:
+        print(f"  wall time {wall:.2f} s = {compile_seconds:.2f} s JIT compilation + {run_seconds:.2f} s run")
+        rate = (f"{vehicle_steps / run_seconds:,.0f} vehicle-steps/s without compilation, "
+                f"{vehicle_steps / wall:,.0f} with it")
+    else:
+        print(f"  wall time {wall:.2f} s (including JIT compilation)")
+        rate = f"{vehicle_steps / wall:,.0f} vehicle-steps/s"
+    print(f"  {vehicle_steps:,} vehicle-steps ({args.scenarios} scenarios x {config.horizon} steps, {active:,} of "
+          f"them before the episodes ended): {rate}")
+    print()
+    print("\n".join(_random_table(metrics)))
+
+    csv_path = folder / "metrics.csv"
+    rows = _write_csv(csv_path, metrics)
+    png_path = folder / "trajectories.png"
+    plotting.demo_figure(paper, paper_episode, shown_scenarios, shown_episode, png_path, random_indices=shown)
+    print()
+    print(f"wrote {csv_path} ({rows} row{'s' if rows != 1 else ''}: one per random scenario, "
+          f"{len(METRIC_NAMES)} metrics)")
+    print(f"wrote {png_path} ({paper.count} paper-road panels, random roads {', '.join(f'#{i}' for i in shown)})")
+    return 0

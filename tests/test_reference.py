@@ -1,0 +1,89 @@
+"""The JAX closed loop against the independent NumPy reference (tests/numpy_reference.py), one scenario at a time.
+
+Both follow tests/closed_loop_spec.md. They are compared in float64, so that a near-tie of the planner's argmin
+cannot flip on float32 rounding and make the two diverge for reasons that have nothing to do with correctness; the
+agreement asked is far tighter than float32 resolution.
+"""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+
+import jaxavoid
+from tests import numpy_reference
+
+HORIZON = 400
+COUNT = 50
+
+
+def _reference_run(scenario, params_dict, config):
+    return numpy_reference.simulate(
+        np.asarray(scenario.path.points), np.asarray(scenario.obstacles.position),
+        np.asarray(scenario.obstacles.velocity), np.asarray(scenario.obstacles.radius),
+        np.asarray(scenario.obstacles.valid),
+        {name: float(getattr(scenario.vehicle, name)) for name in ("x", "y", "heading", "speed", "steer")},
+        float(scenario.subtarget_s), params_dict, dt=config.dt, horizon=config.horizon,
+        candidates=config.candidates, avoid_tolerance=config.avoid_tolerance,
+        reversal_deadband=config.reversal_deadband,
+    )
+
+
+def _params_dict(params):
+    grouped = {}
+    for dotted, value in params.flat().items():
+        group, field = dotted.split(".")
+        grouped.setdefault(group, {})[field] = float(value)
+    return grouped
+
+
+CASES = {
+    "defaults": ({}, "nearest", 0),
+    "all-sectors-wide-view": ({"planner.fov": 2 * math.pi, "planner.k3": 0.5, "planner.theta_mid": 0.3}, "all", 1),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_rollout_matches_numpy_reference(case):
+    changes, candidates, seed = CASES[case]
+    count = COUNT if case == "defaults" else 12
+    with jax.enable_x64(True):
+        scenarios = jaxavoid.random_road(jax.random.key(seed), count)
+        params = jaxavoid.Params().replace(**changes)
+        config = jaxavoid.SimConfig(horizon=HORIZON, record=True, candidates=candidates)
+        episode = jaxavoid.evaluate(scenarios, params, config)
+        assert episode.trajectory.vehicle.x.dtype == np.float64
+        outcomes = []
+        for i in range(count):
+            trajectory, metrics = _reference_run(scenarios[i], _params_dict(params), config)
+            for field in ("x", "y", "heading", "speed", "steer"):
+                np.testing.assert_allclose(np.asarray(getattr(episode.trajectory.vehicle, field)[i]),
+                                           trajectory[field], rtol=1e-6, atol=1e-6,
+                                           err_msg=f"scenario {i}, vehicle.{field}")
+            np.testing.assert_allclose(np.asarray(episode.trajectory.subtarget_s[i]), trajectory["subtarget_s"],
+                                       rtol=1e-6, atol=1e-6, err_msg=f"scenario {i}, subtarget_s")
+            np.testing.assert_allclose(np.asarray(episode.trajectory.reward[i]), trajectory["reward"],
+                                       rtol=1e-6, atol=1e-6, err_msg=f"scenario {i}, reward")
+            for key, expected in metrics.items():
+                name = "episode_return" if key == "return" else key
+                got = float(np.asarray(getattr(episode.metrics, name)[i]))
+                assert np.isclose(got, float(expected), rtol=1e-6, atol=1e-6, equal_nan=True), (
+                    f"scenario {i}, metric {name}: jax {got} vs numpy {expected}")
+            outcomes.append((metrics["success"], metrics["collision"]))
+    # The comparison is only worth something if the set exercises both outcomes and real avoidance.
+    assert any(s for s, _ in outcomes) and any(c for _, c in outcomes) or case != "defaults"
+    assert np.asarray(episode.metrics.first_threat_time).size == count
+    assert np.sum(np.isfinite(np.asarray(episode.metrics.reaction_time))) >= count // 4
+
+
+def test_float32_rollout_tracks_reference_on_a_parked_car():
+    """In the default float32, one clear avoidance manoeuvre agrees with the float64 reference to float32 scale."""
+    scenario = jaxavoid.paper_road((25.0,), kind="static")[0]
+    config = jaxavoid.SimConfig(horizon=300, record=True)
+    episode = jaxavoid.rollout(scenario, jaxavoid.Params(), config)
+    trajectory, metrics = _reference_run(scenario, _params_dict(jaxavoid.Params()), config)
+    assert metrics["success"] and bool(episode.metrics.success)
+    np.testing.assert_allclose(np.asarray(episode.trajectory.vehicle.x), trajectory["x"], atol=2e-3)
+    np.testing.assert_allclose(np.asarray(episode.trajectory.vehicle.y), trajectory["y"], atol=2e-3)
+    assert abs(float(episode.metrics.min_clearance) - metrics["min_clearance"]) < 2e-3
