@@ -2,7 +2,7 @@
 
 The public surface re-exports the building blocks; each concept lives in its own module:
 ``path`` (global path and sub-target, eq 1–7), ``dynamics`` (bicycle model, eq 8–9, 11), ``obstacles`` (eq 10),
-``reward`` (eq 12–17), ``sectors`` (eq 18–20), ``rollout`` (the closed loop and batched evaluation),
+``reward`` (eq 12–17), ``sectors`` (eq 18–20), ``loop`` (the closed loop: ``rollout`` and batched ``evaluate``),
 ``scenarios`` (builders) and ``params`` (parameters and configuration).
 """
 
@@ -32,9 +32,9 @@ def _use_every_cpu_core() -> None:
 
 _use_every_cpu_core()
 
-from jaxavoid import dynamics, geometry, obstacles, path, reward, scenarios, sectors
-from jaxavoid import rollout as rollout_module
+from jaxavoid import dynamics, geometry, loop, obstacles, path, reward, scenarios, sectors
 from jaxavoid.dynamics import Control, VehicleState
+from jaxavoid.loop import Episode, Metrics, Trajectory, evaluate, rollout
 from jaxavoid.obstacles import Obstacles
 from jaxavoid.params import (
     Params,
@@ -47,8 +47,7 @@ from jaxavoid.params import (
     stack_params,
 )
 from jaxavoid.path import Path, make_path
-from jaxavoid.rollout import Episode, Metrics, Trajectory, evaluate, rollout
-from jaxavoid.scenarios import Scenario, from_arrays, paper_road, random_road, stack_scenarios
+from jaxavoid.scenarios import Scenario, concatenate_scenarios, from_arrays, paper_road, random_road, stack_scenarios
 from jaxavoid.validation import ValidationError
 
 __version__ = "0.1.0"
@@ -57,5 +56,6 @@ __all__ = [
     "Control", "Episode", "Metrics", "Obstacles", "Params", "Path", "PlannerParams", "RewardParams", "Scenario",
     "SimConfig", "TrackingParams", "Trajectory", "ValidationError", "VehicleParams", "VehicleState", "dynamics",
     "evaluate", "from_arrays", "geometry", "make_path", "obstacles", "paper_road", "parameter_names", "path",
-    "random_road", "reward", "rollout", "rollout_module", "scenarios", "sectors", "stack_params", "stack_scenarios",
+    "random_road", "reward", "rollout", "loop", "scenarios", "sectors", "stack_params", "stack_scenarios",
+    "concatenate_scenarios",
 ]

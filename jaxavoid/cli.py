@@ -26,8 +26,8 @@ from pathlib import Path as FilePath
 import jax
 import numpy as np
 
+from jaxavoid.loop import Metrics, evaluate
 from jaxavoid.params import Params, SimConfig
-from jaxavoid.rollout import Metrics, evaluate
 from jaxavoid.scenarios import OBSTACLE_KINDS, concatenate_scenarios, paper_road, random_road
 from jaxavoid.validation import ValidationError
 

@@ -71,7 +71,10 @@ def make_path(points) -> Path:
 
 
 def segment_index(path: Path, s):
-    """Index j of the segment holding arc length ``s``: j = clip(#{k ≥ 1 : c_k ≤ s}, 0, M − 2)."""
+    """Index j of the segment holding arc length ``s``: j = clip(#{k ≥ 1 : c_k ≤ s}, 0, M − 2).
+
+    A count of comparisons rather than ``searchsorted``: for road paths of a few dozen points it is faster under
+    vmap (measured), and equal to ``searchsorted(c, s, side="right") − 1``."""
     segments = path.tangent.shape[-2]
     return jnp.clip(jnp.sum(path.arc_length[1:] <= s), 0, segments - 1)
 
@@ -82,15 +85,11 @@ def point_at(path: Path, s):
     s < 0 is clipped to 0. Beyond L the path runs on straight along its last tangent (the *run-out*, an
     *addition*): the sub-target drives through the goal rather than parking on it, so the vehicle crosses the goal
     at cruise speed instead of having to stop on a point it may not be able to reach.
-
-    The segment is picked by a one-hot mask rather than a gather: for the small M of road paths, M multiply-adds
-    vectorise across a batch far better than a batched gather.
     """
     s = jnp.maximum(s, 0.0)
-    one_hot = (jnp.arange(path.tangent.shape[-2]) == segment_index(path, s)).astype(path.points.dtype)
-    start = one_hot @ path.points[:-1]
-    tangent = one_hot @ path.tangent
-    return start + (s - one_hot @ path.arc_length[:-1]) * tangent, tangent
+    j = segment_index(path, s)
+    tangent = path.tangent[j]
+    return path.points[j] + (s - path.arc_length[j]) * tangent, tangent
 
 
 def distance_to_path(path: Path, point):

@@ -17,7 +17,6 @@ import argparse
 import json
 import os
 import platform
-import resource
 import statistics
 import subprocess
 import sys
@@ -29,8 +28,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxavoid
-from jaxavoid import reference
-from jaxavoid.rollout import rollout_unchecked
+from jaxavoid.loop import rollout_unchecked
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+from tests import numpy_reference as reference  # noqa: E402  (the independent NumPy reference of the test suite)
 
 HORIZON = 400
 
@@ -103,11 +104,12 @@ def gradient_ratio(batch: int, repeats: int) -> tuple[float, float]:
 
 def peak_memory_mb(batch: int, horizon: int) -> float:
     """Peak resident memory (MB) of a fresh process evaluating ``batch`` scenarios for ``horizon`` steps."""
+    # VmHWM, not ru_maxrss: the latter survives exec on Linux and would report the (larger) parent's peak.
     code = textwrap.dedent(f"""
-        import resource, jax, jaxavoid
+        import jax, jaxavoid
         scenarios = jaxavoid.random_road(jax.random.key(0), {batch})
         jax.block_until_ready(jaxavoid.evaluate(scenarios, jaxavoid.Params(), jaxavoid.SimConfig(horizon={horizon})))
-        print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+        print(next(line.split()[1] for line in open("/proc/self/status") if line.startswith("VmHWM")))
     """)
     output = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
     return int(output.split()[-1]) / 1024.0
@@ -140,12 +142,77 @@ def reference_comparison(count: int, horizon: int):
     return count * horizon / elapsed, agree, count
 
 
+def profile_step(batch: int = 4096, repeats: int = 20) -> list[tuple[str, float]]:
+    """Where the time of one closed-loop step goes: each stage jitted and vmapped over ``batch`` vehicles on one
+    device, median milliseconds per batch step. Stages overlap a little (each recomputes its inputs' cheap parts)."""
+    from jaxavoid import loop as rollout_model
+    from jaxavoid import obstacles as obstacle_model
+    from jaxavoid import path as path_model
+    from jaxavoid import sectors
+
+    scenarios = scenarios_for(batch, 8)
+    params, config = jaxavoid.Params(), jaxavoid.SimConfig()
+    device = jax.devices()[0]
+    scenarios = jax.device_put(scenarios, device)
+    carry = jax.jit(jax.vmap(rollout_model._initial_carry))(scenarios)
+
+    def one(function):
+        return jax.jit(jax.vmap(function))
+
+    def subtarget(c, s):
+        target, tangent = path_model.point_at(s.path, c.subtarget_s)
+        rho, direction = path_model.bearing(c.vehicle.position, c.vehicle.heading, target)
+        return rho, direction, path_model.bearing_rate(c.vehicle.position, c.vehicle.heading, c.vehicle.speed, target,
+                                                       tangent)
+
+    def intervals(c, s):
+        return sectors.blocked_intervals(c.vehicle.position, c.vehicle.heading, c.vehicle.speed, s.obstacles, params)
+
+    def gaps(c, s):
+        return sectors.free_gaps(intervals(c, s), 0.5 * params.planner.fov)
+
+    def planner(c, s):
+        return sectors.choose_direction(c.vehicle.position, c.vehicle.heading, c.vehicle.speed, s.obstacles,
+                                        c.vehicle.heading, c.previous_direction, params)
+
+    def safety_metrics(c, s):
+        velocity = c.vehicle.speed * jnp.stack([jnp.cos(c.vehicle.heading), jnp.sin(c.vehicle.heading)])
+        return (obstacle_model.time_to_collision(s.obstacles, c.vehicle.position, velocity, 1.0),
+                obstacle_model.on_collision_course(s.obstacles, c.vehicle.position, c.vehicle.heading,
+                                                   jnp.maximum(c.vehicle.speed, 1.0), 1.0, 30.0),
+                path_model.distance_to_path(s.path, c.vehicle.position))
+
+    def whole(c, s):
+        return rollout_model._step(c, s, params, config)[0]
+
+    stages = [("sub-target, bearing, bearing rate (eq 3-7)", subtarget), ("blocked intervals (eq 10, 18)", intervals),
+              ("blocked intervals + free gaps", gaps), ("whole planner (eq 18-20)", planner),
+              ("TTC, threat, lateral deviation (metrics)", safety_metrics), ("whole closed-loop step", whole)]
+    results = []
+    for name, function in stages:
+        compiled = one(function)
+        jax.block_until_ready(compiled(carry, scenarios))
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            jax.block_until_ready(compiled(carry, scenarios))
+            times.append(time.perf_counter() - start)
+        results.append((name, 1e3 * statistics.median(times)))
+    return results
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
     parser.add_argument("--json", action="store_true", help="end with one line holding a JSON object")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per configuration (median)")
+    parser.add_argument("--profile", action="store_true", help="only the per-stage profile of one step")
     args = parser.parse_args(argv)
+    if args.profile:
+        print("one closed-loop step, batch 4096, 8 obstacles, one device: median ms per batch step")
+        for name, milliseconds in profile_step():
+            print(f"  {name:<45} {milliseconds:7.3f} ms")
+        return 0
     batches = [1, 64, 1024] if args.quick else [1, 64, 1024, 4096, 16384, 65536]
     capacities = [8] if args.quick else [8, 32]
     params = jaxavoid.Params()
@@ -186,7 +253,6 @@ def main(argv=None) -> int:
         "single_decision_us": decision_us, "peak_rss_mb": memory, "peak_rss_batch": memory_batch,
         "value_and_grad_over_forward": grad_s / forward_s, "reference_agreement": f"{agree}/{count}",
         "devices": len(jax.devices()), "cpu_count": os.cpu_count(), "rows": rows,
-        "max_rss_this_process_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
     if args.json:
         print(json.dumps(summary))

@@ -19,7 +19,7 @@ import pytest
 
 import jaxavoid as ja
 from jaxavoid import dynamics, obstacles, path, reward, sectors
-from jaxavoid.rollout import rollout_unchecked
+from jaxavoid.loop import rollout_unchecked
 
 F32 = jnp.float32
 DT = 0.05

@@ -265,7 +265,7 @@ def test_jit_matches_no_jit():
     params = ja.Params()
     jitted = numpy_tree(ja.rollout(scene, params, config))
     with jax.disable_jit():
-        eager = numpy_tree(ja.rollout_module.rollout_unchecked(scene, params, config))
+        eager = numpy_tree(ja.loop.rollout_unchecked(scene, params, config))
     assert np.any(jitted.trajectory.threat) and np.any(jitted.trajectory.avoiding), "the window should hold avoidance"
     assert np.ptp(jitted.trajectory.vehicle.y) > 0.05, "the vehicle should swerve inside the window"
     assert_trees_close(jitted, eager, rtol=1e-5, atol=1e-4, context="jit vs eager")
@@ -295,8 +295,8 @@ def test_parameter_axis_equals_separate_evaluations(scenes, base_episode):
 
 
 def test_same_shapes_do_not_recompile(scenes):
-    evaluate_cache = ja.rollout_module._evaluate_jit._cache_size
-    rollout_cache = ja.rollout_module._rollout_jit._cache_size
+    evaluate_cache = ja.loop._evaluate_jit._cache_size
+    rollout_cache = ja.loop._rollout_jit._cache_size
     params = ja.Params()
     ja.evaluate(scenes, params, CONFIG, devices=single_device())
     ja.rollout(scenes[0], params, CONFIG)

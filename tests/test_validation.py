@@ -17,7 +17,7 @@ import pytest
 
 import jaxavoid
 from jaxavoid import Params, SimConfig, ValidationError
-from jaxavoid import rollout_module as rm
+from jaxavoid import loop as rm
 from jaxavoid.params import validate_params
 from jaxavoid.scenarios import validate_scenario
 
