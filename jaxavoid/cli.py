@@ -188,10 +188,10 @@ def _paper_table(kinds, metrics: dict[str, np.ndarray]) -> list[str]:
         clearance = float(metrics["min_clearance"][row])
         lines.append(f"  {kind:<11}{distance:>4.0f} m  {outcome:<10}{_seconds(float(metrics['time_to_goal'][row])):>13}"
                      f"{('-' if not math.isfinite(clearance) else f'{clearance:.2f} m'):>15}{reaction_text:>15}")
-    lines.append("  reaction time: from the first step the obstacle blocks the straight line to the sub-target to the "
-                 "first avoiding command;")
-    lines.append("  'no threat': it never blocked that line (the planner may still steer around its predicted "
-                 "position)")
+    lines.append("  reaction time: from the first step the obstacle is on a collision course with a vehicle driving "
+                 "straight at the sub-target")
+    lines.append("  to the first avoiding command, in simulated seconds (0.00: the same 0.05 s step); 'no threat': "
+                 "never on such a course")
     return lines
 
 

@@ -97,7 +97,8 @@ class RewardParams:
 
     ``finish_half_width`` is an *addition*: eq 13 alone asks a car whose turning circle has a 4.9 m radius to pass
     within 0.3 m of a point, and after a late avoidance manoeuvre it circles the goal until the horizon. Crossing
-    the finish line (through g, normal to the path's end) within half a lane of g counts as reaching it too.
+    the finish line (through g, normal to the path's end) anywhere on the road (±3.5 m: the lane and the oncoming
+    lane of the scenario builders) counts as reaching it too: the end of the road section is reached.
     Set it to 0 for the paper's test alone.
     """
 
@@ -109,7 +110,7 @@ class RewardParams:
     goal_radius: Any = _param(0.3, POSITIVE, "m", "goal reached within this distance (eq 13, 15, 16)")
     angle_threshold: Any = _param(0.9, Interval(0.0, math.pi), "rad", "eq 17 applies above this change")
     collision_margin: Any = _param(0.0, ANY, "m", "'collision risk' of eq 14: clearance below this")
-    finish_half_width: Any = _param(1.75, NON_NEGATIVE, "m",
+    finish_half_width: Any = _param(3.5, NON_NEGATIVE, "m",
                                     "goal also reached crossing the finish line this close to g (0: eq 13 alone)")
 
 

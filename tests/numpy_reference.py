@@ -79,7 +79,7 @@ DEFAULT_PARAMS = {
         "goal_radius": 0.3,  # m
         "angle_threshold": 0.9,  # rad
         "collision_margin": 0.0,  # m
-        "finish_half_width": 1.75,  # m
+        "finish_half_width": 3.5,  # m
     },
 }
 

@@ -805,7 +805,7 @@ def test_rollout_one_step_past_the_goal_fires_the_angle_term():
 
 
 def test_rollout_crossing_the_finish_line_off_centre_reaches_the_goal():
-    # the same step (39.6, 0.4) → (40.35, 0.4) crosses the finish line x = 40 at lateral 0.4 < 1.75 (default
+    # the same step (39.6, 0.4) → (40.35, 0.4) crosses the finish line x = 40 at lateral 0.4 < 3.5 (default
     # finish_half_width): reached, so r^g = 15 and r^t = r^d = r^a = 0 (the 1.504228 swing of ∠p g past the goal
     # is not a manoeuvre: eq 17 is off on the goal step like eq 15–16).
     scenario = jaxavoid.from_arrays(ROAD, capacity=1, start_speed=15.0, start_position=[39.6, 0.4],
@@ -817,8 +817,8 @@ def test_rollout_crossing_the_finish_line_off_centre_reaches_the_goal():
     close(m.reward_time, 0.0)
     close(m.reward_angle, 0.0)
     close(m.episode_return, 15.0)
-    # 1.8 m off the centre line it does not count (1.8 > 1.75), and 0.4 m off it does not with the line disabled
-    wide = jaxavoid.from_arrays(ROAD, capacity=1, start_speed=15.0, start_position=[39.6, 1.8], start_heading=0.0)
+    # 3.6 m off the centre line it does not count (3.6 > 3.5), and 0.4 m off it does not with the line disabled
+    wide = jaxavoid.from_arrays(ROAD, capacity=1, start_speed=15.0, start_position=[39.6, 3.6], start_heading=0.0)
     assert not bool(jaxavoid.rollout(wide, config=ONE_STEP).metrics.success)
 
 
