@@ -74,9 +74,14 @@ def arcsin_unit(ratio):
 
 
 def safe_sqrt(value):
-    """√max(value, 0) with gradient 0 instead of inf at 0."""
-    positive = value > 0.0
+    """√value for value ≥ 0, with value 0 and gradient 0 (instead of inf) below 1e-18."""
+    positive = value > 1e-18
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, value, 1.0)), 0.0)
+
+
+def safe_hypot(x, y):
+    """√(x² + y²) from separate components (which vectorise better than (…, 2) rows); gradient 0 at the origin."""
+    return safe_sqrt(x * x + y * y)
 
 
 def safe_atan2(y, x, fallback=0.0):

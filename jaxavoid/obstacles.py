@@ -13,6 +13,7 @@ from typing import Any
 import jax.numpy as jnp
 
 from jaxavoid._pytree import pytree_dataclass
+from jaxavoid.geometry import safe_hypot
 
 
 @pytree_dataclass
@@ -41,7 +42,7 @@ def predict_positions(obstacles: Obstacles, vehicle_position, vehicle_speed, veh
     τ_i = min(max(d_i − r_i − r_v, 0) / max(v, v_min), horizon), predicted position q_i + τ_i·u_i, with d_i the
     current centre distance. Returns (N, 2).
     """
-    distance = _hypot(*_offsets(obstacles, vehicle_position))
+    distance = safe_hypot(*_offsets(obstacles, vehicle_position))
     gap = jnp.maximum(distance - obstacles.radius - vehicle_radius, 0.0)
     time_to_reach = jnp.minimum(gap / jnp.maximum(vehicle_speed, min_speed), horizon)
     return obstacles.position + time_to_reach[:, None] * obstacles.velocity
@@ -52,16 +53,10 @@ def _offsets(obstacles: Obstacles, point):
     return obstacles.position[:, 0] - point[0], obstacles.position[:, 1] - point[1]
 
 
-def _hypot(x, y):
-    squared = x * x + y * y
-    nonzero = squared > 1e-18
-    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, squared, 1.0)), 0.0)
-
-
 def clearances(obstacles: Obstacles, vehicle_position, vehicle_radius):
     """Surface distance of each obstacle, ‖q_i − p‖ − r_i − r_v; +inf for padding rows. (N,)"""
     dx, dy = _offsets(obstacles, vehicle_position)
-    return jnp.where(obstacles.valid, _hypot(dx, dy) - obstacles.radius - vehicle_radius, jnp.inf)
+    return jnp.where(obstacles.valid, safe_hypot(dx, dy) - obstacles.radius - vehicle_radius, jnp.inf)
 
 
 def time_to_collision(obstacles: Obstacles, vehicle_position, vehicle_velocity, vehicle_radius):
@@ -91,5 +86,5 @@ def on_collision_course(obstacles: Obstacles, origin, direction, speed, vehicle_
     constant velocity: time-to-collision ≤ sensing_range / speed."""
     velocity = speed * jnp.stack([jnp.cos(direction), jnp.sin(direction)])
     ttc = time_to_collision(obstacles, origin, velocity, vehicle_radius)
-    sensed = _hypot(*_offsets(obstacles, origin)) - obstacles.radius <= sensing_range
+    sensed = safe_hypot(*_offsets(obstacles, origin)) - obstacles.radius <= sensing_range
     return jnp.any(sensed & (ttc <= sensing_range / speed))

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxavoid._pytree import pytree_dataclass
-from jaxavoid.geometry import safe_atan2, safe_norm, wrap_angle
+from jaxavoid.geometry import safe_atan2, safe_norm, safe_sqrt, wrap_angle
 
 # A floor on ρ² in the bearing rate φ̇_d (eq 6): (0.5 m)², so that φ̇_d stays bounded as the car reaches the
 # sub-target instead of blowing up like 1/ρ.
@@ -106,13 +106,7 @@ def distance_to_path(path: Path, point):
     to_goal = point - path.goal
     beyond = jnp.maximum(jnp.dot(to_goal, path.goal_direction), 0.0)
     ray = to_goal - beyond * path.goal_direction
-    return _min_hypot(jnp.append(gx, ray[0]), jnp.append(gy, ray[1]))
-
-
-def _min_hypot(x, y):
-    smallest = jnp.min(x * x + y * y)
-    nonzero = smallest > 1e-18
-    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, smallest, 1.0)), 0.0)
+    return safe_sqrt(jnp.minimum(jnp.min(gx * gx + gy * gy), ray[0] * ray[0] + ray[1] * ray[1]))
 
 
 def subtarget_speed(rho, tangent, nominal_speed, alpha):

@@ -28,7 +28,7 @@ from typing import Any
 import jax.numpy as jnp
 
 from jaxavoid._pytree import pytree_dataclass
-from jaxavoid.geometry import TWO_PI, angle_difference, arctan2, wrap_angle
+from jaxavoid.geometry import TWO_PI, angle_difference, arctan2, safe_hypot, wrap_angle
 from jaxavoid.obstacles import Obstacles
 from jaxavoid.params import Params
 
@@ -100,7 +100,7 @@ def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Pa
     planner, vehicle = params.planner, params.vehicle
     dx = obstacles.position[:, 0] - position[0]
     dy = obstacles.position[:, 1] - position[1]
-    current_distance = _safe_hypot(dx, dy)
+    current_distance = safe_hypot(dx, dy)
     sensed = obstacles.valid & (current_distance - obstacles.radius <= planner.sensing_range)
     gap = jnp.maximum(current_distance - obstacles.radius - vehicle.radius, 0.0)
     time_to_reach = jnp.minimum(gap / jnp.maximum(speed, params.tracking.min_steer_speed),
@@ -207,9 +207,3 @@ def choose_direction(position, heading, speed, obstacles: Obstacles, target_dire
     analysis = analyse_sectors(position, heading, speed, obstacles, target_direction, previous_direction, params,
                                candidates=candidates)
     return analysis.direction, analysis.has_candidate
-
-
-def _safe_hypot(x, y):
-    squared = x * x + y * y
-    nonzero = squared > 1e-18
-    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, squared, 1.0)), 0.0)
