@@ -261,20 +261,26 @@ def paper_road(obstacle_distances=(30.0, 20.0, 10.0), *, kind: str = "pedestrian
 
 def random_road(key, count: int, *, num_obstacles: int | tuple[int, int] = (4, 8), capacity: int = 8,
                 road_length: float = ROAD_LENGTH, curvature_amplitude: float = 4.0, path_points: int = 16,
-                start_speed: tuple[float, float] = (8.0, 12.0)) -> Scenario:
+                start_speed: tuple[float, float] = (8.0, 12.0),
+                kind_weights: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0),
+                crossing_speed: tuple[float, float] = (0.5, 2.5), oncoming_speed: tuple[float, float] = (3.0, 10.0),
+                same_direction_speed: tuple[float, float] = (2.0, 6.0)) -> Scenario:
     """``count`` random road scenarios from ``key``, generated in one vectorised call (no Python loop).
 
     Each path runs ``road_length`` metres along x with a lateral sine of random amplitude in
     [0, ``curvature_amplitude``] m and wavelength in [100, 300] m, as ``path_points`` vertices. Each scenario holds a
     random number of obstacles in ``num_obstacles`` (an int, or an inclusive (low, high) range), padded to
-    ``capacity``, each of one kind drawn uniformly:
+    ``capacity``, each of one kind drawn with probabilities proportional to ``kind_weights`` (parked, crossing,
+    oncoming, same direction):
 
     - parked: radius 0.8–1.2 m, at rest, lateral offset ±2 m from the path;
-    - crossing: a pedestrian or cyclist, radius 0.3–0.6 m, starting 3–8 m to one side and crossing at 0.5–2.5 m/s;
-    - oncoming: a car, radius 1.0 m, in the opposite lane (+3.5 m) driving toward the vehicle at 3–10 m/s;
-    - same direction: a slower car, radius 1.0 m, in the lane driving at 2–6 m/s.
+    - crossing: a pedestrian or cyclist, radius 0.3–0.6 m, starting 3–8 m to one side and crossing at
+      ``crossing_speed`` (m/s, a (low, high) range);
+    - oncoming: a car, radius 1.0 m, in the opposite lane (+3.5 m) driving toward the vehicle at ``oncoming_speed``;
+    - same direction: a slower car, radius 1.0 m, in the lane driving at ``same_direction_speed``.
 
-    Obstacles start 25–140 m along the path (arc length), so no scenario starts in collision.
+    Obstacles start between min(25 m, L/5) and min(140 m, 0.95·L) along the path (arc length), so no scenario
+    starts in collision. The vehicle starts on the path's first point at a speed drawn from ``start_speed``.
     """
     check_int("count", count, 1)
     check_int("capacity", capacity, 1)
@@ -286,25 +292,38 @@ def random_road(key, count: int, *, num_obstacles: int | tuple[int, int] = (4, 8
         raise ValidationError(f"num_obstacles must be <= capacity ({capacity}), got up to {high}")
     check_float("road_length", road_length, POSITIVE, unit="m")
     check_float("curvature_amplitude", curvature_amplitude, NON_NEGATIVE, unit="m")
-    speed_low, speed_high = start_speed
-    check_float("start_speed (low)", speed_low, NON_NEGATIVE, unit="m/s")
-    check_float("start_speed (high)", speed_high, NON_NEGATIVE, unit="m/s")
-    if not speed_low <= speed_high:
-        raise ValidationError(f"start_speed must be a (low, high) range with low <= high, got {start_speed}")
+    speeds = tuple(_speed_range(name, value) for name, value in (
+        ("start_speed", start_speed), ("crossing_speed", crossing_speed), ("oncoming_speed", oncoming_speed),
+        ("same_direction_speed", same_direction_speed)))
+    weights = host_array("kind_weights", kind_weights)
+    check_shape("kind_weights", weights, (4,))
+    check_values("kind_weights", weights, NON_NEGATIVE)
+    if not weights.sum() > 0.0:
+        raise ValidationError("kind_weights must have a positive sum (weights of parked, crossing, oncoming, same "
+                              f"direction), got {tuple(weights.tolist())}")
     key = jnp.asarray(key) if not isinstance(key, int) else jax.random.key(key)
     return _random_road(key, count, low, high, capacity, float(road_length), float(curvature_amplitude), path_points,
-                        float(speed_low), float(speed_high))
+                        speeds, tuple(float(w) for w in weights / weights.sum()))
+
+
+def _speed_range(name: str, value) -> tuple[float, float]:
+    pair = host_array(name, value)
+    check_shape(name, pair, (2,))
+    check_values(name, pair, NON_NEGATIVE, unit="m/s")
+    if not pair[0] <= pair[1]:
+        raise ValidationError(f"{name} must be a (low, high) range with low <= high, got {tuple(pair.tolist())}")
+    return float(pair[0]), float(pair[1])
 
 
 @partial(jax.jit, static_argnums=tuple(range(1, 10)))
-def _random_road(key, count, low, high, capacity, road_length, amplitude, path_points, speed_low, speed_high):
+def _random_road(key, count, low, high, capacity, road_length, amplitude, path_points, speeds, weights):
     dtype = _float_dtype()
     keys = jax.random.split(key, count)
     return jax.vmap(lambda k: _one_random_road(k, low, high, capacity, road_length, amplitude, path_points,
-                                               speed_low, speed_high, dtype))(keys)
+                                               speeds, weights, dtype))(keys)
 
 
-def _one_random_road(key, low, high, capacity, road_length, amplitude, path_points, speed_low, speed_high, dtype):
+def _one_random_road(key, low, high, capacity, road_length, amplitude, path_points, speeds, weights, dtype):
     keys = jax.random.split(key, 11)
     k_amp, k_wave, k_phase, k_count, k_kind, k_s, k_side, k_lat, k_speed, k_radius, k_start = keys
     uniform = partial(jax.random.uniform, dtype=dtype)
@@ -316,8 +335,8 @@ def _one_random_road(key, low, high, capacity, road_length, amplitude, path_poin
 
     number = jax.random.randint(k_count, (), low, high + 1)
     valid = jnp.arange(capacity) < number
-    kind = jax.random.randint(k_kind, (capacity,), 0, 4)
-    s = uniform(k_s, (capacity,), minval=25.0, maxval=min(140.0, road_length))
+    kind = jax.random.choice(k_kind, 4, (capacity,), p=jnp.asarray(weights, dtype))
+    s = uniform(k_s, (capacity,), minval=min(25.0, 0.2 * road_length), maxval=min(140.0, 0.95 * road_length))
     base, tangent = jax.vmap(point_at, in_axes=(None, 0))(path, s)
     normal = jnp.stack([-tangent[:, 1], tangent[:, 0]], axis=-1)  # to the left
     side = jnp.where(jax.random.bernoulli(k_side, 0.5, (capacity,)), 1.0, -1.0).astype(dtype)
@@ -328,8 +347,13 @@ def _one_random_road(key, low, high, capacity, road_length, amplitude, path_poin
     lateral = jnp.where(parked, side * 2.0 * unit_lat,
                         jnp.where(crossing, side * (3.0 + 5.0 * unit_lat),
                                   jnp.where(oncoming, LANE_WIDTH, 0.0)))
-    speed = jnp.where(parked, 0.0, jnp.where(crossing, 0.5 + 2.0 * unit_speed,
-                                             jnp.where(oncoming, 3.0 + 7.0 * unit_speed, 2.0 + 4.0 * unit_speed)))
+    (start_low, start_high), crossing_range, oncoming_range, same_range = speeds
+
+    def within(bounds):
+        return bounds[0] + (bounds[1] - bounds[0]) * unit_speed
+
+    speed = jnp.where(parked, 0.0, jnp.where(crossing, within(crossing_range),
+                                             jnp.where(oncoming, within(oncoming_range), within(same_range))))
     direction = jnp.where(crossing[:, None], -side[:, None] * normal,
                           jnp.where(oncoming[:, None], -tangent, tangent))
     radius = jnp.where(parked, 0.8 + 0.4 * unit_radius, jnp.where(crossing, 0.3 + 0.3 * unit_radius, 1.0))
@@ -343,7 +367,7 @@ def _one_random_road(key, low, high, capacity, road_length, amplitude, path_poin
     heading = jnp.arctan2(path.tangent[0, 1], path.tangent[0, 0])
     zero = jnp.zeros((), dtype)
     vehicle = VehicleState(x=path.points[0, 0], y=path.points[0, 1], heading=heading,
-                           speed=uniform(k_start, (), minval=speed_low, maxval=speed_high), steer=zero)
+                           speed=uniform(k_start, (), minval=start_low, maxval=start_high), steer=zero)
     return Scenario(path=path, obstacles=obstacles, vehicle=vehicle, subtarget_s=jnp.full((), 7.0, dtype))
 
 
