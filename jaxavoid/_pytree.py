@@ -11,15 +11,7 @@ T = TypeVar("T")
 
 
 def pytree_dataclass(cls: type[T]) -> type[T]:
-    """Make ``cls`` a frozen dataclass whose fields are all pytree leaves (traced values).
-
-    Fields declared with ``dataclasses.field(metadata={"static": True})`` become static metadata instead.
-    """
+    """Make ``cls`` a frozen dataclass whose fields are all pytree leaves (traced values)."""
     cls = dataclasses.dataclass(frozen=True)(cls)
     jax.tree_util.register_dataclass(cls)
     return cls
-
-
-def replace(obj: T, **changes) -> T:
-    """``dataclasses.replace`` under a shorter name."""
-    return dataclasses.replace(obj, **changes)

@@ -100,8 +100,3 @@ def point_segment_distance(point, start, end):
     fraction = jnp.where(long_enough, jnp.clip(projection, 0.0, 1.0), 0.0)
     closest = start + fraction[..., None] * segment
     return safe_norm(point - closest)
-
-
-def unit_vector(angle):
-    """(cos a, sin a) stacked on a new last axis."""
-    return jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)

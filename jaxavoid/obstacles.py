@@ -36,16 +36,19 @@ def step_obstacles(obstacles: Obstacles, dt) -> Obstacles:
                      obstacles.valid)
 
 
-def predict_positions(obstacles: Obstacles, vehicle_position, vehicle_speed, vehicle_radius, min_speed, horizon):
-    """Where each obstacle will be when the vehicle reaches it, by eq 10.
+def time_to_reach(distance, obstacle_radius, vehicle_radius, vehicle_speed, min_speed, horizon):
+    """τ_i = min(max(d_i − r_i − r_v, 0) / max(v, v_min), horizon): when the vehicle, at its current speed, would
+    reach obstacle i whose centre is ``distance`` away now (s)."""
+    gap = jnp.maximum(distance - obstacle_radius - vehicle_radius, 0.0)
+    return jnp.minimum(gap / jnp.maximum(vehicle_speed, min_speed), horizon)
 
-    τ_i = min(max(d_i − r_i − r_v, 0) / max(v, v_min), horizon), predicted position q_i + τ_i·u_i, with d_i the
-    current centre distance. Returns (N, 2).
-    """
+
+def predict_positions(obstacles: Obstacles, vehicle_position, vehicle_speed, vehicle_radius, min_speed, horizon):
+    """Where each obstacle will be when the vehicle reaches it, by eq 10: q_i + τ_i·u_i with τ_i from
+    :func:`time_to_reach`. Returns (N, 2)."""
     distance = safe_hypot(*_offsets(obstacles, vehicle_position))
-    gap = jnp.maximum(distance - obstacles.radius - vehicle_radius, 0.0)
-    time_to_reach = jnp.minimum(gap / jnp.maximum(vehicle_speed, min_speed), horizon)
-    return obstacles.position + time_to_reach[:, None] * obstacles.velocity
+    tau = time_to_reach(distance, obstacles.radius, vehicle_radius, vehicle_speed, min_speed, horizon)
+    return obstacles.position + tau[:, None] * obstacles.velocity
 
 
 def _offsets(obstacles: Obstacles, point):

@@ -369,13 +369,3 @@ def _one_random_road(key, low, high, capacity, road_length, amplitude, path_poin
     vehicle = VehicleState(x=path.points[0, 0], y=path.points[0, 1], heading=heading,
                            speed=uniform(k_start, (), minval=start_low, maxval=start_high), steer=zero)
     return Scenario(path=path, obstacles=obstacles, vehicle=vehicle, subtarget_s=jnp.full((), 7.0, dtype))
-
-
-def describe(scenario: Scenario) -> dict:
-    """Plain-Python summary of one scenario (for tables and notebooks)."""
-    valid = np.asarray(scenario.obstacles.valid)
-    return {
-        "path_length_m": float(np.asarray(scenario.path.length)),
-        "obstacles": int(valid.sum()),
-        "start_speed_mps": float(np.asarray(scenario.vehicle.speed)),
-    }

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 
 from jaxavoid._pytree import pytree_dataclass
 from jaxavoid.geometry import TWO_PI, angle_difference, arctan2, safe_hypot, wrap_angle
-from jaxavoid.obstacles import Obstacles
+from jaxavoid.obstacles import Obstacles, time_to_reach
 from jaxavoid.params import Params
 
 
@@ -102,11 +102,10 @@ def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Pa
     dy = obstacles.position[:, 1] - position[1]
     current_distance = safe_hypot(dx, dy)
     sensed = obstacles.valid & (current_distance - obstacles.radius <= planner.sensing_range)
-    gap = jnp.maximum(current_distance - obstacles.radius - vehicle.radius, 0.0)
-    time_to_reach = jnp.minimum(gap / jnp.maximum(speed, params.tracking.min_steer_speed),
-                                planner.prediction_horizon)
-    ex = dx + time_to_reach * obstacles.velocity[:, 0]
-    ey = dy + time_to_reach * obstacles.velocity[:, 1]
+    tau = time_to_reach(current_distance, obstacles.radius, vehicle.radius, speed, params.tracking.min_steer_speed,
+                        planner.prediction_horizon)
+    ex = dx + tau * obstacles.velocity[:, 0]
+    ey = dy + tau * obstacles.velocity[:, 1]
     cos_h, sin_h = jnp.cos(heading), jnp.sin(heading)
     forward, leftward = cos_h * ex + sin_h * ey, cos_h * ey - sin_h * ex
     squared = forward * forward + leftward * leftward
