@@ -27,6 +27,8 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
 from jaxavoid._pytree import pytree_dataclass
+from jaxavoid.apf import apf_direction
+from jaxavoid.dwa import dwa_control
 from jaxavoid.dynamics import Control, VehicleState, bicycle_step, clip_control, lateral_acceleration, low_level_control
 from jaxavoid.geometry import angle_difference, safe_norm, safe_sqrt
 from jaxavoid.obstacles import Obstacles, clearances, on_collision_course, step_obstacles, time_to_collision
@@ -193,15 +195,22 @@ def _step(carry: _Carry, scenario: Scenario, params: Params, config: SimConfig):
     s_dot, _ = subtarget_speed(rho, tangent, tracking.nominal_speed, tracking.alpha)
     target_rate = bearing_rate(position, state.heading, state.speed, target, s_dot * tangent)
 
-    # 2. planner (eq 10, 18-20)
-    sectors = analyse_sectors(position, state.heading, state.speed, obstacles, target_direction,
-                              carry.previous_direction, params, candidates=config.candidates)
-    direction, has_candidate = sectors.direction, sectors.has_candidate
-
-    # 3. tracking law (eq 6-7) and low-level mapping
-    v_ref, omega_ref = tracking_law(direction, state.heading, rho, target_rate, has_candidate, tracking,
-                                    vehicle.max_speed)
-    control = clip_control(low_level_control(state, v_ref, omega_ref, vehicle, tracking), vehicle)
+    # 2-3. planner (eq 10, 18-20 for the paper's method), then the tracking law (eq 6-7) and low-level mapping;
+    # DWA chooses the controls itself.
+    if config.method == "dwa":
+        control, direction, has_candidate = dwa_control(state, obstacles, target, target_direction, params, config)
+    else:
+        if config.method == "apf":
+            direction, has_candidate = apf_direction(position, state.heading, state.speed, obstacles, target,
+                                                     carry.previous_direction, params)
+        else:
+            sectors = analyse_sectors(position, state.heading, state.speed, obstacles, target_direction,
+                                      carry.previous_direction, params, candidates=config.candidates)
+            direction, has_candidate = sectors.direction, sectors.has_candidate
+        v_ref, omega_ref = tracking_law(direction, state.heading, rho, target_rate, has_candidate, tracking,
+                                        vehicle.max_speed)
+        control = low_level_control(state, v_ref, omega_ref, vehicle, tracking)
+    control = clip_control(control, vehicle)
 
     # 4. integrate (eq 8-11)
     new_state = bicycle_step(state, control, vehicle, dt)

@@ -115,8 +115,43 @@ class RewardParams:
 
 
 @pytree_dataclass
+class APFParams:
+    """The artificial-potential-field reference planner (``SimConfig(method="apf")``, module ``jaxavoid.apf``).
+
+    Attraction toward the sub-target and repulsion from each obstacle within the influence distance (Khatib, 1986),
+    obstacles seen at their predicted positions like the paper's planner; the vehicle steers toward the resulting
+    force through the same tracking law. A rotational (vortex) term and a low-pass filter guard against local
+    minima and oscillation. Defaults (k_rep = 300 m, ρ_0 = 20 m, vortex 2) are ours, from a small closed-loop sweep
+    on ``random_road(key(0), 64)`` and the paper's road tests; the earlier placeholders (10 m, 8 m, 0.5) reacted too
+    late at 10 m/s and hit a car parked in the lane.
+    """
+
+    attraction_gain: Any = _param(1.0, POSITIVE, "", "k_att: attraction = k_att · unit vector to the sub-target")
+    repulsion_gain: Any = _param(300.0, NON_NEGATIVE, "m", "k_rep of the repulsion k_rep·(1/ρ − 1/ρ_0)/ρ²")
+    influence_distance: Any = _param(20.0, POSITIVE, "m", "ρ_0: farther obstacles (surface distance) do not repel")
+    vortex_gain: Any = _param(2.0, NON_NEGATIVE, "", "share of repulsion turned 90° (travel sense; left head-on)")
+    smoothing: Any = _param(0.5, Interval(0.0, 1.0, high_open=True), "", "low-pass factor on the direction (0: none)")
+
+
+@pytree_dataclass
+class DWAParams:
+    """The dynamic-window reference planner (``SimConfig(method="dwa")``, module ``jaxavoid.dwa``), adapted to the
+    bicycle model: (acceleration, steering-rate) samples reachable in one step, each held over the prediction time
+    and scored by heading to the sub-target, clearance and speed (Fox, Burgard and Thrun, 1997); samples whose
+    predicted path collides are refused. Sample counts are static (``SimConfig.dwa_samples``)."""
+
+    heading_weight: Any = _param(1.0, NON_NEGATIVE, "1/rad", "weight of the final heading error to the sub-target")
+    clearance_weight: Any = _param(0.5, NON_NEGATIVE, "1/m", "weight of the predicted clearance (capped)")
+    speed_weight: Any = _param(0.1, NON_NEGATIVE, "s/m", "weight of the final speed")
+    clearance_cap: Any = _param(3.0, POSITIVE, "m", "clearance beyond this earns nothing more")
+    prediction_time: Any = _param(2.5, POSITIVE, "s", "how long each sample is held in the prediction")
+    safety_margin: Any = _param(0.5, NON_NEGATIVE, "m", "predicted clearance below this counts as a collision")
+
+
+@pytree_dataclass
 class Params:
-    """All traced parameters, in four groups. ``Params()`` gives the defaults.
+    """All traced parameters: the paper's method in four groups, and one group per reference planner.
+    ``Params()`` gives the defaults.
 
     Leaves are scalars for one parameter set, or arrays with a common leading axis P for P sets
     (see :func:`stack_params`).
@@ -126,6 +161,8 @@ class Params:
     tracking: TrackingParams = dataclasses.field(default_factory=TrackingParams)
     planner: PlannerParams = dataclasses.field(default_factory=PlannerParams)
     reward: RewardParams = dataclasses.field(default_factory=RewardParams)
+    apf: APFParams = dataclasses.field(default_factory=APFParams)
+    dwa: DWAParams = dataclasses.field(default_factory=DWAParams)
 
     def replace(self, **changes) -> Params:
         """A copy with dotted fields changed: ``params.replace(**{"planner.k1": 3.0, "reward.eta": -1.0})``."""
@@ -149,7 +186,8 @@ class Params:
         return cls().replace(**values)
 
 
-PARAM_GROUPS = {"vehicle": VehicleParams, "tracking": TrackingParams, "planner": PlannerParams, "reward": RewardParams}
+PARAM_GROUPS = {"vehicle": VehicleParams, "tracking": TrackingParams, "planner": PlannerParams, "reward": RewardParams,
+                "apf": APFParams, "dwa": DWAParams}
 
 
 def parameter_names() -> list[str]:
@@ -206,6 +244,7 @@ def validate_params(params: Params) -> None:
 
 
 CANDIDATE_RULES = ("nearest", "all")
+METHODS = ("paper", "apf", "dwa")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -222,6 +261,9 @@ class SimConfig:
         avoid_tolerance: rad; a command counts as *avoiding* when the chosen direction differs from the sub-target
             direction by more than this (or the planner brakes). Used by reaction time and manoeuvre counts.
         reversal_deadband: rad; steering angles inside ±deadband count as straight for steering reversals.
+        method: the planner: ``"paper"`` (free sectors, eq 18–20), ``"apf"`` or ``"dwa"`` (reference methods).
+        dwa_samples: (acceleration samples, steering-rate samples) of the dynamic window (static shapes).
+        dwa_prediction_steps: Euler steps of each sample's prediction.
     """
 
     dt: float = 0.05
@@ -231,6 +273,9 @@ class SimConfig:
     candidates: str = "nearest"
     avoid_tolerance: float = 0.02
     reversal_deadband: float = 0.02
+    method: str = "paper"
+    dwa_samples: tuple[int, int] = (5, 9)
+    dwa_prediction_steps: int = 10
 
     def __post_init__(self):
         check_float("config.dt", self.dt, POSITIVE, unit="s")
@@ -241,6 +286,13 @@ class SimConfig:
         check_choice("config.candidates", self.candidates, CANDIDATE_RULES)
         check_float("config.avoid_tolerance", self.avoid_tolerance, NON_NEGATIVE, unit="rad")
         check_float("config.reversal_deadband", self.reversal_deadband, NON_NEGATIVE, unit="rad")
+        check_choice("config.method", self.method, METHODS)
+        if not (isinstance(self.dwa_samples, (tuple, list)) and len(self.dwa_samples) == 2):
+            raise ValidationError(f"config.dwa_samples must be a pair of integers, got {self.dwa_samples!r}")
+        object.__setattr__(self, "dwa_samples", tuple(self.dwa_samples))  # hashable, whatever sequence was given
+        check_int("config.dwa_samples[0]", self.dwa_samples[0], 1)
+        check_int("config.dwa_samples[1]", self.dwa_samples[1], 1)
+        check_int("config.dwa_prediction_steps", self.dwa_prediction_steps, 1)
 
     def replace(self, **changes) -> SimConfig:
         return dataclasses.replace(self, **changes)

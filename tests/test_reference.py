@@ -34,7 +34,8 @@ def _params_dict(params):
     grouped = {}
     for dotted, value in params.flat().items():
         group, field = dotted.split(".")
-        grouped.setdefault(group, {})[field] = float(value)
+        if group in numpy_reference.DEFAULT_PARAMS:  # the reference implements the paper's method only
+            grouped.setdefault(group, {})[field] = float(value)
     return grouped
 
 
