@@ -1,13 +1,14 @@
 """Throughput of the closed loop against the NumPy reference, in one run, on this machine.
 
-    python sweeps/throughput.py            # the full table (several minutes on 2 cores)
+    python sweeps/throughput.py            # the full table (about 12 minutes on 2 cores)
     python sweeps/throughput.py --quick    # small sizes, a smoke run
     python sweeps/throughput.py --json     # ... and a last line holding a JSON object of the headline figures
 
-For every batch size and obstacle capacity it reports vehicle-steps per second of the whole closed loop (planner,
-dynamics, reward, metrics; metrics only, no trajectory recording), the compile time apart from the run time, and
-peak memory; then the single-decision latency of the planner under ``jit``, ``value_and_grad`` against the forward
-pass, and the NumPy reference run one scenario at a time on the same scenarios, checked to give the same metrics.
+For every planner (``paper``, ``apf``, ``dwa``), batch size and obstacle capacity it reports vehicle-steps per
+second of the whole closed loop (planner, dynamics, reward, metrics; metrics only, no trajectory recording) and the
+compile time apart from the run time; then, for the paper's method, the single-decision latency of the planner
+under ``jit``, peak memory, ``value_and_grad`` against the forward pass, and the NumPy reference run one scenario
+at a time on the same scenarios, checked to give the same metrics.
 Speed claims are ratios measured here, in this run; timings are medians of repeated runs.
 """
 
@@ -207,33 +208,45 @@ def main(argv=None) -> int:
     parser.add_argument("--json", action="store_true", help="end with one line holding a JSON object")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per configuration (median)")
     parser.add_argument("--profile", action="store_true", help="only the per-stage profile of one step")
+    parser.add_argument("--methods", default="paper,apf,dwa",
+                        help="comma-separated planners to time (default: paper,apf,dwa)")
     args = parser.parse_args(argv)
     if args.profile:
         print("one closed-loop step, batch 4096, 8 obstacles, one device: median ms per batch step")
         for name, milliseconds in profile_step():
             print(f"  {name:<45} {milliseconds:7.3f} ms")
         return 0
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    unknown = sorted(set(methods) - set(jaxavoid.params.METHODS))
+    if unknown or "paper" not in methods:
+        parser.error(f"--methods must list 'paper' and only known planners {list(jaxavoid.params.METHODS)}, "
+                     f"got {args.methods!r}")
     batches = [1, 64, 1024] if args.quick else [1, 64, 1024, 4096, 16384, 65536]
+    # The reference planners are timed up to 4,096 vehicles (DWA predicts 45 samples per decision).
+    reference_batches = [1, 64] if args.quick else [1, 64, 1024, 4096]
     capacities = [8] if args.quick else [8, 32]
     params = jaxavoid.Params()
     config = jaxavoid.SimConfig(horizon=HORIZON)
 
     print(f"jaxavoid {jaxavoid.__version__}, jax {jax.__version__}, {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPU cores, devices: {len(jax.devices())} x {jax.devices()[0].platform}")
-    print(f"closed loop 'paper', {HORIZON} steps, metrics only")
-    print(f"{'obstacles':>9} {'batch':>7} {'compile s':>10} {'run s':>8} {'vehicle-steps/s':>16}")
+    print(f"closed loop, {HORIZON} steps, metrics only")
+    print(f"{'method':>6} {'obstacles':>9} {'batch':>7} {'compile s':>10} {'run s':>8} {'vehicle-steps/s':>16}")
     rows = []
-    for capacity in capacities:
-        for batch in batches:
-            scenarios = scenarios_for(batch, capacity)
-            cfg = config.replace(obstacle_capacity=capacity)
-            compile_s, run_s = time_evaluate(scenarios, params, cfg, args.repeats if batch <= 16384 else 1)
-            rate = batch * HORIZON / run_s
-            rows.append({"obstacles": capacity, "batch": batch, "compile_s": compile_s, "run_s": run_s,
-                         "vehicle_steps_per_s": rate})
-            print(f"{capacity:>9} {batch:>7} {compile_s:>10.2f} {run_s:>8.3f} {rate:>16.3g}", flush=True)
+    for method in methods:
+        for capacity in capacities:
+            for batch in batches if method == "paper" else reference_batches:
+                scenarios = scenarios_for(batch, capacity)
+                cfg = config.replace(obstacle_capacity=capacity, method=method)
+                compile_s, run_s = time_evaluate(scenarios, params, cfg, args.repeats if batch <= 16384 else 1)
+                rate = batch * HORIZON / run_s
+                rows.append({"method": method, "obstacles": capacity, "batch": batch, "compile_s": compile_s,
+                             "run_s": run_s, "vehicle_steps_per_s": rate})
+                print(f"{method:>6} {capacity:>9} {batch:>7} {compile_s:>10.2f} {run_s:>8.3f} {rate:>16.3g}",
+                      flush=True)
 
-    headline = next(r for r in rows if r["obstacles"] == 8 and r["batch"] == (1024 if args.quick else 4096))
+    headline = next(r for r in rows if r["method"] == "paper" and r["obstacles"] == 8
+                    and r["batch"] == (1024 if args.quick else 4096))
     decision_us = single_decision_us()
     print(f"single decision (1 vehicle, 8 obstacles, jit): {decision_us:.1f} us (median of 200)")
     forward_s, grad_s = gradient_ratio(256 if args.quick else 1024, args.repeats)
