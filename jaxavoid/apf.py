@@ -57,8 +57,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxavoid.geometry import safe_atan2, safe_hypot, wrap_angle
-from jaxavoid.obstacles import Obstacles, time_to_reach
+from jaxavoid.geometry import safe_atan2, wrap_angle
+from jaxavoid.obstacles import Obstacles, sensed_predicted_offsets
 from jaxavoid.params import Params
 
 # ρ_floor (m): surface distances below it use the floor's repulsion, so the force stays finite on contact.
@@ -84,14 +84,8 @@ def _unit(x, y, fallback_x, fallback_y):
 def predicted_offsets(position, speed, obstacles: Obstacles, params: Params):
     """Offsets q̂_i − p (x, y), each (N,), of the obstacles at their predicted positions (eq 10), and the (N,) bool
     mask of rows that are valid and within sensing range (current surface distance ≤ sensing range)."""
-    planner, vehicle = params.planner, params.vehicle
-    dx = obstacles.position[:, 0] - position[0]
-    dy = obstacles.position[:, 1] - position[1]
-    current_distance = safe_hypot(dx, dy)
-    sensed = obstacles.valid & (current_distance - obstacles.radius <= planner.sensing_range)
-    tau = time_to_reach(current_distance, obstacles.radius, vehicle.radius, speed, params.tracking.min_steer_speed,
-                        planner.prediction_horizon)
-    return dx + tau * obstacles.velocity[:, 0], dy + tau * obstacles.velocity[:, 1], sensed
+    return sensed_predicted_offsets(position, speed, obstacles, params.vehicle.radius, params.planner.sensing_range,
+                                    params.tracking.min_steer_speed, params.planner.prediction_horizon)
 
 
 def repulsion(position, predicted_position, radius, active, params: Params, heading=0.0):

@@ -85,6 +85,7 @@ from jaxavoid.dynamics import Control, VehicleState, bicycle_step
 from jaxavoid.geometry import angle_difference, safe_atan2, safe_hypot
 from jaxavoid.obstacles import Obstacles
 from jaxavoid.params import Params, SimConfig
+from jaxavoid.path import tracking_law
 
 # Below this squared length a relative-motion segment is a point (as geometry._TINY_SQUARED).
 _TINY_SQUARED = 1e-12
@@ -169,8 +170,8 @@ def heading_error(end_heading, state: VehicleState, target_direction):
 def reference_speed(state: VehicleState, target, target_direction, params: Params):
     """V_ref = clip(k_v·ρ·cos Δ(φ, φ_T), 0, v_max), eq 7's speed reference toward the sub-target."""
     rho = safe_hypot(target[0] - state.x, target[1] - state.y)
-    cosine = jnp.cos(target_direction - state.heading)
-    return jnp.clip(params.tracking.speed_gain * rho * cosine, 0.0, params.vehicle.max_speed)
+    v_ref, _ = tracking_law(target_direction, state.heading, rho, 0.0, True, params.tracking, params.vehicle.max_speed)
+    return v_ref
 
 
 def dwa_scores(state: VehicleState, obstacles: Obstacles, target, target_direction, params: Params,

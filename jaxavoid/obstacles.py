@@ -43,6 +43,19 @@ def time_to_reach(distance, obstacle_radius, vehicle_radius, vehicle_speed, min_
     return jnp.minimum(gap / jnp.maximum(vehicle_speed, min_speed), horizon)
 
 
+def sensed_predicted_offsets(position, speed, obstacles: Obstacles, vehicle_radius, sensing_range, min_speed,
+                              horizon):
+    """What a planner at ``position`` moving at ``speed`` sees (eq 10): the offsets q̂_i − p, x and y each (N,), of
+    the obstacles at their predicted positions q̂_i = q_i + τ_i·u_i (τ_i from :func:`time_to_reach`, with the current
+    centre distance), and the (N,) mask of rows that are valid and within ``sensing_range`` (current surface
+    distance). Components are kept apart: they vectorise better than (N, 2) rows."""
+    dx, dy = _offsets(obstacles, position)
+    current_distance = safe_hypot(dx, dy)
+    sensed = obstacles.valid & (current_distance - obstacles.radius <= sensing_range)
+    tau = time_to_reach(current_distance, obstacles.radius, vehicle_radius, speed, min_speed, horizon)
+    return dx + tau * obstacles.velocity[:, 0], dy + tau * obstacles.velocity[:, 1], sensed
+
+
 def predict_positions(obstacles: Obstacles, vehicle_position, vehicle_speed, vehicle_radius, min_speed, horizon):
     """Where each obstacle will be when the vehicle reaches it, by eq 10: q_i + τ_i·u_i with τ_i from
     :func:`time_to_reach`. Returns (N, 2)."""

@@ -28,8 +28,8 @@ from typing import Any
 import jax.numpy as jnp
 
 from jaxavoid._pytree import pytree_dataclass
-from jaxavoid.geometry import TWO_PI, angle_difference, arctan2, safe_hypot, wrap_angle
-from jaxavoid.obstacles import Obstacles, time_to_reach
+from jaxavoid.geometry import TWO_PI, angle_difference, arctan2, wrap_angle
+from jaxavoid.obstacles import Obstacles, sensed_predicted_offsets
 from jaxavoid.params import Params
 
 
@@ -98,14 +98,8 @@ def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Pa
     the offset into the vehicle frame, so no angle needs wrapping: both matter for speed on the CPU.
     """
     planner, vehicle = params.planner, params.vehicle
-    dx = obstacles.position[:, 0] - position[0]
-    dy = obstacles.position[:, 1] - position[1]
-    current_distance = safe_hypot(dx, dy)
-    sensed = obstacles.valid & (current_distance - obstacles.radius <= planner.sensing_range)
-    tau = time_to_reach(current_distance, obstacles.radius, vehicle.radius, speed, params.tracking.min_steer_speed,
-                        planner.prediction_horizon)
-    ex = dx + tau * obstacles.velocity[:, 0]
-    ey = dy + tau * obstacles.velocity[:, 1]
+    ex, ey, sensed = sensed_predicted_offsets(position, speed, obstacles, vehicle.radius, planner.sensing_range,
+                                              params.tracking.min_steer_speed, planner.prediction_horizon)
     cos_h, sin_h = jnp.cos(heading), jnp.sin(heading)
     forward, leftward = cos_h * ex + sin_h * ey, cos_h * ey - sin_h * ex
     squared = forward * forward + leftward * leftward
