@@ -82,13 +82,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxavoid.dynamics import Control, VehicleState, bicycle_step
-from jaxavoid.geometry import angle_difference, safe_atan2, safe_hypot
-from jaxavoid.obstacles import Obstacles
+from jaxavoid.geometry import angle_difference, offset_from_segment, safe_atan2, safe_hypot
+from jaxavoid.obstacles import Obstacles, sensed_mask
 from jaxavoid.params import Params, SimConfig
 from jaxavoid.path import tracking_law
-
-# Below this squared length a relative-motion segment is a point (as geometry._TINY_SQUARED).
-_TINY_SQUARED = 1e-12
 
 
 def _unit_grid(count: int) -> np.ndarray:
@@ -129,13 +126,9 @@ def predict(state: VehicleState, controls: Control, params: Params, config: SimC
 
 
 def _segment_norm(x0, y0, x1, y1):
-    """min over s ∈ [0, 1] of ‖(x0, y0) + s·((x1, y1) − (x0, y0))‖, elementwise; a zero-length segment is a point."""
-    dx, dy = x1 - x0, y1 - y0
-    length_squared = dx * dx + dy * dy
-    long_enough = length_squared > _TINY_SQUARED
-    projection = -(x0 * dx + y0 * dy) / jnp.where(long_enough, length_squared, 1.0)
-    fraction = jnp.where(long_enough, jnp.clip(projection, 0.0, 1.0), 0.0)
-    return safe_hypot(x0 + fraction * dx, y0 + fraction * dy)
+    """min over s ∈ [0, 1] of ‖(x0, y0) + s·((x1, y1) − (x0, y0))‖, elementwise: the origin's distance to that
+    segment (a zero-length segment is a point)."""
+    return safe_hypot(*offset_from_segment(-x0, -y0, x1 - x0, y1 - y0))
 
 
 def predicted_clearance(xs, ys, state: VehicleState, obstacles: Obstacles, params: Params, config: SimConfig):
@@ -156,15 +149,9 @@ def predicted_clearance(xs, ys, state: VehicleState, obstacles: Obstacles, param
         distance = jnp.min(_segment_norm(ex[:-1], ey[:-1], ex[1:], ey[1:]), axis=0)  # (M, N)
     else:
         distance = safe_hypot(ex[0], ey[0])
-    current = safe_hypot(obstacles.position[:, 0] - state.x, obstacles.position[:, 1] - state.y)
-    sensed = obstacles.valid & (current - obstacles.radius <= params.planner.sensing_range)  # (N,)
+    sensed = sensed_mask(obstacles, jnp.stack([state.x, state.y]), params.planner.sensing_range)  # (N,)
     clearance = jnp.where(sensed[None, :], distance - obstacles.radius[None, :] - params.vehicle.radius, jnp.inf)
     return jnp.min(clearance, axis=-1)
-
-
-def heading_error(end_heading, state: VehicleState, target_direction):
-    """Δ(φ_K, φ_T), the smallest absolute angle."""
-    return angle_difference(end_heading, target_direction)
 
 
 def reference_speed(state: VehicleState, target, target_direction, params: Params):
@@ -185,7 +172,7 @@ def dwa_scores(state: VehicleState, obstacles: Obstacles, target, target_directi
     clearance = predicted_clearance(xs, ys, state, obstacles, params, config)
     collides = clearance < dwa.safety_margin
     v_ref = reference_speed(state, target, target_direction, params)
-    score = (-dwa.heading_weight * heading_error(end.heading, state, target_direction)
+    score = (-dwa.heading_weight * angle_difference(end.heading, target_direction)
              + dwa.clearance_weight * jnp.minimum(clearance, dwa.clearance_cap)
              - dwa.speed_weight * jnp.abs(end.speed - v_ref))
     score = jnp.where(collides, -jnp.inf, score)

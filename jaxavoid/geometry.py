@@ -91,12 +91,18 @@ def safe_atan2(y, x, fallback=0.0):
     return jnp.where(nonzero, angle, fallback)
 
 
+def offset_from_segment(px, py, vx, vy):
+    """Components of p − c, c the point of the segment 0→v closest to p (p, v given relative to the segment's
+    start, x and y separately, any common shape); a zero-length segment is its start point."""
+    length_squared = vx * vx + vy * vy
+    long_enough = length_squared > _TINY_SQUARED
+    projection = (px * vx + py * vy) / jnp.where(long_enough, length_squared, 1.0)
+    fraction = jnp.where(long_enough, jnp.clip(projection, 0.0, 1.0), 0.0)
+    return px - fraction * vx, py - fraction * vy
+
+
 def point_segment_distance(point, start, end):
     """Distance from ``point`` (..., 2) to the segment ``start``→``end`` (..., 2); a zero-length segment is a point."""
-    segment = end - start
-    length_squared = jnp.sum(segment * segment, axis=-1)
-    long_enough = length_squared > _TINY_SQUARED
-    projection = jnp.sum((point - start) * segment, axis=-1) / jnp.where(long_enough, length_squared, 1.0)
-    fraction = jnp.where(long_enough, jnp.clip(projection, 0.0, 1.0), 0.0)
-    closest = start + fraction[..., None] * segment
-    return safe_norm(point - closest)
+    segment, relative = end - start, point - start
+    gx, gy = offset_from_segment(relative[..., 0], relative[..., 1], segment[..., 0], segment[..., 1])
+    return safe_norm(jnp.stack([gx, gy], axis=-1))

@@ -43,6 +43,11 @@ def time_to_reach(distance, obstacle_radius, vehicle_radius, vehicle_speed, min_
     return jnp.minimum(gap / jnp.maximum(vehicle_speed, min_speed), horizon)
 
 
+def sensed_mask(obstacles: Obstacles, position, sensing_range):
+    """(N,) bool: rows that are valid and within ``sensing_range`` of ``position`` (current surface distance)."""
+    return obstacles.valid & (safe_hypot(*_offsets(obstacles, position)) - obstacles.radius <= sensing_range)
+
+
 def sensed_predicted_offsets(position, speed, obstacles: Obstacles, vehicle_radius, sensing_range, min_speed,
                               horizon):
     """What a planner at ``position`` moving at ``speed`` sees (eq 10): the offsets q̂_i − p, x and y each (N,), of
@@ -51,7 +56,7 @@ def sensed_predicted_offsets(position, speed, obstacles: Obstacles, vehicle_radi
     distance). Components are kept apart: they vectorise better than (N, 2) rows."""
     dx, dy = _offsets(obstacles, position)
     current_distance = safe_hypot(dx, dy)
-    sensed = obstacles.valid & (current_distance - obstacles.radius <= sensing_range)
+    sensed = sensed_mask(obstacles, position, sensing_range)
     tau = time_to_reach(current_distance, obstacles.radius, vehicle_radius, speed, min_speed, horizon)
     return dx + tau * obstacles.velocity[:, 0], dy + tau * obstacles.velocity[:, 1], sensed
 
@@ -102,5 +107,4 @@ def on_collision_course(obstacles: Obstacles, origin, direction, speed, vehicle_
     constant velocity: time-to-collision ≤ sensing_range / speed."""
     velocity = speed * jnp.stack([jnp.cos(direction), jnp.sin(direction)])
     ttc = time_to_collision(obstacles, origin, velocity, vehicle_radius)
-    sensed = safe_hypot(*_offsets(obstacles, origin)) - obstacles.radius <= sensing_range
-    return jnp.any(sensed & (ttc <= sensing_range / speed))
+    return jnp.any(sensed_mask(obstacles, origin, sensing_range) & (ttc <= sensing_range / speed))

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxavoid._pytree import pytree_dataclass
-from jaxavoid.geometry import safe_atan2, safe_norm, safe_sqrt, wrap_angle
+from jaxavoid.geometry import offset_from_segment, safe_atan2, safe_norm, safe_sqrt, wrap_angle
 
 # A floor on ρ² in the bearing rate φ̇_d (eq 6): (0.5 m)², so that φ̇_d stays bounded as the car reaches the
 # sub-target instead of blowing up like 1/ρ.
@@ -97,12 +97,7 @@ def distance_to_path(path: Path, point):
     along the last tangent), so that driving on through the goal is no deviation."""
     sx, sy = path.points[:-1, 0], path.points[:-1, 1]
     vx, vy = path.points[1:, 0] - sx, path.points[1:, 1] - sy
-    px, py = point[0] - sx, point[1] - sy
-    squared = vx * vx + vy * vy
-    long_enough = squared > 1e-12
-    fraction = jnp.where(long_enough, jnp.clip((px * vx + py * vy) / jnp.where(long_enough, squared, 1.0), 0.0, 1.0),
-                         0.0)
-    gx, gy = px - fraction * vx, py - fraction * vy
+    gx, gy = offset_from_segment(point[0] - sx, point[1] - sy, vx, vy)
     to_goal = point - path.goal
     beyond = jnp.maximum(jnp.dot(to_goal, path.goal_direction), 0.0)
     ray = to_goal - beyond * path.goal_direction
