@@ -29,11 +29,11 @@ import numpy as np
 from jaxavoid.loop import Metrics, evaluate
 from jaxavoid.params import Params, SimConfig
 from jaxavoid.scenarios import OBSTACLE_KINDS, concatenate_scenarios, paper_road, random_road
+from jaxavoid.stats import mean_interval
 from jaxavoid.validation import ValidationError
 
 PAPER_DISTANCES = (30.0, 20.0, 10.0)  # m, the paper's response tests
 PLOTTED_RANDOM = 3  # random scenarios drawn in the figure
-Z_95 = 1.96  # normal-approximation 95 % interval: mean ± 1.96·std/√n
 MAX_SEED = 2**32 - 1
 
 METRIC_NAMES = tuple(field.name for field in dataclasses.fields(Metrics))
@@ -60,7 +60,7 @@ def _on_duration_event(event: str, duration: float, **_) -> None:
         _compile_clock["seconds"] += float(duration)
 
 
-def _timed(function, *args, **kwargs):
+def timed(function, *args, **kwargs):
     """(result ready on the device, wall seconds, of which compile seconds)."""
     if not _compile_clock["registered"]:
         try:
@@ -80,7 +80,7 @@ def _timed(function, *args, **kwargs):
 # ------------------------------------------------------------------------------------------------------- parsing
 
 
-def _integer(low: int, high: int | None = None):
+def integer_option(low: int, high: int | None = None):
     """An argparse ``type`` accepting integers in [low, high]; the error names the allowed range."""
     allowed = f"an integer >= {low}" if high is None else f"an integer in [{low}, {high}]"
 
@@ -108,11 +108,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "DIR/metrics.csv (one row per random scenario) and DIR/trajectories.png.")
     demo.add_argument("--out", metavar="DIR", default="demo-out",
                       help="folder for metrics.csv and trajectories.png, created if missing (default: demo-out)")
-    demo.add_argument("--scenarios", metavar="N", type=_integer(1), default=1024,
+    demo.add_argument("--scenarios", metavar="N", type=integer_option(1), default=1024,
                       help="number of random scenarios, >= 1 (default: 1024)")
-    demo.add_argument("--horizon", metavar="H", type=_integer(1), default=default_horizon,
+    demo.add_argument("--horizon", metavar="H", type=integer_option(1), default=default_horizon,
                       help=f"steps per episode, >= 1, of {SimConfig().dt:g} s each (default: {default_horizon})")
-    demo.add_argument("--seed", metavar="S", type=_integer(0, MAX_SEED), default=0,
+    demo.add_argument("--seed", metavar="S", type=integer_option(0, MAX_SEED), default=0,
                       help=f"PRNG seed of the random roads, in [0, {MAX_SEED}] (default: 0)")
     demo.set_defaults(handler=_demo, command_parser=demo)
     return parser
@@ -125,25 +125,7 @@ def main(argv=None) -> int:
     return args.handler(args, args.command_parser)
 
 
-# ---------------------------------------------------------------------------------------------------- statistics
-
-
-def summarize(values) -> tuple[int, float, float, float]:
-    """(n, mean, low, high) of the finite values: a normal-approximation 95 % interval mean ± 1.96·std/√n.
-
-    NaN ("did not happen") and ±inf ("no obstacle") are left out, so n counts the episodes where the metric is
-    defined. The interval is NaN for n < 2, and everything but n is NaN for n = 0.
-    """
-    values = np.asarray(values, dtype=float).ravel()
-    values = values[np.isfinite(values)]
-    n = int(values.size)
-    if n == 0:
-        return 0, math.nan, math.nan, math.nan
-    mean = float(values.mean())
-    if n < 2:
-        return n, mean, math.nan, math.nan
-    half = Z_95 * float(values.std(ddof=1)) / math.sqrt(n)
-    return n, mean, mean - half, mean + half
+# ---------------------------------------------------------------------------------------------------- formatting
 
 
 def _decimals(*values: float) -> int:
@@ -199,7 +181,7 @@ def _random_table(metrics: dict[str, np.ndarray]) -> list[str]:
     count = int(np.size(metrics["success"]))
     lines = [f"  {'outcome':<11}{'count':>6}{'rate':>9}  95% CI"]
     for name in OUTCOMES:
-        n, mean, low, high = summarize(metrics[name].astype(float))
+        n, mean, low, high = mean_interval(metrics[name].astype(float))
         lines.append(f"  {name:<11}{int(metrics[name].sum()):>6}{mean * 100:>8.1f}%  "
                      f"{_interval(low, high, 1, 100.0, '%')}")
     lines.append("")
@@ -207,7 +189,7 @@ def _random_table(metrics: dict[str, np.ndarray]) -> list[str]:
     for name in METRIC_NAMES:
         if name in OUTCOMES:
             continue
-        n, mean, low, high = summarize(metrics[name])
+        n, mean, low, high = mean_interval(metrics[name])
         decimals = _decimals(mean, high - mean if math.isfinite(high) else math.nan)
         marker = "*" if n < count else " "
         lines.append(f"  {name:<26}{n:>5}{marker}{_number(mean, decimals):>12}  "
@@ -250,7 +232,7 @@ def _write_csv(path: FilePath, metrics: dict[str, np.ndarray]) -> int:
     return count
 
 
-def _prepare_out(parser: argparse.ArgumentParser, out: str) -> FilePath:
+def prepare_out(parser: argparse.ArgumentParser, out: str) -> FilePath:
     folder = FilePath(out)
     if folder.exists() and not folder.is_dir():
         parser.error(f"argument --out: {out!r} exists and is not a directory")
@@ -265,7 +247,7 @@ def _demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``jaxavoid demo``; ``parser`` is the demo subparser (its errors name ``jaxavoid demo``)."""
     from jaxavoid import plotting  # matplotlib only when a figure is drawn
 
-    folder = _prepare_out(parser, args.out)
+    folder = prepare_out(parser, args.out)
     params = Params()
     config = SimConfig(horizon=args.horizon)
     recording = config.replace(record=True)
@@ -280,7 +262,7 @@ def _demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         paper_metrics = _host_metrics(paper_episode.metrics)
 
         scenarios = jax.block_until_ready(random_road(jax.random.key(args.seed), args.scenarios))
-        episode, wall, compile_seconds = _timed(evaluate, scenarios, params, config)
+        episode, wall, compile_seconds = timed(evaluate, scenarios, params, config)
         metrics = _host_metrics(episode.metrics)
 
         shown = _plotted_indices(metrics, args.scenarios)
