@@ -3,10 +3,15 @@
 The public surface re-exports the building blocks; each concept lives in its own module:
 ``path`` (global path and sub-target, eq 1–7), ``dynamics`` (bicycle model, eq 8–9, 11), ``obstacles`` (eq 10),
 ``reward`` (eq 12–17), ``sectors`` (eq 18–20), ``loop`` (the closed loop: ``rollout`` and batched ``evaluate``),
-``scenarios`` (builders) and ``params`` (parameters and configuration).
+``scenarios`` (builders) and ``params`` (parameters and configuration); ``apf`` and ``dwa`` (reference planners);
+``compare`` (the paper's tests and statistics); ``sweep``, ``samplers``, ``sensitivity`` (parameter sweeps and
+Sobol/Morris indices); ``relaxed``, ``objectives``, ``tuning``, ``gradcheck`` (the differentiable planner and
+gradient-based tuning).
 """
 
 import os as _os
+
+__version__ = "0.1.0"
 
 import jax as _jax
 
@@ -32,13 +37,30 @@ def _use_every_cpu_core() -> None:
 
 _use_every_cpu_core()
 
-from jaxavoid import dynamics, geometry, loop, obstacles, path, reward, scenarios, sectors
+from jaxavoid import (
+    compare,
+    dynamics,
+    geometry,
+    gradcheck,
+    loop,
+    objectives,
+    obstacles,
+    path,
+    relaxed,
+    reward,
+    samplers,
+    scenarios,
+    sectors,
+    sensitivity,
+    tuning,
+)
 from jaxavoid.dynamics import Control, VehicleState
 from jaxavoid.loop import Episode, Metrics, Trajectory, evaluate, rollout
 from jaxavoid.obstacles import Obstacles
 from jaxavoid.params import (
     Params,
     PlannerParams,
+    RelaxationParams,
     RewardParams,
     SimConfig,
     TrackingParams,
@@ -48,14 +70,15 @@ from jaxavoid.params import (
 )
 from jaxavoid.path import Path, make_path
 from jaxavoid.scenarios import Scenario, concatenate_scenarios, from_arrays, paper_road, random_road, stack_scenarios
+from jaxavoid.sweep import load_results, run_sweep
+from jaxavoid.tuning import tune
 from jaxavoid.validation import ValidationError
 
-__version__ = "0.1.0"
-
 __all__ = [
-    "Control", "Episode", "Metrics", "Obstacles", "Params", "Path", "PlannerParams", "RewardParams", "Scenario",
-    "SimConfig", "TrackingParams", "Trajectory", "ValidationError", "VehicleParams", "VehicleState", "dynamics",
-    "evaluate", "from_arrays", "geometry", "make_path", "obstacles", "paper_road", "parameter_names", "path",
-    "random_road", "reward", "rollout", "loop", "scenarios", "sectors", "stack_params", "stack_scenarios",
-    "concatenate_scenarios",
+    "Control", "Episode", "Metrics", "Obstacles", "Params", "Path", "PlannerParams", "RelaxationParams",
+    "RewardParams", "Scenario", "SimConfig", "TrackingParams", "Trajectory", "ValidationError", "VehicleParams",
+    "VehicleState", "compare", "concatenate_scenarios", "dynamics", "evaluate", "from_arrays", "geometry",
+    "gradcheck", "load_results", "loop", "make_path", "objectives", "obstacles", "paper_road", "parameter_names",
+    "path", "random_road", "relaxed", "reward", "rollout", "run_sweep", "samplers", "scenarios", "sectors",
+    "sensitivity", "stack_params", "stack_scenarios", "tune", "tuning",
 ]

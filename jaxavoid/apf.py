@@ -135,6 +135,15 @@ def apf_force(position, heading, speed, obstacles: Obstacles, target, params: Pa
     return apf.attraction_gain * ax + obstacle_x, apf.attraction_gain * ay + obstacle_y, inside
 
 
+def _filtered_direction(force_x, force_y, heading, previous_direction, params: Params):
+    """Step 4: the force's direction through the low-pass filter, limited to θ ± MAX_RELATIVE_DIRECTION."""
+    force_direction = safe_atan2(force_y, force_x, fallback=previous_direction)
+    step = (1.0 - params.apf.smoothing) * wrap_angle(force_direction - previous_direction)
+    relative = jnp.clip(wrap_angle(previous_direction + step - heading), -MAX_RELATIVE_DIRECTION,
+                        MAX_RELATIVE_DIRECTION)
+    return wrap_angle(heading + relative)
+
+
 def apf_direction(position, heading, speed, obstacles: Obstacles, target, previous_direction, params: Params):
     """The APF planner for one vehicle: position (2,), world heading and speed (scalars), obstacles (N rows),
     target (2,) the sub-target P(s), previous_direction φ_{s−1}.
@@ -143,8 +152,11 @@ def apf_direction(position, heading, speed, obstacles: Obstacles, target, previo
     only when the vehicle is inside an obstacle's enlarged disc (then the tracking law brakes).
     """
     force_x, force_y, inside = apf_force(position, heading, speed, obstacles, target, params)
-    force_direction = safe_atan2(force_y, force_x, fallback=previous_direction)
-    step = (1.0 - params.apf.smoothing) * wrap_angle(force_direction - previous_direction)
-    relative = jnp.clip(wrap_angle(previous_direction + step - heading), -MAX_RELATIVE_DIRECTION,
-                        MAX_RELATIVE_DIRECTION)
-    return wrap_angle(heading + relative), ~inside
+    return _filtered_direction(force_x, force_y, heading, previous_direction, params), ~inside
+
+
+def apf_unobstructed_direction(position, heading, target, previous_direction, params: Params):
+    """The direction APF would choose with no obstacle in view (attraction alone, the same filter and limit):
+    the reference against which the loop decides whether a command is *avoiding*."""
+    ax, ay, _ = _unit(target[0] - position[0], target[1] - position[1], 0.0, 0.0)
+    return _filtered_direction(ax, ay, heading, previous_direction, params)

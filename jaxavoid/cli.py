@@ -10,6 +10,28 @@ Subcommands:
     random scenario) and ``DIR/trajectories.png`` (the paper's road and three random roads, recorded again with
     ``SimConfig(record=True)``).
 
+``jaxavoid compare [--out DIR] [--scenarios N] [--seed S] [--horizon H] [--latency-calls C]``
+    The paper's comparison (:mod:`jaxavoid.compare`): its method against APF and DWA on the response tests (30, 20
+    and 10 m), the three path tests and N random roads (default 4,096), with 95 % confidence intervals and paired
+    differences; prints the tables and writes ``DIR/summary.csv``, ``per_scenario.parquet``, ``differences.csv``,
+    ``response.csv``, ``path_tests.csv``, ``response.png`` and ``paths.png``. A progress bar shows the stages.
+
+``jaxavoid sweep SPEC.toml [--out DIR] [--resume] [--quiet]``
+    Runs the parameter sweep of a TOML spec (format: ``jaxavoid.sweep_spec``) in chunks into DIR (default:
+    SPEC's name + ``-out``): ``manifest.json``, ``design.parquet``, ``parts/chunk-*.parquet``, then
+    ``aggregate.parquet`` and ``aggregate.csv`` (per parameter set: rate or mean, std, 95 % interval of every
+    metric); prints a summary, and for Sobol and Morris designs the indices (``*_indices.csv``, ``*_indices.png``);
+    two-parameter grids get ``heatmaps.png``. ``--resume`` finishes a sweep that was interrupted. Errors in the
+    spec or a DIR holding another sweep: one line naming the problem, exit 2.
+
+``jaxavoid tune [--out DIR] [--train N] [--validation N] [--heldout N] [--steps N] [--batch N] [--objective NAME]
+[--method M] [--params A,B,...] [--starts N] [--learning-rate LR] [--mode M] [--truncation K] [--seed S] ...``
+    Gradient-based tuning (:mod:`jaxavoid.tuning`): optax through the relaxed rollout on N training roads (key S),
+    the best parameters picked by the hard planner on validation roads (key S + 1), a before/after table of hard
+    metrics with 95 % intervals and paired differences on held-out roads (key S + 2); writes
+    ``DIR/tuned_params.json`` (``Params.from_json``), ``learning_curves.png``, ``before_after.csv`` and
+    ``history.csv``. A progress bar shows the step, the loss and the best validation score.
+
 Bad options or values are refused by argparse before anything runs: a one-line error naming the option, exit 2.
 """
 
@@ -115,6 +137,41 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", metavar="S", type=integer_option(0, MAX_SEED), default=0,
                       help=f"PRNG seed of the random roads, in [0, {MAX_SEED}] (default: 0)")
     demo.set_defaults(handler=_demo, command_parser=demo)
+
+    compare = commands.add_parser(
+        "compare", help="the paper's method against APF and DWA: response and path tests, statistics with CIs",
+        description="Compare the paper's method with the APF and DWA reference planners on the response tests "
+                    "(obstacles at 30/20/10 m), three path tests and N random roads; print the tables and write "
+                    "DIR/summary.csv, per_scenario.parquet, differences.csv, response.csv, path_tests.csv, "
+                    "response.png and paths.png.")
+    compare.add_argument("--out", metavar="DIR", default="compare-out",
+                         help="folder for the tables and figures, created if missing (default: compare-out)")
+    compare.add_argument("--scenarios", metavar="N", type=integer_option(1), default=4096,
+                         help="number of random roads, >= 1 (default: 4096)")
+    compare.add_argument("--seed", metavar="S", type=integer_option(0, MAX_SEED), default=0,
+                         help=f"PRNG seed of the random roads, in [0, {MAX_SEED}] (default: 0)")
+    compare.add_argument("--horizon", metavar="H", type=integer_option(1), default=default_horizon,
+                         help=f"steps per episode, >= 1, of {SimConfig().dt:g} s each (default: {default_horizon})")
+    compare.add_argument("--latency-calls", metavar="C", type=integer_option(1), default=200,
+                         help="timed single-vehicle decisions per response scenario, >= 1 (default: 200)")
+    compare.add_argument("--latency-batch", metavar="B", type=integer_option(1), default=4096,
+                         help="vehicles of the amortised-latency batch, >= 1 (default: 4096)")
+    compare.add_argument("--no-progress", action="store_true", help="no progress bar")
+    compare.set_defaults(handler=_compare, command_parser=compare)
+
+    from jaxavoid.sweep import add_sweep_command  # the command itself lives in jaxavoid.sweep
+
+    add_sweep_command(commands)
+
+    from jaxavoid.tuning import configure_parser, run_command  # optax and tqdm load only with the command line
+
+    tune = commands.add_parser(
+        "tune", help="tune parameters by gradient descent through the relaxed planner; report before/after",
+        description="Tune parameters with optax through the relaxed, differentiable rollout on random training "
+                    "roads, keep the best by the hard planner on validation roads, and report hard metrics before "
+                    "and after on held-out roads (jaxavoid.tuning).")
+    configure_parser(tune)
+    tune.set_defaults(handler=run_command, command_parser=tune)
     return parser
 
 
@@ -301,4 +358,26 @@ def _demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     print(f"wrote {csv_path} ({rows} row{'s' if rows != 1 else ''}: one per random scenario, "
           f"{len(METRIC_NAMES)} metrics)")
     print(f"wrote {png_path} ({paper.count} paper-road panels, random roads {', '.join(f'#{i}' for i in shown)})")
+    return 0
+
+
+def _compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """``jaxavoid compare``; ``parser`` is its subparser."""
+    from jaxavoid import compare
+
+    folder = prepare_out(parser, args.out)
+    start = time.perf_counter()
+    try:
+        comparison = compare.compare(args.scenarios, args.seed, horizon=args.horizon,
+                                     latency_calls=args.latency_calls, latency_batch=args.latency_batch,
+                                     progress=not args.no_progress)
+    except ValidationError as error:
+        print(f"{parser.prog}: error: {error}", file=sys.stderr)
+        return 2
+    written = compare.write_comparison(comparison, folder)
+    print(compare.report(comparison))
+    print()
+    for path in written.values():
+        print(f"wrote {path}")
+    print(f"jaxavoid compare: {time.perf_counter() - start:.1f} s in all")
     return 0

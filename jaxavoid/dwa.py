@@ -77,6 +77,8 @@ gradient is zero almost everywhere; the reported direction is differentiable thr
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -154,6 +156,13 @@ def predicted_clearance(xs, ys, state: VehicleState, obstacles: Obstacles, param
     return jnp.min(clearance, axis=-1)
 
 
+class UnobstructedChoice(NamedTuple):
+    """The sample DWA would choose with no obstacle in view: its end-point direction (rad) and acceleration."""
+
+    direction: Any
+    accel: Any
+
+
 def reference_speed(state: VehicleState, target, target_direction, params: Params):
     """V_ref = clip(k_v·ρ·cos Δ(φ, φ_T), 0, v_max), eq 7's speed reference toward the sub-target."""
     rho = safe_hypot(target[0] - state.x, target[1] - state.y)
@@ -161,10 +170,19 @@ def reference_speed(state: VehicleState, target, target_direction, params: Param
     return v_ref
 
 
+def sample_score(end: VehicleState, clearance, target_direction, v_ref, dwa):
+    """Step 4's score of each sample, before colliding ones are refused:
+    G_m = −w_h·Δ(φ_{m,K}, φ_T) + w_c·min(c_m, c_cap) − w_v·|v_{m,K} − V_ref| (``end``: the predicted end states)."""
+    return (-dwa.heading_weight * angle_difference(end.heading, target_direction)
+            + dwa.clearance_weight * jnp.minimum(clearance, dwa.clearance_cap)
+            - dwa.speed_weight * jnp.abs(end.speed - v_ref))
+
+
 def dwa_scores(state: VehicleState, obstacles: Obstacles, target, target_direction, params: Params,
                config: SimConfig):
-    """Steps 1–4 for every sample: (controls, score, clearance, collides, end_x, end_y), all (M,) (controls a
-    Control of (M,)). ``score`` is −inf for colliding samples."""
+    """Steps 1–4 for every sample: (controls, score, clearance, collides, end_x, end_y, unobstructed_score), all
+    (M,) (controls a Control of (M,)). ``score`` is −inf for colliding samples; ``unobstructed_score`` is the
+    score with no obstacle in view (every sample free, clearance at its cap)."""
     dtype = jnp.result_type(state.x)
     dwa = params.dwa
     controls = sample_controls(params, config, dtype)
@@ -172,11 +190,9 @@ def dwa_scores(state: VehicleState, obstacles: Obstacles, target, target_directi
     clearance = predicted_clearance(xs, ys, state, obstacles, params, config)
     collides = clearance < dwa.safety_margin
     v_ref = reference_speed(state, target, target_direction, params)
-    score = (-dwa.heading_weight * angle_difference(end.heading, target_direction)
-             + dwa.clearance_weight * jnp.minimum(clearance, dwa.clearance_cap)
-             - dwa.speed_weight * jnp.abs(end.speed - v_ref))
-    score = jnp.where(collides, -jnp.inf, score)
-    return controls, score, clearance, collides, end.x, end.y
+    score = jnp.where(collides, -jnp.inf, sample_score(end, clearance, target_direction, v_ref, dwa))
+    unobstructed_score = sample_score(end, dwa.clearance_cap, target_direction, v_ref, dwa)
+    return controls, score, clearance, collides, end.x, end.y, unobstructed_score
 
 
 def dwa_control(state: VehicleState, obstacles: Obstacles, target, target_direction, params: Params,
@@ -190,19 +206,24 @@ def dwa_control(state: VehicleState, obstacles: Obstacles, target, target_direct
             (``dwa_samples``, ``dwa_prediction_steps``).
 
     Returns:
-        (control, direction, has_candidate): the Control (a, ω) to apply now, the world bearing from the vehicle to
-        the chosen sample's predicted end point, and False when every sample collides (then a = −a_max, ω = 0 and
-        direction = ``target_direction``).
+        (control, direction, has_candidate, unobstructed): the Control (a, ω) to apply now, the world bearing from
+        the vehicle to the chosen sample's predicted end point, False when every sample collides (then a = −a_max,
+        ω = 0 and direction = ``target_direction``), and the :class:`UnobstructedChoice` of the sample DWA would
+        choose with no obstacle in view (the reference of the loop's *avoiding* test).
     """
-    controls, score, _, collides, end_x, end_y = dwa_scores(state, obstacles, target, target_direction, params,
-                                                            config)
+    controls, score, _, collides, end_x, end_y, unobstructed_score = dwa_scores(state, obstacles, target,
+                                                                                target_direction, params, config)
     best = jnp.argmax(score)
     has_candidate = jnp.any(~collides)
     direction = safe_atan2(end_y[best] - state.y, end_x[best] - state.x, fallback=state.heading)
+    free = jnp.argmax(unobstructed_score)
+    unobstructed = UnobstructedChoice(
+        direction=safe_atan2(end_y[free] - state.y, end_x[free] - state.x, fallback=state.heading),
+        accel=controls.accel[free])
     brake = -params.vehicle.max_accel * jnp.ones_like(controls.accel[best])
     control = Control(
         accel=jnp.where(has_candidate, controls.accel[best], brake),
         steer_rate=jnp.where(has_candidate, controls.steer_rate[best], 0.0),
     )
     direction = jnp.where(has_candidate, direction, target_direction)
-    return control, direction, has_candidate
+    return control, direction, has_candidate, unobstructed

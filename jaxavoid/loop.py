@@ -10,7 +10,8 @@ One step (Δt = ``config.dt``), from the state at t_n = n·Δt:
 4. bicycle step (eq 8, 9, 11); obstacles step (eq 10); s ← s + Δt·ṡ.
 5. clearance after the step, reward (eq 12–17), termination: the goal reached or a collision (clearance < 0).
 
-Once an episode is done its state is frozen: no reward, no metric updates. The normative description of every
+Once an episode is done its state is frozen: no reward, no metric updates (with ``planner_mode="relaxed"`` the state
+runs on under a soft survival weight instead, see :mod:`jaxavoid.relaxed`). The normative description of every
 step and metric, which the NumPy reference in ``tests/`` follows independently, is ``tests/closed_loop_spec.md``.
 
 Metrics accumulate inside the scan (running minima, sums, first-event times), so memory is O(1) in the horizon;
@@ -19,6 +20,7 @@ whole trajectories are recorded only with ``SimConfig(record=True)``.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import jax
@@ -27,7 +29,7 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
 from jaxavoid._pytree import pytree_dataclass
-from jaxavoid.apf import apf_direction
+from jaxavoid.apf import apf_direction, apf_unobstructed_direction
 from jaxavoid.dwa import dwa_control
 from jaxavoid.dynamics import Control, VehicleState, bicycle_step, clip_control, lateral_acceleration, low_level_control
 from jaxavoid.geometry import angle_difference, safe_norm, safe_sqrt
@@ -42,6 +44,7 @@ from jaxavoid.path import (
     subtarget_speed,
     tracking_law,
 )
+from jaxavoid.relaxed import initial_soft_stats, relaxed_plan, soft_step
 from jaxavoid.reward import step_reward
 from jaxavoid.scenarios import Scenario, validate_scenario
 from jaxavoid.sectors import analyse_sectors
@@ -61,7 +64,9 @@ class Metrics:
         time_to_goal: s.  path_length: m, travelled.  min_clearance: m, smallest surface distance.
         min_ttc: s, smallest time-to-collision at constant velocities.
         steering_reversals: sign changes of δ outside ±``reversal_deadband`` (unnecessary manoeuvres).
-        maneuvers_without_threat: avoiding commands started while nothing blocked the line to the sub-target.
+        maneuvers_without_threat: avoiding commands started while no obstacle was a threat (see ``first_threat_time``);
+            a command is avoiding when it differs from the method's own choice with no obstacle in view (see
+            :func:`plan`), the same definition for every method.
         first_threat_time: s, first time an obstacle was on a collision course with a vehicle driving straight at
             the sub-target (within the time to cross the sensing range): the method-independent threat event.
         reaction_time: s, from that moment to the first avoiding command.
@@ -160,9 +165,10 @@ class _Carry:
     reward_angle: Any
     eq1_count: Any
     eq2_count: Any
+    soft: Any = None  # relaxed.SoftStats outside the hard mode
 
 
-def _initial_carry(scenario: Scenario) -> _Carry:
+def _initial_carry(scenario: Scenario, config: SimConfig | None = None) -> _Carry:
     vehicle = scenario.vehicle
     dtype = jnp.result_type(vehicle.x)
     zero, nan, inf = jnp.zeros((), dtype), jnp.full((), jnp.nan, dtype), jnp.full((), jnp.inf, dtype)
@@ -176,7 +182,68 @@ def _initial_carry(scenario: Scenario) -> _Carry:
         jerk_squared_sum=zero, jerk_count=count, prev_accel_lon=zero, prev_accel_lat=zero,
         max_lateral_deviation=zero, episode_return=zero, reward_goal=zero, reward_collision=zero, reward_time=zero,
         reward_distance=zero, reward_angle=zero, eq1_count=count, eq2_count=count,
+        soft=None if config is None or config.planner_mode == "hard" else initial_soft_stats(scenario),
     )
+
+
+def plan(state: VehicleState, obstacles: Obstacles, target, rho, target_direction, target_rate, previous_direction,
+         params: Params, config: SimConfig):
+    """One decision of ``config.method`` for one vehicle.
+
+    Returns (control, direction, has_candidate, deviates): the clipped :class:`Control`, the chosen direction φ_s,
+    whether a free direction exists, and whether the command differs from the one the same method would give with
+    no obstacle in view, from the same state and memory. A command is *avoiding* when it brakes for want of a free
+    direction or deviates: one definition for every method, behind the reaction time and the manoeuvre counts.
+    Deviating means a direction more than ``config.avoid_tolerance`` away from the unobstructed one, and for DWA,
+    whose command also sets the speed, a different acceleration too. For the paper's method the unobstructed
+    choice is φ_T itself (with every angle free, φ_T is a candidate, and eq 20 gives every other candidate a cost
+    at least (k1 − k2 − k3)·Δ(φ_c, φ_T) higher, so φ_T wins whenever k1 ≥ k2 + k3, as in the defaults and VFH+).
+    """
+    vehicle, tracking = params.vehicle, params.tracking
+    position = state.position
+    if config.planner_mode != "hard" and config.method != "apf":  # softmin / straight-through (jaxavoid.relaxed)
+        return relaxed_plan(state, obstacles, target, rho, target_direction, target_rate, previous_direction, params,
+                            config)
+    if config.method == "dwa":
+        control, direction, has_candidate, unobstructed = dwa_control(state, obstacles, target, target_direction,
+                                                                      params, config)
+        deviates = (angle_difference(direction, unobstructed.direction) > config.avoid_tolerance) | (
+            control.accel != unobstructed.accel)
+    else:
+        if config.method == "apf":
+            direction, has_candidate = apf_direction(position, state.heading, state.speed, obstacles, target,
+                                                     previous_direction, params)
+            unobstructed_direction = apf_unobstructed_direction(position, state.heading, target,
+                                                                previous_direction, params)
+        else:
+            sectors = analyse_sectors(position, state.heading, state.speed, obstacles, target_direction,
+                                      previous_direction, params, candidates=config.candidates)
+            direction, has_candidate = sectors.direction, sectors.has_candidate
+            unobstructed_direction = target_direction
+        deviates = angle_difference(direction, unobstructed_direction) > config.avoid_tolerance
+        v_ref, omega_ref = tracking_law(direction, state.heading, rho, target_rate, has_candidate, tracking,
+                                        vehicle.max_speed)
+        control = low_level_control(state, v_ref, omega_ref, vehicle, tracking)
+    return clip_control(control, vehicle), direction, has_candidate, deviates
+
+
+def subtarget_view(path, subtarget_s, state: VehicleState, tracking):
+    """What the vehicle sees of the sub-target P(s): (P(s) (2,), ρ, φ_d, φ̇_d, ṡ) (eq 3–6)."""
+    target, tangent = point_at(path, subtarget_s)
+    rho, target_direction = bearing(state.position, state.heading, target)
+    s_dot, _ = subtarget_speed(rho, tangent, tracking.nominal_speed, tracking.alpha)
+    target_rate = bearing_rate(state.position, state.heading, state.speed, target, s_dot * tangent)
+    return target, rho, target_direction, target_rate, s_dot
+
+
+def decide(scenario: Scenario, params: Params, config: SimConfig):
+    """The first decision of the closed loop, at the scenario's initial state: :func:`plan` after
+    :func:`subtarget_view`, with φ_{s−1} the initial heading. The unit the decision latency times (traceable; jit
+    it, and vmap it for a batch)."""
+    state = scenario.vehicle
+    target, rho, target_direction, target_rate, _ = subtarget_view(scenario.path, scenario.subtarget_s, state,
+                                                                   params.tracking)
+    return plan(state, scenario.obstacles, target, rho, target_direction, target_rate, state.heading, params, config)
 
 
 def _step(carry: _Carry, scenario: Scenario, params: Params, config: SimConfig):
@@ -190,27 +257,11 @@ def _step(carry: _Carry, scenario: Scenario, params: Params, config: SimConfig):
                           scenario.obstacles.valid)
 
     # 1. sub-target (eq 3-7 inputs)
-    target, tangent = point_at(path, carry.subtarget_s)
-    rho, target_direction = bearing(position, state.heading, target)
-    s_dot, _ = subtarget_speed(rho, tangent, tracking.nominal_speed, tracking.alpha)
-    target_rate = bearing_rate(position, state.heading, state.speed, target, s_dot * tangent)
+    target, rho, target_direction, target_rate, s_dot = subtarget_view(path, carry.subtarget_s, state, tracking)
 
-    # 2-3. planner (eq 10, 18-20 for the paper's method), then the tracking law (eq 6-7) and low-level mapping;
-    # DWA chooses the controls itself.
-    if config.method == "dwa":
-        control, direction, has_candidate = dwa_control(state, obstacles, target, target_direction, params, config)
-    else:
-        if config.method == "apf":
-            direction, has_candidate = apf_direction(position, state.heading, state.speed, obstacles, target,
-                                                     carry.previous_direction, params)
-        else:
-            sectors = analyse_sectors(position, state.heading, state.speed, obstacles, target_direction,
-                                      carry.previous_direction, params, candidates=config.candidates)
-            direction, has_candidate = sectors.direction, sectors.has_candidate
-        v_ref, omega_ref = tracking_law(direction, state.heading, rho, target_rate, has_candidate, tracking,
-                                        vehicle.max_speed)
-        control = low_level_control(state, v_ref, omega_ref, vehicle, tracking)
-    control = clip_control(control, vehicle)
+    # 2-3. planner, tracking law and low-level mapping
+    control, direction, has_candidate, deviates = plan(
+        state, obstacles, target, rho, target_direction, target_rate, carry.previous_direction, params, config)
 
     # 4. integrate (eq 8-11)
     new_state = bicycle_step(state, control, vehicle, dt)
@@ -230,7 +281,7 @@ def _step(carry: _Carry, scenario: Scenario, params: Params, config: SimConfig):
     time_now = carry.step.astype(rho.dtype) * dt
     threat = on_collision_course(obstacles, position, target_direction, jnp.maximum(state.speed,
                                  tracking.min_steer_speed), vehicle.radius, planner.sensing_range)
-    avoiding = ~has_candidate | (angle_difference(direction, target_direction) > config.avoid_tolerance)
+    avoiding = ~has_candidate | deviates
     threat_seen = carry.threat_seen | threat
     first_threat_time = jnp.where(threat & ~carry.threat_seen, time_now, carry.first_threat_time)
     reacts_now = threat_seen & avoiding & ~carry.reacted
@@ -270,10 +321,17 @@ def _step(carry: _Carry, scenario: Scenario, params: Params, config: SimConfig):
         reward_distance=carry.reward_distance + reward.distance,
         reward_angle=carry.reward_angle + reward.angle,
         eq1_count=carry.eq1_count + eq1, eq2_count=carry.eq2_count + eq2,
+        soft=None if carry.soft is None else soft_step(carry.soft, position, new_position, state.heading,
+                                                       new_state.heading, new_state.steer, path.goal,
+                                                       path.goal_direction, clearance, params, config),
     )
     active = ~carry.done
     new_carry = jax.tree_util.tree_map(lambda new, old: jnp.where(active, new, old).astype(jnp.result_type(old)),
                                        updated, carry)
+    if config.planner_mode == "relaxed":  # soft termination: the state runs on, weighted by soft.alive
+        new_carry = dataclasses.replace(new_carry, vehicle=updated.vehicle, obstacle_position=updated.obstacle_position,
+                                        subtarget_s=updated.subtarget_s, previous_direction=updated.previous_direction,
+                                        soft=updated.soft)
     record = None
     if config.record:
         new_target, _ = point_at(path, new_carry.subtarget_s)
@@ -309,7 +367,7 @@ def rollout_unchecked(scenario: Scenario, params: Params, config: SimConfig) -> 
     def body(carry, _):
         return _step(carry, scenario, params, config)
 
-    carry, records = jax.lax.scan(body, _initial_carry(scenario), None, length=config.horizon)
+    carry, records = jax.lax.scan(body, _initial_carry(scenario, config), None, length=config.horizon)
     return Episode(metrics=_finalize(carry), trajectory=records)
 
 
@@ -341,6 +399,22 @@ def _evaluate_unchecked(scenarios: Scenario, params: Params, config: SimConfig, 
 _evaluate_jit = jax.jit(_evaluate_unchecked, static_argnames=("config", "parameter_axis"))
 
 
+def shard_scenarios(scenarios: Scenario, params: Params, count: int, devices=None):
+    """Pad a batch of ``count`` scenarios to a multiple of the device count (copies of the last scenario) and
+    shard it over ``devices`` (default: all of ``jax.devices()``), ``params`` replicated. Returns (scenarios,
+    params, padded count); the caller drops rows ``count:`` of the results again."""
+    devices = list(jax.devices() if devices is None else devices)
+    padded = -(-count // len(devices)) * len(devices)
+    if padded != count:
+        scenarios = jax.tree_util.tree_map(
+            lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - count, axis=0)]), scenarios)
+    if len(devices) > 1:
+        mesh = jax.sharding.Mesh(np.asarray(devices), ("scenarios",))
+        scenarios = jax.device_put(scenarios, NamedSharding(mesh, PartitionSpec("scenarios")))
+        params = jax.device_put(params, NamedSharding(mesh, PartitionSpec()))
+    return scenarios, params, padded
+
+
 def evaluate(scenarios: Scenario, params: Params | None = None, config: SimConfig | None = None, *,
              devices=None) -> Episode:
     """Evaluate S scenarios (leading axis) under one parameter set, or the product P × S for P sets.
@@ -354,17 +428,13 @@ def evaluate(scenarios: Scenario, params: Params | None = None, config: SimConfi
     validate_params(params)
     count = validate_scenario(scenarios, config, batched=True)
     parameter_axis = param_batch_size(params) is not None
-    devices = list(jax.devices() if devices is None else devices)
-    padded = -(-count // len(devices)) * len(devices)
-    if padded != count:
-        scenarios = jax.tree_util.tree_map(
-            lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - count, axis=0)]), scenarios)
-    if len(devices) > 1:
-        mesh = jax.sharding.Mesh(np.asarray(devices), ("scenarios",))
-        scenarios = jax.device_put(scenarios, NamedSharding(mesh, PartitionSpec("scenarios")))
-        params = jax.device_put(params, NamedSharding(mesh, PartitionSpec()))
+    scenarios, params, padded = shard_scenarios(scenarios, params, count, devices)
     episode = _evaluate_jit(scenarios, params, config, parameter_axis)
     if padded != count:
+        # Gather onto one device before dropping the padding: slicing a sharded array to a length the devices do
+        # not divide compiles one small cross-device program per leaf, and on the CPU such collective programs,
+        # queued behind other sharded work, can deadlock the device threads. A copy is not a collective.
         axis = 1 if parameter_axis else 0
-        episode = jax.tree_util.tree_map(lambda x: jax.lax.slice_in_dim(x, 0, count, axis=axis), episode)
+        gathered = jax.device_put(episode, jax.devices()[0] if devices is None else list(devices)[0])
+        episode = jax.tree_util.tree_map(lambda x: jax.lax.slice_in_dim(x, 0, count, axis=axis), gathered)
     return episode

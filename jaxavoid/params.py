@@ -11,7 +11,9 @@ Defaults marked *addition* are not in the paper; each docstring says why it is t
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+from pathlib import Path as FilePath
 from typing import Any
 
 import jax
@@ -149,9 +151,27 @@ class DWAParams:
 
 
 @pytree_dataclass
+class RelaxationParams:
+    """Temperatures of the relaxed (differentiable) rollout, ``SimConfig(planner_mode="relaxed")`` or
+    ``"straight_through"`` (module ``jaxavoid.relaxed``), used only to get gradients for tuning; the hard planner
+    ignores them. Each is the width of one smooth step in place of a hard decision; as all of them go to 0 the
+    relaxed rollout tends to the hard one.
+    """
+
+    cost_temperature: Any = _param(0.05, POSITIVE, "", "τ of the softmin over the eq 20 candidate costs")
+    threshold_width: Any = _param(0.02, POSITIVE, "rad",
+                                  "sigmoid width at θ_min, θ_mid, the free-target test and the eq 17 threshold")
+    clearance_softness: Any = _param(0.1, POSITIVE, "m",
+                                     "sigmoid width of the collision indicator (eq 14, termination) and of the "
+                                     "clearance penalty")
+    goal_softness: Any = _param(0.1, POSITIVE, "m", "sigmoid width of the goal indicator (eq 13 and finish line)")
+    dwa_temperature: Any = _param(0.05, POSITIVE, "", "τ of the softmax over the DWA samples' scores")
+
+
+@pytree_dataclass
 class Params:
-    """All traced parameters: the paper's method in four groups, and one group per reference planner.
-    ``Params()`` gives the defaults.
+    """All traced parameters: the paper's method in four groups, one group per reference planner, and the
+    temperatures of the relaxed rollout (``relaxation``, used only for gradients). ``Params()`` gives the defaults.
 
     Leaves are scalars for one parameter set, or arrays with a common leading axis P for P sets
     (see :func:`stack_params`).
@@ -163,6 +183,7 @@ class Params:
     reward: RewardParams = dataclasses.field(default_factory=RewardParams)
     apf: APFParams = dataclasses.field(default_factory=APFParams)
     dwa: DWAParams = dataclasses.field(default_factory=DWAParams)
+    relaxation: RelaxationParams = dataclasses.field(default_factory=RelaxationParams)
 
     def replace(self, **changes) -> Params:
         """A copy with dotted fields changed: ``params.replace(**{"planner.k1": 3.0, "reward.eta": -1.0})``."""
@@ -185,9 +206,49 @@ class Params:
         """Defaults updated with dotted names (unknown names are refused)."""
         return cls().replace(**values)
 
+    def to_json(self, path=None) -> str:
+        """One parameter set as JSON: ``{"planner.k1": 5.0, ...}``, every dotted field. Written to ``path`` too
+        when given. Stacked sets (leaves of shape (P,)) are refused: save each set on its own."""
+        if param_batch_size(self) is not None:
+            raise ValidationError("Params.to_json saves one parameter set (scalar leaves); index a stacked set first")
+        validate_params(self)
+        text = json.dumps({name: float(value) for name, value in self.flat().items()}, indent=2) + "\n"
+        if path is not None:
+            FilePath(path).write_text(text)
+        return text
+
+    @classmethod
+    def from_json(cls, source) -> Params:
+        """A parameter set from JSON text or a file path (a :class:`pathlib.Path`, or a string that does not start
+        with ``{`` or ``[``): an object of dotted names and finite numbers; names left out keep their defaults. Unknown
+        names, non-numbers and values outside a field's range are refused, naming the field."""
+        if isinstance(source, FilePath) or (isinstance(source, str) and not source.lstrip().startswith(("{", "["))):
+            try:
+                source = FilePath(source).read_text()
+            except OSError as error:
+                raise ValidationError(f"cannot read parameters from {str(source)!r}: {error}") from None
+        try:
+            values = json.loads(source)
+        except (TypeError, ValueError) as error:
+            raise ValidationError(f"parameters must be a JSON object of dotted names and numbers: {error}") from None
+        if not isinstance(values, dict):
+            raise ValidationError(f"parameters must be a JSON object of dotted names and numbers, got "
+                                  f"{type(values).__name__}")
+        known = set(parameter_names())
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValidationError(f"unknown parameter {unknown[0]!r} in JSON; known parameters: "
+                                  f"{', '.join(parameter_names())}")
+        for name, value in values.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValidationError(f"{name} must be a number in JSON, got {value!r}")
+        params = cls.from_flat({name: float(value) for name, value in values.items()})
+        validate_params(params)
+        return params
+
 
 PARAM_GROUPS = {"vehicle": VehicleParams, "tracking": TrackingParams, "planner": PlannerParams, "reward": RewardParams,
-                "apf": APFParams, "dwa": DWAParams}
+                "apf": APFParams, "dwa": DWAParams, "relaxation": RelaxationParams}
 
 
 def parameter_names() -> list[str]:
@@ -245,6 +306,7 @@ def validate_params(params: Params) -> None:
 
 CANDIDATE_RULES = ("nearest", "all")
 METHODS = ("paper", "apf", "dwa")
+PLANNER_MODES = ("hard", "relaxed", "straight_through")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -258,12 +320,17 @@ class SimConfig:
         record: also return whole trajectories (memory O(horizon)); metrics alone are O(1) in the horizon.
         candidates: ``"nearest"`` (the paper: the free sector nearest the sub-target direction on each side) or
             ``"all"`` (every free sector gives candidates).
-        avoid_tolerance: rad; a command counts as *avoiding* when the chosen direction differs from the sub-target
-            direction by more than this (or the planner brakes). Used by reaction time and manoeuvre counts.
+        avoid_tolerance: rad; a command counts as *avoiding* when the chosen direction differs by more than this from
+            the direction the same method would choose with no obstacle in view (for the paper's method, the
+            sub-target direction), or the planner brakes. Used by reaction time and manoeuvre counts.
         reversal_deadband: rad; steering angles inside ±deadband count as straight for steering reversals.
         method: the planner: ``"paper"`` (free sectors, eq 18–20), ``"apf"`` or ``"dwa"`` (reference methods).
         dwa_samples: (acceleration samples, steering-rate samples) of the dynamic window (static shapes).
         dwa_prediction_steps: Euler steps of each sample's prediction.
+        planner_mode: ``"hard"`` (the paper's argmin and hard termination: every evaluation), ``"relaxed"``
+            (softmin planner, soft termination, smooth surrogates; gradients for tuning) or ``"straight_through"``
+            (forward pass exactly the hard rollout, backward pass through the relaxed planner); see
+            ``jaxavoid.relaxed``. APF is smooth already and plans the same in every mode.
     """
 
     dt: float = 0.05
@@ -276,6 +343,7 @@ class SimConfig:
     method: str = "paper"
     dwa_samples: tuple[int, int] = (5, 9)
     dwa_prediction_steps: int = 10
+    planner_mode: str = "hard"
 
     def __post_init__(self):
         check_float("config.dt", self.dt, POSITIVE, unit="s")
@@ -293,6 +361,7 @@ class SimConfig:
         check_int("config.dwa_samples[0]", self.dwa_samples[0], 1)
         check_int("config.dwa_samples[1]", self.dwa_samples[1], 1)
         check_int("config.dwa_prediction_steps", self.dwa_prediction_steps, 1)
+        check_choice("config.planner_mode", self.planner_mode, PLANNER_MODES)
 
     def replace(self, **changes) -> SimConfig:
         return dataclasses.replace(self, **changes)

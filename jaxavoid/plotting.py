@@ -344,3 +344,154 @@ def demo_figure(paper_scenarios, paper_episode, random_scenarios, random_episode
     FilePath(path).parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=DEMO_DPI)
     return path
+
+
+# ---------------------------------------------------------------------------------------------- the comparison
+
+METHOD_COLORS = {"paper": "tab:blue", "apf": "tab:purple", "dwa": "tab:olive"}
+METHOD_LABELS = {"paper": "paper (free sectors)", "apf": "APF", "dwa": "DWA"}
+_END_MARKERS = {"goal": "*", "collision": "X", "timeout": "s"}
+
+
+def paths_figure(scenarios, episodes: dict, titles: Sequence[str] | None = None) -> Figure:
+    """Every method's track on each scenario (the path tests, like the paper's Figures 4–6), one panel each.
+
+    Args:
+        scenarios: a batched Scenario (S roads, one panel each).
+        episodes: method name → its Episode on ``scenarios`` under ``SimConfig(record=True)``.
+        titles: one str per scenario (default "scenario i").
+
+    Each panel shows the road, the obstacles at t = 0 with their tracks (over the longest of the episodes) and
+    their discs at that episode's end, and each method's vehicle track in its colour, its end marked by outcome
+    (★ goal, ✖ collision, ■ timeout); the panel title gives each method's path length and minimum clearance.
+    """
+    recorded = {method: _Recorded(scenarios, episode) for method, episode in episodes.items()}
+    first = next(iter(recorded.values()))
+    titles = [f"scenario {i}" for i in range(first.count)] if titles is None else list(titles)
+    if len(titles) != first.count:
+        raise ValueError(f"titles must hold one str per scenario ({first.count}), got {len(titles)}")
+    limits = []
+    for i in range(first.count):
+        each = [data.limits([i]) for data in recorded.values()]
+        limits.append(((min(x[0] for x, _ in each), max(x[1] for x, _ in each)),
+                       (min(y[0] for _, y in each), max(y[1] for _, y in each))))
+    heights = [(PANEL_WIDTH - 0.6) * (y1 - y0) / (x1 - x0) + 0.9 for (x0, x1), (y0, y1) in limits]
+    figure = _new_figure(PANEL_WIDTH, sum(heights) + 1.0)
+    axes = figure.subplots(first.count, 1, squeeze=False, gridspec_kw={"height_ratios": heights})[:, 0]
+    for i, ax in enumerate(axes):
+        _draw_road(ax, first.points[i])
+        longest = max(recorded.values(), key=lambda data: int(data.steps[i]))
+        steps = int(longest.steps[i])
+        for j in np.flatnonzero(first.valid[i]):
+            start, radius = first.obstacle_start[i, j], first.radius[i, j]
+            track = np.concatenate([start[None], longest.obstacle_track[i, :steps, j]])
+            ax.add_patch(Circle(start, radius, zorder=3, label=_label(ax, "obstacle", "obstacle at t = 0"),
+                                **_STYLE["obstacle"]))
+            if np.linalg.norm(track[-1] - start) > 0.05:
+                ax.plot(track[:, 0], track[:, 1], zorder=2, label=_label(ax, "track", "obstacle track"),
+                        **_STYLE["track"])
+                ax.add_patch(Circle(track[-1], radius, zorder=3,
+                                    label=_label(ax, "obstacle_end", "obstacle at the end"), **_STYLE["obstacle_end"]))
+        summary = []
+        for method, data in recorded.items():
+            color = METHOD_COLORS.get(method, "0.3")
+            vehicle = data.vehicle_positions(i)
+            ax.plot(vehicle[:, 0], vehicle[:, 1], color=color, lw=1.6, zorder=4,
+                    label=_label(ax, f"method:{method}", METHOD_LABELS.get(method, method)))
+            outcome = data.outcome(i)
+            ax.plot(*vehicle[-1], ls="none", marker=_END_MARKERS[outcome], ms=10, color=color, mec="black",
+                    mew=0.6, zorder=7, label=_label(ax, f"end:{outcome}", _OUTCOMES[outcome][0]))
+            path_length = float(np.sum(np.linalg.norm(np.diff(vehicle, axis=0), axis=1)))
+            clearance = data.min_clearance[i]
+            clearance_text = f", clearance {clearance:.2f} m" if math.isfinite(clearance) else ""
+            summary.append(f"{METHOD_LABELS.get(method, method)}: {outcome}, {path_length:.1f} m{clearance_text}")
+        _finish_axes(ax, limits[i])
+        ax.set_title(f"{titles[i]} — " + "; ".join(summary), fontsize=9, loc="left")
+    entries = {}
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            entries.setdefault(label, handle)
+    figure.legend(list(entries.values()), list(entries), loc="outside upper center", ncol=min(6, len(entries)),
+                  fontsize=9, frameon=False, title="Path tests: every method on the same obstacles",
+                  title_fontsize=12)
+    return figure
+
+
+def response_figure(response, latency_samples: dict | None = None) -> Figure:
+    """The response tests like the paper's Figure 3: reaction time and decision latency per method and distance.
+
+    Args:
+        response: the ``Comparison.response`` table (pandas), one row per method × kind × distance with
+            ``reaction_time`` (s), ``first_threat_time``, ``outcome``, ``decision_latency_ms`` (median) and
+            ``decision_latency_amortised_ms``.
+        latency_samples: optional, method → (K, calls) single-decision timings in seconds, rows in the order of
+            the table's rows for that method; adds interquartile bars to the latency panel.
+
+    Top row: reaction time (simulated s) for each obstacle kind, grouped bars per distance, one bar per method;
+    "no threat" / "no reaction" are written where the time is undefined, and a collision is marked ✖. Bottom row:
+    the median single-vehicle latency (ms, log scale) and the amortised latency per vehicle in a batch (µs).
+    """
+    methods = list(dict.fromkeys(response["method"]))
+    kinds = list(dict.fromkeys(response["kind"]))
+    distances = list(dict.fromkeys(response["distance"]))
+    figure = _new_figure(12.0, 7.5)
+    axes = figure.subplots(2, max(2, len(kinds)), squeeze=False)
+    width = 0.8 / len(methods)
+    positions = np.arange(len(distances))
+    for column, kind in enumerate(kinds):
+        ax = axes[0, column]
+        rows = response[response["kind"] == kind]
+        top = max(0.1, float(np.nanmax(np.append(rows["reaction_time"].to_numpy(dtype=float), 0.0))))
+        for k, method in enumerate(methods):
+            mine = rows[rows["method"] == method].set_index("distance").loc[distances]
+            values = mine["reaction_time"].to_numpy(dtype=float)
+            x = positions + (k - (len(methods) - 1) / 2) * width
+            ax.bar(x, np.nan_to_num(values), width, color=METHOD_COLORS.get(method, "0.3"),
+                   label=METHOD_LABELS.get(method, method))
+            for xi, value, (_, row) in zip(x, values, mine.iterrows(), strict=True):
+                if not math.isfinite(value):
+                    text = "no threat" if not math.isfinite(row["first_threat_time"]) else "no reaction"
+                    ax.text(xi, 0.02 * top, text, rotation=90, ha="center", va="bottom", fontsize=7)
+                elif value == 0.0:
+                    ax.text(xi, 0.02 * top, "0 (same step)", rotation=90, ha="center", va="bottom", fontsize=7)
+                if row["outcome"] == "collision":
+                    ax.plot(xi, 0.9 * top, marker="X", color="tab:red", mec="black", ms=8)
+        ax.set_xticks(positions, [f"{d:g} m" for d in distances])
+        ax.set_ylim(0.0, 1.1 * top)
+        ax.set_xlabel("obstacle ahead when it appears", fontsize=9)
+        ax.set_ylabel("reaction time [s, simulated]", fontsize=9)
+        ax.set_title(f"Reaction time: {kind} (✖ = collision)", fontsize=10, loc="left")
+        ax.grid(True, axis="y", lw=0.3, color="0.8")
+    latency_ax, batch_ax = axes[1, 0], axes[1, 1]
+    for k, method in enumerate(methods):
+        rows = response[response["method"] == method].reset_index(drop=True)
+        color = METHOD_COLORS.get(method, "0.3")
+        x = np.arange(len(rows)) + (k - (len(methods) - 1) / 2) * width
+        medians = rows["decision_latency_ms"].to_numpy(dtype=float)
+        if latency_samples is not None and method in latency_samples:
+            samples = 1e3 * np.asarray(latency_samples[method])
+            low, high = np.percentile(samples, 25, axis=1), np.percentile(samples, 75, axis=1)
+            error = np.stack([medians - low, high - medians]).clip(0.0)
+        else:
+            error = None
+        latency_ax.bar(x, medians, width, color=color, yerr=error, capsize=2, label=METHOD_LABELS.get(method, method))
+        amortised = 1e3 * float(rows["decision_latency_amortised_ms"].iloc[0])
+        batch_ax.bar(k, amortised, 0.6, color=color)
+        batch_ax.text(k, amortised, f"{amortised:.2f} µs", ha="center", va="bottom", fontsize=8)
+    labels = [f"{row['kind'][:4]}. {row['distance']:g} m" for _, row in
+              response[response["method"] == methods[0]].iterrows()]
+    latency_ax.set_xticks(np.arange(len(labels)), labels, fontsize=8)
+    latency_ax.set_yscale("log")
+    latency_ax.set_ylabel("one decision, one vehicle [ms]", fontsize=9)
+    latency_ax.set_title("Decision latency under jit: median, interquartile bars", fontsize=10, loc="left")
+    latency_ax.grid(True, axis="y", which="both", lw=0.3, color="0.8")
+    batch_ax.set_xticks(np.arange(len(methods)), [METHOD_LABELS.get(m, m) for m in methods], fontsize=9)
+    batch_ax.set_ylabel("per vehicle in a batch [µs]", fontsize=9)
+    batch_ax.set_title("Amortised decision latency (one vmap-ed call)", fontsize=10, loc="left")
+    batch_ax.grid(True, axis="y", lw=0.3, color="0.8")
+    for extra in axes[0, len(kinds):]:
+        extra.set_visible(False)
+    handles, names = axes[0, 0].get_legend_handles_labels()
+    figure.legend(handles, names, loc="outside upper center", ncol=len(methods), fontsize=9, frameon=False,
+                  title="Response tests on the paper's road (obstacle in view from t = 0)", title_fontsize=12)
+    return figure

@@ -147,6 +147,18 @@ def free_gaps(blocked: BlockedIntervals, half_fov):
     return opening, jnp.where(is_gap, closing, opening)
 
 
+def candidate_cost(angle, target, previous, planner):
+    """Eq 20 plus the tie-break, C = k1·Δ(φ_c, φ_T) + k2·Δ(φ_c, φ_{s−1}) + k3·Δ(φ_c, φ_v) − side_bias·φ_c, for
+    candidate angles ``angle`` (any shape), all three directions relative to the heading (vehicle frame)."""
+    # Candidates are within [−π, π] of the heading, so Δ(θ + c, θ) = |c| needs no wrapping.
+    return (
+        planner.k1 * angle_difference(angle, target)
+        + planner.k2 * angle_difference(angle, previous)
+        + planner.k3 * jnp.abs(angle)
+        - planner.side_bias * angle
+    )
+
+
 def analyse_sectors(position, heading, speed, obstacles: Obstacles, target_direction, previous_direction,
                     params: Params, *, candidates: str = "nearest") -> SectorAnalysis:
     """Steps 1–4 for one vehicle. Directions ``target_direction`` (φ_T) and ``previous_direction`` (φ_{s−1})
@@ -174,14 +186,7 @@ def analyse_sectors(position, heading, speed, obstacles: Obstacles, target_direc
 
     angle = jnp.concatenate([0.5 * (right + left), right, left, target[None]])
     valid = jnp.concatenate([narrow & selected, wide & selected, wide & selected, target_free[None]])
-    # Candidates are within [−π, π] of the heading, so Δ(θ + c, θ) = |c| needs no wrapping.
-    cost = (
-        planner.k1 * angle_difference(angle, target)
-        + planner.k2 * angle_difference(angle, previous_direction - heading)
-        + planner.k3 * jnp.abs(angle)
-        - planner.side_bias * angle
-    )
-    cost = jnp.where(valid, cost, jnp.inf)
+    cost = jnp.where(valid, candidate_cost(angle, target, previous_direction - heading, planner), jnp.inf)
     has_candidate = jnp.any(valid)
     # The cheapest candidate, without an argmin: among exact ties (duplicated candidates, or a symmetric scene
     # with side_bias = 0) the leftmost angle wins.

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxavoid
+from jaxavoid.compare import decision_latency
 from jaxavoid.loop import rollout_unchecked
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
@@ -56,24 +57,11 @@ def time_evaluate(scenarios, params, config, repeats: int):
     return max(first - run, 0.0), run
 
 
-def single_decision_us(calls: int = 200) -> float:
+def single_decision_us(calls: int = 200, config: jaxavoid.SimConfig | None = None) -> float:
     """Median wall-clock of one planner decision for one vehicle under jit (8 obstacles), microseconds."""
-    scenario = scenarios_for(1, 8)[0]
-    params = jaxavoid.Params()
-    position = jnp.stack([scenario.vehicle.x, scenario.vehicle.y])
-
-    @jax.jit
-    def decide(position, heading, speed, obstacles):
-        return jaxavoid.sectors.choose_direction(position, heading, speed, obstacles, heading, heading, params)
-
-    args = (position, scenario.vehicle.heading, scenario.vehicle.speed, scenario.obstacles)
-    jax.block_until_ready(decide(*args))
-    times = []
-    for _ in range(calls):
-        start = time.perf_counter()
-        jax.block_until_ready(decide(*args))
-        times.append(time.perf_counter() - start)
-    return 1e6 * statistics.median(times)
+    config = jaxavoid.SimConfig() if config is None else config
+    times = decision_latency(scenarios_for(1, 8)[0], jaxavoid.Params(), config, calls)
+    return 1e6 * float(np.median(times))
 
 
 def gradient_ratio(batch: int, repeats: int) -> tuple[float, float]:

@@ -132,7 +132,7 @@ def test_never_chooses_a_colliding_sample_when_a_free_one_exists(name):
         params = jaxavoid.Params()
         target = _target(state)
         target_direction = float(state.heading)
-        control, direction, has_candidate = jax.jit(dwa_control, static_argnames="config")(
+        control, direction, has_candidate, _ = jax.jit(dwa_control, static_argnames="config")(
             state, obstacles, target, jnp.asarray(target_direction), params, config=CONFIG)
         rows = _numpy_evaluate(state, obstacles, target, params, CONFIG)
         margin = float(params.dwa.safety_margin)
@@ -177,7 +177,7 @@ def test_brakes_when_every_sample_collides(case):
     with jax.enable_x64(True):
         rows = _numpy_evaluate(state, obstacles, _target(state), params, CONFIG)
         assert not (rows[:, 2] >= float(params.dwa.safety_margin)).any()
-    control, direction, has_candidate = dwa_control(state, obstacles, _target(state), target_direction, params,
+    control, direction, has_candidate, _ = dwa_control(state, obstacles, _target(state), target_direction, params,
                                                     CONFIG)
     assert not bool(has_candidate)
     assert float(control.accel) == -float(params.vehicle.max_accel)
@@ -186,9 +186,9 @@ def test_brakes_when_every_sample_collides(case):
 
 
 def _outputs(state, obstacles, target_direction=0.0):
-    control, direction, has_candidate = dwa_control(state, obstacles, _target(state), jnp.asarray(target_direction),
+    control, direction, has_candidate, _ = dwa_control(state, obstacles, _target(state), jnp.asarray(target_direction),
                                                     jaxavoid.Params(), CONFIG)
-    _, score, clearance, _, _, _ = dwa_scores(state, obstacles, _target(state), jnp.asarray(target_direction),
+    _, score, clearance, _, _, _, _ = dwa_scores(state, obstacles, _target(state), jnp.asarray(target_direction),
                                               jaxavoid.Params(), CONFIG)
     return (float(control.accel), float(control.steer_rate), float(direction), bool(has_candidate),
             np.asarray(score), np.asarray(clearance))
@@ -224,8 +224,8 @@ def test_finite_values_and_gradients(case):
         state = jaxavoid.VehicleState(x, jnp.asarray(0.0), jnp.asarray(0.0), speed, jnp.asarray(0.0))
         obstacles = jaxavoid.Obstacles(obstacle_position[None], jnp.zeros((1, 2)), jnp.ones(1), jnp.ones(1, bool))
         target = jnp.stack([x + 7.0, jnp.asarray(0.0)])
-        control, direction, _ = dwa_control(state, obstacles, target, jnp.asarray(0.0), params, CONFIG)
-        _, score, clearance, _, _, _ = dwa_scores(state, obstacles, target, jnp.asarray(0.0), params, CONFIG)
+        control, direction, _, _ = dwa_control(state, obstacles, target, jnp.asarray(0.0), params, CONFIG)
+        _, score, clearance, _, _, _, _ = dwa_scores(state, obstacles, target, jnp.asarray(0.0), params, CONFIG)
         finite_score = jnp.where(jnp.isfinite(score), score, 0.0)
         return (control.accel + control.steer_rate + direction + jnp.sum(finite_score)
                 + jnp.sum(jnp.minimum(clearance, 3.0)))
