@@ -1,4 +1,4 @@
-"""The relaxed, differentiable closed loop: one planner, two modes (issue 5).
+"""The relaxed, differentiable closed loop: one planner, two modes.
 
 The hard loop (``SimConfig(planner_mode="hard")``, the default) is the truth every evaluation is judged by; its
 decisions (argmin over candidates, θ_min/θ_mid thresholds, collision and goal tests, termination) are piecewise

@@ -1,4 +1,4 @@
-"""Gradient-based tuning with optax through the relaxed, differentiable rollout (issue 5).
+"""Gradient-based tuning with optax through the relaxed, differentiable rollout.
 
 :func:`tune` minimises a relaxed objective (:mod:`jaxavoid.objectives`) over a chosen subset of dotted parameter
 names, on minibatches of training scenarios, with several starts in parallel (``vmap``), and every few steps

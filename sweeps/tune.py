@@ -1,4 +1,4 @@
-"""Gradient-based tuning of the paper's planner, the acceptance run of issue 5.
+"""Gradient-based tuning of the paper's planner, with a held-out before/after table.
 
     python sweeps/tune.py [--out DIR] [jaxavoid tune options]
 
@@ -12,7 +12,7 @@ paper's planner, the safety objective).
     python sweeps/tune.py --gradient-cost [--batch N] [--horizon H]
 
 instead times one ``value_and_grad`` of the relaxed objective against its forward pass and against the hard
-``evaluate`` (random_road(key(0), N), 8 obstacle rows, both CPU devices), per vehicle-step (issue 6 asks ≤ 5×).
+``evaluate`` (random_road(key(0), N), 8 obstacle rows, both CPU devices), per vehicle-step (the target is ≤ 5×).
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ from jaxavoid.tuning import DEFAULT_NAMES
 COLD = {"relaxation.cost_temperature": 1e-5, "relaxation.threshold_width": 1e-6,
         "relaxation.clearance_softness": 1e-6, "relaxation.goal_softness": 1e-6}
 CAPACITY = 8
-# the paper's parameters that tuning must reach (issue 5), more than tune() tunes by default
+# the paper's parameters that tuning must reach, more than tune() tunes by default
 PAPER_NAMES = ("planner.k1", "planner.k2", "planner.k3", "planner.theta_min", "planner.theta_mid",
                "planner.safety_margin", "tracking.k", "tracking.alpha")
 
