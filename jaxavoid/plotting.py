@@ -146,10 +146,9 @@ def _draw_road(ax: Axes, points: np.ndarray) -> None:
     ax.plot(*points[-1], ls="none", zorder=6, label=_label(ax, "goal", "goal (end of the path)"), **_STYLE["goal"])
 
 
-def _draw_scenario(ax: Axes, data: _Recorded, i: int) -> None:
-    steps = int(data.steps[i])
-    _draw_road(ax, data.points[i])
-
+def _draw_obstacles(ax: Axes, data: _Recorded, i: int, steps: int) -> None:
+    """Scenario i's valid obstacles: their discs at t = 0, and for those that move their tracks over ``steps``
+    steps and their discs at the end."""
     for j in np.flatnonzero(data.valid[i]):
         start, radius = data.obstacle_start[i, j], data.radius[i, j]
         track = np.concatenate([start[None], data.obstacle_track[i, :steps, j]])
@@ -160,6 +159,13 @@ def _draw_scenario(ax: Axes, data: _Recorded, i: int) -> None:
                     **_STYLE["track"])
             ax.add_patch(Circle(track[-1], radius, zorder=3, label=_label(ax, "obstacle_end", "obstacle at the end"),
                                 **_STYLE["obstacle_end"]))
+
+
+def _draw_scenario(ax: Axes, data: _Recorded, i: int) -> None:
+    steps = int(data.steps[i])
+    _draw_road(ax, data.points[i])
+
+    _draw_obstacles(ax, data, i, steps)
 
     vehicle = data.vehicle_positions(i)
     ax.plot(vehicle[:, 0], vehicle[:, 1], zorder=4, label=_label(ax, "vehicle", "vehicle"), **_STYLE["vehicle"])
@@ -381,17 +387,7 @@ def paths_figure(scenarios, episodes: dict, titles: Sequence[str] | None = None)
     for i, ax in enumerate(axes):
         _draw_road(ax, first.points[i])
         longest = max(recorded.values(), key=lambda data: int(data.steps[i]))
-        steps = int(longest.steps[i])
-        for j in np.flatnonzero(first.valid[i]):
-            start, radius = first.obstacle_start[i, j], first.radius[i, j]
-            track = np.concatenate([start[None], longest.obstacle_track[i, :steps, j]])
-            ax.add_patch(Circle(start, radius, zorder=3, label=_label(ax, "obstacle", "obstacle at t = 0"),
-                                **_STYLE["obstacle"]))
-            if np.linalg.norm(track[-1] - start) > 0.05:
-                ax.plot(track[:, 0], track[:, 1], zorder=2, label=_label(ax, "track", "obstacle track"),
-                        **_STYLE["track"])
-                ax.add_patch(Circle(track[-1], radius, zorder=3,
-                                    label=_label(ax, "obstacle_end", "obstacle at the end"), **_STYLE["obstacle_end"]))
+        _draw_obstacles(ax, longest, i, int(longest.steps[i]))
         summary = []
         for method, data in recorded.items():
             color = METHOD_COLORS.get(method, "0.3")

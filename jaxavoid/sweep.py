@@ -582,8 +582,8 @@ def run_example(spec_path, quick: dict[tuple[str, str], object], quick_help: str
     """The command line shared by the example studies in ``sweeps/``: ``[--out DIR] [--quick] [--resume]``.
 
     Loads the TOML spec at ``spec_path``; with ``--quick`` sets each ``(table, key)`` of ``quick`` to its value
-    (smaller sizes); runs the sweep into DIR (default ``sweeps-out/<spec name>[-quick]``) and returns the results
-    and the folder. A malformed spec or folder exits with status 2 and a one-line message.
+    (smaller sizes); runs the sweep into DIR (default ``sweeps-out/<spec name>[-quick]``), prints its size and wall
+    time, and returns the results and the folder. A malformed spec or folder exits with status 2 and a one-line message.
     """
     import argparse
     import tomllib
@@ -604,4 +604,6 @@ def run_example(spec_path, quick: dict[tuple[str, str], object], quick_help: str
         results = run_sweep(spec, out, resume=args.resume)
     except ValidationError as error:
         parser.exit(2, f"{parser.prog}: error: {error}\n")
+    scenarios = results.manifest["sweep"]["scenarios"]["count"]
+    print(f"{len(results.aggregate)} parameter sets x {scenarios} roads in {results.wall_seconds:.1f} s")
     return results, out

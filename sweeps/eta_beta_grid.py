@@ -66,8 +66,6 @@ def main(argv=None) -> int:
     quick = {("scenarios", "count"): 16}
     results, out = run_example(SPEC, quick, "16 roads instead of 256", description=__doc__.splitlines()[0], argv=argv)
     aggregate = results.aggregate
-    scenarios = results.manifest["sweep"]["scenarios"]["count"]
-    print(f"{len(aggregate)} parameter sets x {scenarios} roads in {results.wall_seconds:.1f} s")
 
     # η and β cannot move the car: the safety metrics must be identical across every (η, β) of a controller.
     spread = aggregate.groupby(list(CONTROLLER))[["success_rate", "collision_rate", "path_length_mean"]].nunique()

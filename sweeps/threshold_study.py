@@ -45,8 +45,6 @@ def main(argv=None) -> int:
     quick = {("scenarios", "count"): 16}
     results, out = run_example(SPEC, quick, "16 roads instead of 512", description=__doc__.splitlines()[0], argv=argv)
     aggregate = results.aggregate
-    scenarios = results.manifest["sweep"]["scenarios"]["count"]
-    print(f"{len(aggregate)} parameter sets x {scenarios} roads in {results.wall_seconds:.1f} s")
     summary = summary_table(aggregate)
     summary.to_csv(out / "threshold_summary.csv", index=False)
     print(summary.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
