@@ -51,7 +51,7 @@ import numpy as np
 from jaxavoid.loop import Metrics, evaluate
 from jaxavoid.params import Params, SimConfig
 from jaxavoid.scenarios import OBSTACLE_KINDS, concatenate_scenarios, paper_road, random_road
-from jaxavoid.stats import mean_interval
+from jaxavoid.stats import format_interval, format_number, mean_interval
 from jaxavoid.validation import ValidationError
 
 PAPER_DISTANCES = (30.0, 20.0, 10.0)  # m, the paper's response tests
@@ -118,11 +118,21 @@ def integer_option(low: int, high: int | None = None):
     return parse
 
 
+def _add_random_road_options(parser: argparse.ArgumentParser, default_scenarios: int) -> None:
+    """--scenarios, --horizon and --seed of a command that rolls out ``random_road(key(seed), scenarios)``."""
+    default_horizon = SimConfig().horizon
+    parser.add_argument("--scenarios", metavar="N", type=integer_option(1), default=default_scenarios,
+                        help=f"number of random roads, >= 1 (default: {default_scenarios})")
+    parser.add_argument("--horizon", metavar="H", type=integer_option(1), default=default_horizon,
+                        help=f"steps per episode, >= 1, of {SimConfig().dt:g} s each (default: {default_horizon})")
+    parser.add_argument("--seed", metavar="S", type=integer_option(0, MAX_SEED), default=0,
+                        help=f"PRNG seed of the random roads, in [0, {MAX_SEED}] (default: 0)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxavoid", description="Dynamic obstacle avoidance with moving "
                                      "sub-targets, as a JAX-vectorised batch evaluator.")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    default_horizon = SimConfig().horizon
     demo = commands.add_parser(
         "demo", help="roll out the paper's road and a random batch; print metrics, write a CSV and a figure",
         description="Roll out the paper's road (static, vehicle and pedestrian obstacles at 30/20/10 m) and N "
@@ -130,12 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "DIR/metrics.csv (one row per random scenario) and DIR/trajectories.png.")
     demo.add_argument("--out", metavar="DIR", default="demo-out",
                       help="folder for metrics.csv and trajectories.png, created if missing (default: demo-out)")
-    demo.add_argument("--scenarios", metavar="N", type=integer_option(1), default=1024,
-                      help="number of random scenarios, >= 1 (default: 1024)")
-    demo.add_argument("--horizon", metavar="H", type=integer_option(1), default=default_horizon,
-                      help=f"steps per episode, >= 1, of {SimConfig().dt:g} s each (default: {default_horizon})")
-    demo.add_argument("--seed", metavar="S", type=integer_option(0, MAX_SEED), default=0,
-                      help=f"PRNG seed of the random roads, in [0, {MAX_SEED}] (default: 0)")
+    _add_random_road_options(demo, 1024)
     demo.set_defaults(handler=_demo, command_parser=demo)
 
     compare = commands.add_parser(
@@ -146,12 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "response.png and paths.png.")
     compare.add_argument("--out", metavar="DIR", default="compare-out",
                          help="folder for the tables and figures, created if missing (default: compare-out)")
-    compare.add_argument("--scenarios", metavar="N", type=integer_option(1), default=4096,
-                         help="number of random roads, >= 1 (default: 4096)")
-    compare.add_argument("--seed", metavar="S", type=integer_option(0, MAX_SEED), default=0,
-                         help=f"PRNG seed of the random roads, in [0, {MAX_SEED}] (default: 0)")
-    compare.add_argument("--horizon", metavar="H", type=integer_option(1), default=default_horizon,
-                         help=f"steps per episode, >= 1, of {SimConfig().dt:g} s each (default: {default_horizon})")
+    _add_random_road_options(compare, 4096)
     compare.add_argument("--latency-calls", metavar="C", type=integer_option(1), default=200,
                          help="timed single-vehicle decisions per response scenario, >= 1 (default: 200)")
     compare.add_argument("--latency-batch", metavar="B", type=integer_option(1), default=4096,
@@ -192,16 +192,6 @@ def _decimals(*values: float) -> int:
     return int(min(4, max(0, 3 - math.floor(math.log10(scale)))))
 
 
-def _number(value: float, decimals: int) -> str:
-    return "n/a" if not math.isfinite(value) else f"{value:.{decimals}f}"
-
-
-def _interval(low: float, high: float, decimals: int, scale: float = 1.0, unit: str = "") -> str:
-    if not (math.isfinite(low) and math.isfinite(high)):
-        return "n/a"
-    return f"[{low * scale:.{decimals}f}{unit}, {high * scale:.{decimals}f}{unit}]"
-
-
 def _seconds(value: float) -> str:
     return "-" if not math.isfinite(value) else f"{value:.2f} s"
 
@@ -240,7 +230,7 @@ def _random_table(metrics: dict[str, np.ndarray]) -> list[str]:
     for name in OUTCOMES:
         n, mean, low, high = mean_interval(metrics[name].astype(float))
         lines.append(f"  {name:<11}{int(metrics[name].sum()):>6}{mean * 100:>8.1f}%  "
-                     f"{_interval(low, high, 1, 100.0, '%')}")
+                     f"{format_interval(low, high, 1, 100.0, '%')}")
     lines.append("")
     lines.append(f"  {'metric':<26}{'n':>5} {'mean':>12}  {'95% CI':<24}unit")
     for name in METRIC_NAMES:
@@ -249,8 +239,8 @@ def _random_table(metrics: dict[str, np.ndarray]) -> list[str]:
         n, mean, low, high = mean_interval(metrics[name])
         decimals = _decimals(mean, high - mean if math.isfinite(high) else math.nan)
         marker = "*" if n < count else " "
-        lines.append(f"  {name:<26}{n:>5}{marker}{_number(mean, decimals):>12}  "
-                     f"{_interval(low, high, decimals):<24}{METRIC_UNITS.get(name, '')}".rstrip())
+        lines.append(f"  {name:<26}{n:>5}{marker}{format_number(mean, decimals):>12}  "
+                     f"{format_interval(low, high, decimals):<24}{METRIC_UNITS.get(name, '')}".rstrip())
     lines.append("  * averaged over the n episodes where the metric is defined (NaN: the event did not happen; "
                  "inf: no obstacle)")
     return lines

@@ -58,7 +58,7 @@ from tqdm.auto import tqdm
 from jaxavoid.loop import Episode, Metrics, decide, evaluate, shard_scenarios
 from jaxavoid.params import METHODS, Params, SimConfig, validate_params
 from jaxavoid.scenarios import Scenario, concatenate_scenarios, paper_road, random_road
-from jaxavoid.stats import mean_interval
+from jaxavoid.stats import format_interval, format_number, mean_interval
 from jaxavoid.storage import atomic_parquet, atomic_write
 from jaxavoid.validation import ValidationError, check_int
 
@@ -433,10 +433,6 @@ def write_comparison(comparison: Comparison, out: str | os.PathLike) -> dict[str
 # ----------------------------------------------------------------------------------------------------- printing
 
 
-def _format(value: float, decimals: int) -> str:
-    return "n/a" if not math.isfinite(value) else f"{value:.{decimals}f}"
-
-
 def _decimals_for(metric: str) -> int:
     if metric.endswith("_rate"):
         return 1
@@ -449,10 +445,9 @@ def _cell(row, metric: str) -> str:
     scale = 100.0 if metric.endswith("_rate") else 1.0
     unit = "%" if metric.endswith("_rate") else ""
     decimals = _decimals_for(metric)
-    mean = _format(row["mean"] * scale, decimals)
-    if not (math.isfinite(row["ci_low"]) and math.isfinite(row["ci_high"])):
-        return f"{mean}{unit}"
-    return f"{mean}{unit} [{row['ci_low'] * scale:.{decimals}f}, {row['ci_high'] * scale:.{decimals}f}]"
+    mean = f"{format_number(row['mean'] * scale, decimals)}{unit}"
+    interval = format_interval(row["ci_low"], row["ci_high"], decimals, scale)
+    return mean if interval == "n/a" else f"{mean} {interval}"
 
 
 def summary_table(comparison: Comparison) -> str:
@@ -477,9 +472,9 @@ def differences_table(comparison: Comparison) -> str:
     for _, row in comparison.differences.iterrows():
         scale = 100.0 if row["metric"].endswith("_rate") else 1.0
         decimals = _decimals_for(row["metric"])
-        interval = ("n/a" if not math.isfinite(row["ci_low"]) else
-                    f"[{row['ci_low'] * scale:.{decimals}f}, {row['ci_high'] * scale:.{decimals}f}]")
-        lines.append(f"{row['reference']:<12}{row['metric']:<26}{_format(row['difference'] * scale, decimals):>12}  "
+        difference = format_number(row["difference"] * scale, decimals)
+        interval = format_interval(row["ci_low"], row["ci_high"], decimals, scale)
+        lines.append(f"{row['reference']:<12}{row['metric']:<26}{difference:>12}  "
                      f"{interval:<22}{row['n']:>6}  {row['verdict']}")
     lines.append("(rates in percentage points; time_to_goal and path_length over roads both methods finish)")
     return "\n".join(lines)

@@ -30,3 +30,15 @@ def mean_interval(values, z: float = Z_95) -> tuple[int, float, float, float]:
         return n, mean, math.nan, math.nan
     half = z * float(values.std(ddof=1)) / math.sqrt(n)
     return n, mean, mean - half, mean + half
+
+
+def format_number(value: float, decimals: int) -> str:
+    """``value`` with ``decimals`` decimals, or "n/a" when it is not finite."""
+    return "n/a" if not math.isfinite(value) else f"{value:.{decimals}f}"
+
+
+def format_interval(low: float, high: float, decimals: int, scale: float = 1.0, unit: str = "") -> str:
+    """"[low, high]" scaled by ``scale`` with ``unit`` after each bound, or "n/a" when a bound is not finite."""
+    if not (math.isfinite(low) and math.isfinite(high)):
+        return "n/a"
+    return f"[{low * scale:.{decimals}f}{unit}, {high * scale:.{decimals}f}{unit}]"
