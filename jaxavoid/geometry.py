@@ -29,6 +29,23 @@ def angle_difference(a, b):
     return jnp.abs(wrap_angle(a - b))
 
 
+def small_min(values):
+    """``jnp.min(values, axis=-1)`` over a small static last axis, as a pairwise tree of elementwise minima unrolled
+    at trace time.
+
+    Under ``vmap`` a ``jnp.min`` over such an axis becomes a narrow row reduction of a (batch, k) array, which XLA:CPU
+    can run slower than k − 1 elementwise minima of (batch,) columns fused with their producer. Not a general rule:
+    where the producer has several consumers the columns can make XLA duplicate it, so use it where measured to help
+    (``sweeps/throughput.py`` before and after).
+    """
+    values = jnp.asarray(values)
+    columns = [values[..., i] for i in range(values.shape[-1])]
+    while len(columns) > 1:
+        paired = [jnp.minimum(columns[i], columns[i + 1]) for i in range(0, len(columns) - 1, 2)]
+        columns = paired + columns[len(paired) * 2:]
+    return columns[0]
+
+
 def safe_norm(vector, axis=-1):
     """Euclidean norm over ``axis`` whose gradient at the zero vector is 0 instead of NaN."""
     squared = jnp.sum(vector * vector, axis=axis)

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxavoid._pytree import pytree_dataclass
-from jaxavoid.geometry import offset_from_segment, safe_atan2, safe_norm, safe_sqrt, wrap_angle
+from jaxavoid.geometry import offset_from_segment, safe_atan2, safe_norm, safe_sqrt, small_min, wrap_angle
 
 # A floor on ρ² in the bearing rate φ̇_d (eq 6): (0.5 m)², so that φ̇_d stays bounded as the car reaches the
 # sub-target instead of blowing up like 1/ρ.
@@ -101,7 +101,7 @@ def distance_to_path(path: Path, point):
     to_goal = point - path.goal
     beyond = jnp.maximum(jnp.dot(to_goal, path.goal_direction), 0.0)
     ray = to_goal - beyond * path.goal_direction
-    return safe_sqrt(jnp.minimum(jnp.min(gx * gx + gy * gy), ray[0] * ray[0] + ray[1] * ray[1]))
+    return safe_sqrt(jnp.minimum(small_min(gx * gx + gy * gy), ray[0] * ray[0] + ray[1] * ray[1]))
 
 
 def subtarget_speed(rho, tangent, nominal_speed, alpha):

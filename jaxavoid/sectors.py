@@ -23,6 +23,7 @@ says *world*. For one vehicle and N obstacle rows:
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import jax.numpy as jnp
@@ -39,7 +40,7 @@ class BlockedIntervals:
 
     Attributes:
         start, end: (N,) one interval per obstacle row; inactive rows (not sensed, or outside the view) hold the
-            empty interval [−W, −W].
+            empty interval [W, W] at the view's left edge, where it can neither cover a point nor close a gap early.
         active: (N,) bool.
         wrap_left_end: the interval [−W, wrap_left_end] re-entering from past +π (−W when empty).
         wrap_right_start: the interval [wrap_right_start, W] re-entering from past −π (W when empty).
@@ -116,7 +117,7 @@ def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Pa
     wrap_left_end = jnp.minimum(jnp.max(jnp.where(sensed, high, -jnp.inf)) - TWO_PI, half_fov)
     wrap_right_start = jnp.maximum(jnp.min(jnp.where(sensed, low, jnp.inf)) + TWO_PI, -half_fov)
     return BlockedIntervals(
-        start=jnp.where(active, start, -half_fov), end=jnp.where(active, end, -half_fov), active=active,
+        start=jnp.where(active, start, half_fov), end=jnp.where(active, end, half_fov), active=active,
         wrap_left_end=jnp.maximum(wrap_left_end, -half_fov), wrap_right_start=jnp.minimum(wrap_right_start, half_fov),
     )
 
@@ -129,22 +130,25 @@ def free_gaps(blocked: BlockedIntervals, half_fov):
     beyond it, or at the left edge W. This is O(N²) comparisons, which vectorise far better than a sort, and gives
     the same set of gaps as sorting the starts and merging with a running maximum of the ends. Slots that hold no
     gap get width 0. Returns (right, left), each (N + 2,).
+
+    An opening o is covered by row j when s_j ≤ o < e_j, and row j can close its gap when s_j ≥ o; both tests fold
+    into one value per pair, s_j when s_j ≥ o, −∞ when row j covers o, W otherwise, whose minimum over the rows is
+    the closing point, or −∞ for a covered opening (at s_j = o either reading gives a gap of width 0). Inactive rows
+    hold [W, W] and contribute W, so no mask enters. The loop over the N rows is unrolled at trace time (N is the
+    static capacity): on the CPU, N elementwise passes over the (N + 2,) openings run about twice as fast as the
+    (N + 2, N) comparison matrix and its reductions, which XLA lowers to narrow row reductions (measured with
+    ``sweeps/throughput.py --profile``).
     """
     start, end, active = blocked.start, blocked.end, blocked.active
     left_end, right_start = blocked.wrap_left_end, blocked.wrap_right_start
-    dtype = start.dtype
-    opening = jnp.concatenate([jnp.stack([-half_fov, left_end]).astype(dtype), end])
+    opening = jnp.concatenate([jnp.stack([-half_fov, left_end]).astype(start.dtype), end])
     can_open = jnp.concatenate([jnp.ones((1,), bool), (left_end > -half_fov)[None], active])
-    covered = jnp.any(active[None, :] & (start[None, :] <= opening[:, None]) & (opening[:, None] < end[None, :]),
-                      axis=1)
-    covered |= opening < left_end
-    covered |= (right_start <= opening) & (opening < half_fov)
-    next_start = jnp.min(jnp.where(active[None, :] & (start[None, :] >= opening[:, None]), start[None, :], jnp.inf),
-                         axis=1)
-    next_start = jnp.minimum(next_start, jnp.where(right_start >= opening, right_start, jnp.inf))
-    closing = jnp.minimum(next_start, half_fov)
-    is_gap = can_open & ~covered
-    return opening, jnp.where(is_gap, closing, opening)
+    covered = (opening < left_end) | ((right_start <= opening) & (opening < half_fov))
+    closing = jnp.where(covered, -jnp.inf, jnp.where(right_start >= opening, right_start, half_fov))
+    for row in range(start.shape[-1]):
+        closing = jnp.minimum(closing, jnp.where(start[row] >= opening, start[row],
+                                                 jnp.where(opening < end[row], -jnp.inf, half_fov)))
+    return opening, jnp.where(can_open & (closing > -jnp.inf), closing, opening)
 
 
 def candidate_cost(angle, target, previous, planner):
@@ -184,17 +188,24 @@ def analyse_sectors(position, heading, speed, obstacles: Obstacles, target_direc
     else:
         raise ValueError(f"candidates must be 'nearest' or 'all', got {candidates!r}")
 
-    angle = jnp.concatenate([0.5 * (right + left), right, left, target[None]])
-    valid = jnp.concatenate([narrow & selected, wide & selected, wide & selected, target_free[None]])
-    cost = jnp.where(valid, candidate_cost(angle, target, previous_direction - heading, planner), jnp.inf)
-    has_candidate = jnp.any(valid)
+    previous = previous_direction - heading
+    # The four candidate groups of step 3, costed and minimised group by group: a concatenation of them inside the
+    # cost computation makes XLA:CPU emit one slow gather-like loop over all 3G + 1 candidates (measured).
+    groups = ((0.5 * (right + left), narrow & selected), (right, wide & selected), (left, wide & selected),
+              (target, target_free))
+    costs = [jnp.where(valid, candidate_cost(angle, target, previous, planner), jnp.inf) for angle, valid in groups]
+    lowest = functools.reduce(jnp.minimum, [jnp.min(cost) for cost in costs])
+    has_candidate = jnp.isfinite(lowest)
     # The cheapest candidate, without an argmin: among exact ties (duplicated candidates, or a symmetric scene
     # with side_bias = 0) the leftmost angle wins.
-    best = jnp.max(jnp.where(cost == jnp.min(cost), angle, -jnp.inf))
+    best = functools.reduce(jnp.maximum, [jnp.max(jnp.where(cost == lowest, angle, -jnp.inf))
+                                          for (angle, _), cost in zip(groups, costs, strict=True)])
     direction = jnp.where(has_candidate, wrap_angle(heading + best), previous_direction)
     return SectorAnalysis(
         gap_right=right, gap_left=left, free=free, narrow=narrow, wide=wide, selected=selected,
-        candidate_angle=angle, candidate_valid=valid, cost=cost, target_free=target_free,
+        candidate_angle=jnp.concatenate([jnp.atleast_1d(angle) for angle, _ in groups]),
+        candidate_valid=jnp.concatenate([jnp.atleast_1d(valid) for _, valid in groups]),
+        cost=jnp.concatenate([jnp.atleast_1d(cost) for cost in costs]), target_free=target_free,
         direction=direction, has_candidate=has_candidate,
     )
 

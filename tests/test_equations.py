@@ -74,6 +74,16 @@ def test_wrap_angle_keeps_plus_and_minus_pi():
     assert float(geometry.wrap_angle(jnp.float32(-pi32))) == -float(pi32)
 
 
+@pytest.mark.parametrize("size", [1, 2, 7, 15])
+def test_small_min_equals_numpy_min_over_the_last_axis(size):
+    values = np.random.default_rng(size).normal(size=(3, 4, size)).astype(np.float32)
+    values[0, 0, :] = np.inf
+    values[1, 2, -1] = -np.inf
+    np.testing.assert_array_equal(np.asarray(geometry.small_min(values)), values.min(axis=-1))
+    batched = jax.jit(jax.vmap(geometry.small_min))(values.reshape(12, size))
+    np.testing.assert_array_equal(np.asarray(batched), values.reshape(12, size).min(axis=-1))
+
+
 def test_angle_difference():
     # Δ(3, −3) = |wrap(6)| = 2π − 6 = 0.283185 (the short way round through ±π)
     close(geometry.angle_difference(jnp.float32(3.0), jnp.float32(-3.0)), 2 * PI - 6.0)

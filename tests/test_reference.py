@@ -8,10 +8,12 @@ agreement asked is far tighter than float32 resolution.
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxavoid
+from jaxavoid.sectors import analyse_sectors
 from tests import numpy_reference
 
 HORIZON = 400
@@ -88,3 +90,40 @@ def test_float32_rollout_tracks_reference_on_a_parked_car():
     np.testing.assert_allclose(np.asarray(episode.trajectory.vehicle.x), trajectory["x"], atol=2e-3)
     np.testing.assert_allclose(np.asarray(episode.trajectory.vehicle.y), trajectory["y"], atol=2e-3)
     assert abs(float(episode.metrics.min_clearance) - metrics["min_clearance"]) < 2e-3
+
+
+@pytest.mark.parametrize("fov", [math.pi, 2 * math.pi])
+def test_planner_matches_numpy_reference_on_crowded_scenes(fov):
+    """The free-gap search and the candidate choice (eq 18-20) on their own, against the reference's sort-and-merge
+    gaps: crowded random scenes with overlapping discs, discs on top of the vehicle, duplicated rows, padding rows and
+    intervals wrapping past ±π, in float64. Same direction and candidate flag, and the same gaps."""
+    rng = np.random.default_rng(7)
+    params = jaxavoid.Params().replace(**{"planner.fov": fov, "planner.theta_min": 0.05, "planner.theta_mid": 0.4})
+    params_dict = _params_dict(params)
+    capacity, scenes = 12, 300
+    with jax.enable_x64(True):
+        position = rng.uniform(-5, 5, (scenes, capacity, 2))
+        position[::7, 0] = position[::7, 1]  # a duplicated row
+        position[::11, 2] = 0.0  # a disc on top of the vehicle
+        velocity = rng.uniform(-3, 3, (scenes, capacity, 2))
+        radius = rng.uniform(0.1, 1.5, (scenes, capacity))
+        valid = rng.uniform(size=(scenes, capacity)) < 0.7
+        heading = rng.uniform(-4, 4, scenes)
+        speed = rng.uniform(0, 8, scenes)
+        target = rng.uniform(-math.pi, math.pi, scenes)
+        previous = rng.uniform(-math.pi, math.pi, scenes)
+        obstacles = jaxavoid.Obstacles(position=jnp.asarray(position), velocity=jnp.asarray(velocity),
+                                       radius=jnp.asarray(radius), valid=jnp.asarray(valid))
+        analysis = jax.jit(jax.vmap(lambda o, h, v, t, q: analyse_sectors(
+            jnp.zeros(2), h, v, o, t, q, params)))(obstacles, heading, speed, target, previous)
+        for i in range(scenes):
+            expected = numpy_reference.free_sectors(np.zeros(2), heading[i], speed[i], position[i], velocity[i],
+                                                    radius[i], valid[i], target[i], previous[i], params_dict)
+            assert bool(analysis.has_candidate[i]) == expected["has_candidate"], i
+            assert abs(float(analysis.direction[i]) - expected["direction"]) < 1e-9, i
+            # Distinct gaps: identical rows open the same gap twice here (the same candidates, the same choice).
+            right, left = np.asarray(analysis.gap_right[i]), np.asarray(analysis.gap_left[i])
+            gaps = np.unique(np.round(np.stack([right, left], 1)[left - right > 1e-12], 9), axis=0)
+            a, b = expected["gaps"]
+            reference_gaps = np.unique(np.round(np.stack([a, b], 1)[b - a > 1e-12], 9), axis=0)
+            np.testing.assert_allclose(gaps, reference_gaps, atol=2e-9)
