@@ -35,7 +35,24 @@ def _use_every_cpu_core() -> None:
         pass  # backends already initialised: keep what the user has
 
 
+def _run_small_calls_inline() -> None:
+    """Run single-device CPU computations on the calling thread (``jax_cpu_enable_async_dispatch=False``).
+
+    Every jaxavoid call waits for its result, so dispatching to a worker thread buys no overlap, and the hand-over
+    costs more than a single-vehicle decision itself: 54–96 µs per decision with it, 24 µs without (measured with
+    ``compare.decision_latency``). Sharded computations (``evaluate`` over several devices) are not affected. Left
+    alone when ``JAX_CPU_ENABLE_ASYNC_DISPATCH`` is set (the user's choice) or JAX has already started its backends.
+    """
+    if "JAX_CPU_ENABLE_ASYNC_DISPATCH" in _os.environ:
+        return
+    try:
+        _jax.config.update("jax_cpu_enable_async_dispatch", False)
+    except RuntimeError:
+        pass
+
+
 _use_every_cpu_core()
+_run_small_calls_inline()
 
 from jaxavoid import (
     compare,

@@ -145,7 +145,8 @@ def soft_sector_choice(position, heading, speed, obstacles: Obstacles, target_di
                        params: Params, *, candidates: str = "nearest") -> SoftChoice:
     """The relaxed eq 18–20 for one vehicle; arguments as :func:`jaxavoid.sectors.analyse_sectors`."""
     planner, relax = params.planner, params.relaxation
-    right, left = free_gaps(blocked_intervals(position, heading, speed, obstacles, params), 0.5 * planner.fov)
+    right, left = free_gaps(blocked_intervals(position, heading, speed, obstacles, params), 0.5 * planner.fov,
+                            unroll=False)
     width = left - right
     exists = width > 0.0  # empty slots (width 0) are no gaps at all, whatever the temperature
     sharpness = 1.0 / relax.threshold_width

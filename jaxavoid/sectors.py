@@ -122,22 +122,26 @@ def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Pa
     )
 
 
-def free_gaps(blocked: BlockedIntervals, half_fov):
+def free_gaps(blocked: BlockedIntervals, half_fov, *, unroll: bool = True):
     """Step 2: the free gaps (θ_r, θ_l) between the blocked intervals, exactly, without sorting.
 
     A gap opens at the view's right edge −W, at the end of the left wrap interval, or at the end of an active
     obstacle interval, unless some interval covers that point; it closes at the nearest interval start at or
     beyond it, or at the left edge W. This is O(N²) comparisons, which vectorise far better than a sort, and gives
     the same set of gaps as sorting the starts and merging with a running maximum of the ends. Slots that hold no
-    gap get width 0. Returns (right, left), each (N + 2,).
+    gap get width 0. Returns (right, left), each (N + 2,), for one vehicle.
 
     An opening o is covered by row j when s_j ≤ o < e_j, and row j can close its gap when s_j ≥ o; both tests fold
     into one value per pair, s_j when s_j ≥ o, −∞ when row j covers o, W otherwise, whose minimum over the rows is
     the closing point, or −∞ for a covered opening (at s_j = o either reading gives a gap of width 0). Inactive rows
-    hold [W, W] and contribute W, so no mask enters. The loop over the N rows is unrolled at trace time (N is the
-    static capacity): on the CPU, N elementwise passes over the (N + 2,) openings run about twice as fast as the
-    (N + 2, N) comparison matrix and its reductions, which XLA lowers to narrow row reductions (measured with
-    ``sweeps/throughput.py --profile``).
+    hold [W, W] and contribute W, so no mask enters.
+
+    ``unroll`` only chooses how XLA sees the same arithmetic, with identical results. Unrolled (the default), the
+    rows are N elementwise passes over the (N + 2,) openings: on the CPU the hard planner runs about twice as fast
+    as with the (N + 2, N) matrix and its row reduction. The relaxed planner, whose many smooth consumers of the
+    gaps make XLA recompute the unrolled chain in each of them, is faster with the matrix (``unroll=False``): 1.6
+    against 1.9 µs per vehicle-step forward and 8.5 against 10.2 µs for ``value_and_grad``, measured in one process
+    (``sweeps/tune.py --gradient-cost`` times the relaxed objective).
     """
     start, end, active = blocked.start, blocked.end, blocked.active
     left_end, right_start = blocked.wrap_left_end, blocked.wrap_right_start
@@ -145,9 +149,15 @@ def free_gaps(blocked: BlockedIntervals, half_fov):
     can_open = jnp.concatenate([jnp.ones((1,), bool), (left_end > -half_fov)[None], active])
     covered = (opening < left_end) | ((right_start <= opening) & (opening < half_fov))
     closing = jnp.where(covered, -jnp.inf, jnp.where(right_start >= opening, right_start, half_fov))
-    for row in range(start.shape[-1]):
-        closing = jnp.minimum(closing, jnp.where(start[row] >= opening, start[row],
-                                                 jnp.where(opening < end[row], -jnp.inf, half_fov)))
+
+    def closing_by(row_start, row_end, point):
+        return jnp.where(row_start >= point, row_start, jnp.where(point < row_end, -jnp.inf, half_fov))
+
+    if unroll:
+        for row in range(start.shape[-1]):
+            closing = jnp.minimum(closing, closing_by(start[row], end[row], opening))
+    else:
+        closing = jnp.minimum(closing, jnp.min(closing_by(start[None, :], end[None, :], opening[:, None]), axis=1))
     return opening, jnp.where(can_open & (closing > -jnp.inf), closing, opening)
 
 

@@ -446,6 +446,43 @@ def tune(train: Scenario, heldout: Scenario, *, names=None, params: Params | Non
                       objective=objective, seconds=time.perf_counter() - started)
 
 
+def gradient_cost(scenarios: Scenario, params: Params | None = None, config: SimConfig | None = None,
+                  objective="safety", repeats: int = 3) -> dict[str, float]:
+    """What a gradient costs against a forward pass: median wall seconds per vehicle-step of the hard closed loop
+    (``evaluate``), the relaxed objective (``config.replace(planner_mode="relaxed")``, :func:`relaxed_objective`)
+    and its ``value_and_grad`` with respect to every parameter, for the S scenarios sharded over the devices.
+
+    Each function is compiled and run once before ``repeats`` timed runs. Returns the three figures under
+    ``hard_forward``, ``relaxed_forward`` and ``relaxed_value_and_grad`` (seconds per vehicle-step), with
+    ``vehicle_steps`` (S, padded to the device count, times the horizon).
+    """
+    from jaxavoid.loop import evaluate, shard_scenarios
+
+    params = Params() if params is None else params
+    config = SimConfig() if config is None else config
+    objective = as_objective(objective)
+    check_int("repeats", repeats, 1)
+    count = validate_scenario(scenarios, config, batched=True)
+    sharded, replicated, padded = shard_scenarios(scenarios, params, count)
+    relaxed = config.replace(planner_mode="relaxed", record=False)
+    loss = functools.partial(relaxed_objective, sharded, config=relaxed, objective=objective)
+    forward, both = jax.jit(loss), jax.jit(jax.value_and_grad(loss))
+    calls = {"hard_forward": lambda: evaluate(sharded, replicated, config.replace(planner_mode="hard")),
+             "relaxed_forward": lambda: forward(replicated),
+             "relaxed_value_and_grad": lambda: both(replicated)}
+    steps = padded * config.horizon
+    result = {"vehicle_steps": float(steps)}
+    for name, call in calls.items():
+        jax.block_until_ready(call())
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            jax.block_until_ready(call())
+            times.append(time.perf_counter() - start)
+        result[name] = float(np.median(times)) / steps
+    return result
+
+
 def _schedule_values(settings: OptimiserSettings) -> np.ndarray:
     schedule = learning_rate_schedule(settings)
     return np.asarray([float(schedule(i)) for i in range(settings.steps)])

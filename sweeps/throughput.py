@@ -1,6 +1,6 @@
 """Throughput of the closed loop against the NumPy reference, in one run, on this machine.
 
-    python sweeps/throughput.py            # the full table (about 12 minutes on 2 cores)
+    python sweeps/throughput.py            # the full table (about 9 minutes on 2 cores)
     python sweeps/throughput.py --quick    # small sizes, a smoke run
     python sweeps/throughput.py --json     # ... and a last line holding a JSON object of the headline figures
 
@@ -15,22 +15,25 @@ Speed claims are ratios measured here, in this run; timings are medians of repea
 from __future__ import annotations
 
 import argparse
+import glob
+import gzip
 import json
 import os
 import platform
+import re
 import statistics
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import jaxavoid
 from jaxavoid.compare import decision_latency
-from jaxavoid.loop import rollout_unchecked
+from jaxavoid.tuning import gradient_cost
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 from tests import numpy_reference as reference  # noqa: E402  (the independent NumPy reference of the test suite)
@@ -64,31 +67,11 @@ def single_decision_us(calls: int = 200, config: jaxavoid.SimConfig | None = Non
     return 1e6 * float(np.median(times))
 
 
-def gradient_ratio(batch: int, repeats: int) -> tuple[float, float]:
-    """(forward s, value_and_grad s) of the mean episode return w.r.t. every parameter, per batch.
-
-    The relaxed planner does not exist yet, so this differentiates the hard rollout: the same arithmetic, and so
-    the same cost, as a relaxed one of the same structure.
-    """
-    scenarios = scenarios_for(batch, 8)
-    config = jaxavoid.SimConfig(horizon=HORIZON)
-
-    def objective(params):
-        episodes = jax.vmap(rollout_unchecked, in_axes=(0, None, None))(scenarios, params, config)
-        return jnp.mean(episodes.metrics.episode_return)
-
-    forward, both = jax.jit(objective), jax.jit(jax.value_and_grad(objective))
-    params = jaxavoid.Params()
-    timings = []
-    for function in (forward, both):
-        jax.block_until_ready(function(params))
-        runs = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            jax.block_until_ready(function(params))
-            runs.append(time.perf_counter() - start)
-        timings.append(statistics.median(runs))
-    return timings[0], timings[1]
+def gradient_costs(batch: int, horizon: int, repeats: int) -> dict[str, float]:
+    """Seconds per vehicle-step of the hard forward pass, the relaxed objective's forward pass and its
+    ``value_and_grad`` w.r.t. every parameter (``jaxavoid.tuning.gradient_cost``, the safety objective)."""
+    return gradient_cost(scenarios_for(batch, 8), jaxavoid.Params(), jaxavoid.SimConfig(horizon=horizon),
+                         repeats=repeats)
 
 
 def peak_memory_mb(batch: int, horizon: int) -> float:
@@ -131,63 +114,75 @@ def reference_comparison(count: int, horizon: int):
     return count * horizon / elapsed, agree, count
 
 
-def profile_step(batch: int = 4096, repeats: int = 20) -> list[tuple[str, float]]:
-    """Where the time of one closed-loop step goes: each stage jitted and vmapped over ``batch`` vehicles on one
-    device, median milliseconds per batch step. Stages overlap a little (each recomputes its inputs' cheap parts)."""
-    from jaxavoid import loop as rollout_model
-    from jaxavoid import obstacles as obstacle_model
-    from jaxavoid import path as path_model
-    from jaxavoid import sectors
+def profile_step(batch: int = 4096, horizon: int = 100, method: str = "paper") -> list[tuple[str, float, float]]:
+    """Where the time of one closed-loop step goes: XLA's own trace of every compiled kernel (``jax.profiler``) of
+    ``evaluate`` on one CPU device, each kernel attributed to the jaxavoid function of its root operation (from the
+    stack frames XLA keeps in the optimised HLO; a kernel also computes the cheap producers XLA fused into it, which
+    may come from other functions). Runs in a fresh interpreter, since the HLO dump must be asked for before JAX
+    starts. Returns (function, µs per step, share of the step) rows, largest first; the profiler slows every kernel
+    a little, so the shares are the figure to read."""
+    with tempfile.TemporaryDirectory() as directory:
+        env = dict(os.environ, JAXAVOID_CPU_DEVICES="1",
+                   XLA_FLAGS=f"--xla_dump_to={directory}/hlo --xla_dump_hlo_as_text "
+                             "--xla_dump_hlo_module_re=.*_evaluate_unchecked.*")
+        code = textwrap.dedent(f"""
+            import jax, jaxavoid
+            scenarios = jaxavoid.random_road(jax.random.key(0), {batch})
+            config = jaxavoid.SimConfig(horizon={horizon}, method={method!r})
+            jax.block_until_ready(jaxavoid.evaluate(scenarios, jaxavoid.Params(), config))
+            with jax.profiler.trace({directory!r} + "/trace"):
+                jax.block_until_ready(jaxavoid.evaluate(scenarios, jaxavoid.Params(), config))
+        """)
+        subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True)
+        trace = glob.glob(os.path.join(directory, "trace", "**", "*.trace.json.gz"), recursive=True)
+        hlo = glob.glob(os.path.join(directory, "hlo", "*cpu_after_optimizations.txt"))
+        if not trace or not hlo:
+            raise RuntimeError(f"no profile was written under {directory}")
+        with gzip.open(trace[0]) as handle:
+            events = json.load(handle)["traceEvents"]
+        kernel_seconds = {}
+        for event in events:
+            if event.get("ph") == "X":
+                kernel_seconds[event["name"]] = kernel_seconds.get(event["name"], 0.0) + 1e-6 * event["dur"]
+        with open(hlo[0]) as handle:
+            owners = kernel_owners(handle.read())
+    per_function = {}
+    for kernel, owner in owners.items():
+        per_function[owner] = per_function.get(owner, 0.0) + kernel_seconds.get(kernel, 0.0)
+    total = sum(per_function.values())
+    rows = [(name, 1e6 * seconds / horizon, seconds / total) for name, seconds in per_function.items() if seconds]
+    return sorted(rows, key=lambda row: -row[1])
 
-    scenarios = scenarios_for(batch, 8)
-    params, config = jaxavoid.Params(), jaxavoid.SimConfig()
-    device = jax.devices()[0]
-    scenarios = jax.device_put(scenarios, device)
-    carry = jax.jit(jax.vmap(rollout_model._initial_carry))(scenarios)
 
-    def one(function):
-        return jax.jit(jax.vmap(function))
+def kernel_owners(hlo_text: str) -> dict[str, str]:
+    """Map each instruction of an optimised HLO module (its text dump) to "module.function" of the innermost
+    jaxavoid frame of the operation it was built from, via the module's FileNames / FunctionNames / FileLocations /
+    StackFrames tables."""
+    def table(title):
+        block = re.search(rf"^{title}\n(.*?)(?:\n\n|\Z)", hlo_text, re.S | re.M)
+        return dict(re.findall(r"^(\d+) (.*)$", block.group(1), re.M)) if block else {}
 
-    def subtarget(c, s):
-        target, tangent = path_model.point_at(s.path, c.subtarget_s)
-        rho, direction = path_model.bearing(c.vehicle.position, c.vehicle.heading, target)
-        return rho, direction, path_model.bearing_rate(c.vehicle.position, c.vehicle.heading, c.vehicle.speed, target,
-                                                       tangent)
+    files = {k: v.strip('"') for k, v in table("FileNames").items()}
+    functions = {k: v.strip('"') for k, v in table("FunctionNames").items()}
+    locations = {k: re.search(r"file_name_id=(\d+) function_name_id=(\d+)", v).groups()
+                 for k, v in table("FileLocations").items()}
+    frames = {k: re.search(r"file_location_id=(\d+) parent_frame_id=(\d+)", v).groups()
+              for k, v in table("StackFrames").items()}
 
-    def intervals(c, s):
-        return sectors.blocked_intervals(c.vehicle.position, c.vehicle.heading, c.vehicle.speed, s.obstacles, params)
+    def owner(frame):
+        seen = set()
+        while frame in frames and frame not in seen:
+            seen.add(frame)
+            location, parent = frames[frame]
+            file_id, function_id = locations[location]
+            path = files.get(file_id, "")
+            if f"{os.sep}jaxavoid{os.sep}" in path:
+                return f"{os.path.splitext(os.path.basename(path))[0]}.{functions.get(function_id, '?')}"
+            frame = parent
+        return "(other)"
 
-    def gaps(c, s):
-        return sectors.free_gaps(intervals(c, s), 0.5 * params.planner.fov)
-
-    def planner(c, s):
-        return sectors.choose_direction(c.vehicle.position, c.vehicle.heading, c.vehicle.speed, s.obstacles,
-                                        c.vehicle.heading, c.previous_direction, params)
-
-    def safety_metrics(c, s):
-        velocity = c.vehicle.speed * jnp.stack([jnp.cos(c.vehicle.heading), jnp.sin(c.vehicle.heading)])
-        return (obstacle_model.time_to_collision(s.obstacles, c.vehicle.position, velocity, 1.0),
-                obstacle_model.on_collision_course(s.obstacles, c.vehicle.position, c.vehicle.heading,
-                                                   jnp.maximum(c.vehicle.speed, 1.0), 1.0, 30.0),
-                path_model.distance_to_path(s.path, c.vehicle.position))
-
-    def whole(c, s):
-        return rollout_model._step(c, s, params, config)[0]
-
-    stages = [("sub-target, bearing, bearing rate (eq 3-7)", subtarget), ("blocked intervals (eq 10, 18)", intervals),
-              ("blocked intervals + free gaps", gaps), ("whole planner (eq 18-20)", planner),
-              ("TTC, threat, lateral deviation (metrics)", safety_metrics), ("whole closed-loop step", whole)]
-    results = []
-    for name, function in stages:
-        compiled = one(function)
-        jax.block_until_ready(compiled(carry, scenarios))
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            jax.block_until_ready(compiled(carry, scenarios))
-            times.append(time.perf_counter() - start)
-        results.append((name, 1e3 * statistics.median(times)))
-    return results
+    return {name: owner(frame) for name, frame in
+            re.findall(r"^\s*(?:ROOT )?%([\w.-]+) = .*?stack_frame_id=(\d+)", hlo_text, re.M)}
 
 
 def main(argv=None) -> int:
@@ -200,9 +195,11 @@ def main(argv=None) -> int:
                         help="comma-separated planners to time (default: paper,apf,dwa)")
     args = parser.parse_args(argv)
     if args.profile:
-        print("one closed-loop step, batch 4096, 8 obstacles, one device: median ms per batch step")
-        for name, milliseconds in profile_step():
-            print(f"  {name:<45} {milliseconds:7.3f} ms")
+        print("where one closed-loop step goes: paper method, batch 4096, 8 obstacles, one CPU device, XLA's kernel "
+              "trace attributed to the jaxavoid function of each kernel")
+        for name, microseconds, share in profile_step():
+            if share >= 0.005:
+                print(f"  {name:<40} {microseconds:8.1f} us/step {100 * share:5.1f} %")
         return 0
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = sorted(set(methods) - set(jaxavoid.params.METHODS))
@@ -237,9 +234,13 @@ def main(argv=None) -> int:
                     and r["batch"] == (1024 if args.quick else 4096))
     decision_us = single_decision_us()
     print(f"single decision (1 vehicle, 8 obstacles, jit): {decision_us:.1f} us (median of 200)")
-    forward_s, grad_s = gradient_ratio(256 if args.quick else 1024, args.repeats)
-    print(f"value_and_grad / forward (batch {256 if args.quick else 1024}): {grad_s / forward_s:.2f}x "
-          f"({forward_s:.3f} s vs {grad_s:.3f} s)")
+    gradient_batch = 256 if args.quick else 1024
+    costs = gradient_costs(gradient_batch, 100 if args.quick else HORIZON, args.repeats)
+    over_relaxed = costs["relaxed_value_and_grad"] / costs["relaxed_forward"]
+    over_hard = costs["relaxed_value_and_grad"] / costs["hard_forward"]
+    print(f"relaxed objective, batch {gradient_batch}: value_and_grad {1e6 * costs['relaxed_value_and_grad']:.2f} us, "
+          f"forward {1e6 * costs['relaxed_forward']:.2f} us, hard forward {1e6 * costs['hard_forward']:.2f} us per "
+          f"vehicle-step: value_and_grad = {over_relaxed:.2f}x the relaxed forward pass, {over_hard:.2f}x the hard one")
     memory_batch, memory_horizon = (4096, 100) if args.quick else (65536, HORIZON)
     memory = peak_memory_mb(memory_batch, memory_horizon)
     print(f"peak memory, batch {memory_batch} x {memory_horizon} steps, metrics only: {memory:.0f} MB")
@@ -252,7 +253,8 @@ def main(argv=None) -> int:
         "vehicle_steps_per_s": headline["vehicle_steps_per_s"], "batch": headline["batch"],
         "numpy_reference_vehicle_steps_per_s": ref_rate, "ratio": ratio, "compile_s": headline["compile_s"],
         "single_decision_us": decision_us, "peak_rss_mb": memory, "peak_rss_batch": memory_batch,
-        "value_and_grad_over_forward": grad_s / forward_s, "reference_agreement": f"{agree}/{count}",
+        "value_and_grad_over_forward": over_relaxed, "value_and_grad_over_hard_forward": over_hard,
+        "reference_agreement": f"{agree}/{count}",
         "devices": len(jax.devices()), "cpu_count": os.cpu_count(), "rows": rows,
     }
     if args.json:

@@ -19,49 +19,22 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 import jax
-import numpy as np
-from jax.sharding import NamedSharding, PartitionSpec
 
 import jaxavoid as ja
-from jaxavoid.objectives import Objective, relaxed_objective
-from jaxavoid.tuning import configure_parser, run_command
+from jaxavoid.tuning import configure_parser, gradient_cost, run_command
 
 
-def gradient_cost(batch: int, horizon: int, repeats: int = 2) -> None:
-    """Print the seconds per vehicle-step of the hard forward pass, the relaxed forward pass and value_and_grad."""
-    devices = jax.devices()
+def print_gradient_cost(batch: int, horizon: int) -> None:
+    """Print the µs per vehicle-step of the hard forward pass, the relaxed forward pass and value_and_grad."""
     scenarios = ja.random_road(jax.random.key(0), batch)
-    if len(devices) > 1 and batch % len(devices) == 0:
-        mesh = jax.sharding.Mesh(np.asarray(devices), ("scenarios",))
-        scenarios = jax.device_put(scenarios, NamedSharding(mesh, PartitionSpec("scenarios")))
-    config = ja.SimConfig(horizon=horizon)
-    relaxed = config.replace(planner_mode="relaxed")
-    objective = Objective("safety")
-    params = ja.Params()
-    functions = {
-        "hard forward (evaluate)": lambda: ja.evaluate(scenarios, params, config).metrics.episode_return,
-        "relaxed forward": jax.jit(lambda p: relaxed_objective(scenarios, p, relaxed, objective)),
-        "relaxed value_and_grad": jax.jit(jax.value_and_grad(lambda p: relaxed_objective(scenarios, p, relaxed,
-                                                                                          objective))),
-    }
-    steps = batch * horizon
-    seconds = {}
-    for name, function in functions.items():
-        call = function if name.startswith("hard") else (lambda f=function: f(params))
-        jax.block_until_ready(call())  # compile
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            jax.block_until_ready(call())
-            times.append(time.perf_counter() - start)
-        seconds[name] = min(times)
-        print(f"{name:24s} {seconds[name]:8.2f} s  {seconds[name] / steps * 1e6:8.3f} µs per vehicle-step")
-    ratio = seconds["relaxed value_and_grad"] / seconds["relaxed forward"]
-    print(f"value_and_grad / relaxed forward = {ratio:.1f}x; / hard forward = "
-          f"{seconds['relaxed value_and_grad'] / seconds['hard forward (evaluate)']:.1f}x "
+    cost = gradient_cost(scenarios, ja.Params(), ja.SimConfig(horizon=horizon))
+    for name in ("hard_forward", "relaxed_forward", "relaxed_value_and_grad"):
+        print(f"{name:24s} {cost[name] * cost['vehicle_steps']:8.2f} s  {cost[name] * 1e6:8.3f} µs per vehicle-step")
+    devices = jax.devices()
+    print(f"value_and_grad / relaxed forward = {cost['relaxed_value_and_grad'] / cost['relaxed_forward']:.1f}x; "
+          f"/ hard forward = {cost['relaxed_value_and_grad'] / cost['hard_forward']:.1f}x "
           f"({batch} scenarios x {horizon} steps, {len(devices)} device(s) {devices[0].platform})")
 
 
@@ -73,7 +46,7 @@ def main(argv=None) -> int:
     parser.set_defaults(out="sweeps-tune-out")
     args = parser.parse_args(argv)
     if args.gradient_cost:
-        gradient_cost(args.batch, args.horizon)
+        print_gradient_cost(args.batch, args.horizon)
         return 0
     return run_command(args, parser)
 

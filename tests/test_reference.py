@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import jaxavoid
-from jaxavoid.sectors import analyse_sectors
+from jaxavoid.sectors import analyse_sectors, blocked_intervals, free_gaps
 from tests import numpy_reference
 
 HORIZON = 400
@@ -116,6 +116,12 @@ def test_planner_matches_numpy_reference_on_crowded_scenes(fov):
                                        radius=jnp.asarray(radius), valid=jnp.asarray(valid))
         analysis = jax.jit(jax.vmap(lambda o, h, v, t, q: analyse_sectors(
             jnp.zeros(2), h, v, o, t, q, params)))(obstacles, heading, speed, target, previous)
+        # The unrolled gap search (hard planner) and its matrix form (relaxed planner) are the same arithmetic.
+        blocked = jax.vmap(lambda o, h, v: blocked_intervals(jnp.zeros(2), h, v, o, params))(obstacles, heading, speed)
+        unrolled, matrix = (jax.vmap(lambda b, u=unroll: free_gaps(b, 0.5 * fov, unroll=u))(blocked)
+                            for unroll in (True, False))
+        for one, other in zip(unrolled, matrix, strict=True):
+            np.testing.assert_array_equal(np.asarray(one), np.asarray(other))
         for i in range(scenes):
             expected = numpy_reference.free_sectors(np.zeros(2), heading[i], speed[i], position[i], velocity[i],
                                                     radius[i], valid[i], target[i], previous[i], params_dict)

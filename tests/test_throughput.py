@@ -1,0 +1,80 @@
+"""sweeps/throughput.py: the benchmark runs at its --quick sizes with every headline figure, and its profile
+attributes XLA's kernels to the right functions."""
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parent.parent / "sweeps" / "throughput.py"
+
+
+@pytest.fixture(scope="module")
+def throughput():
+    spec = importlib.util.spec_from_file_location("throughput", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_quick_run_reports_every_headline_figure_and_agrees_with_numpy():
+    run = subprocess.run([sys.executable, str(SCRIPT), "--quick", "--json", "--repeats", "1"], check=True,
+                         capture_output=True, text=True)
+    summary = json.loads(run.stdout.strip().splitlines()[-1])
+    for key in ("vehicle_steps_per_s", "numpy_reference_vehicle_steps_per_s", "ratio", "compile_s",
+                "single_decision_us", "peak_rss_mb", "devices", "value_and_grad_over_forward"):
+        assert summary[key] > 0, key
+    assert summary["reference_agreement"] == "4/4"
+    assert summary["ratio"] == pytest.approx(summary["vehicle_steps_per_s"]
+                                             / summary["numpy_reference_vehicle_steps_per_s"])
+    assert {row["method"] for row in summary["rows"]} == {"paper", "apf", "dwa"}
+
+
+# A hand-made module: %a comes from free_gaps (frame 2, whose parent is analyse_sectors), %b from a frame outside
+# the package whose parent is blocked_intervals, %c from outside the package only.
+HLO = """HloModule test
+
+FileNames
+1 "/x/jaxavoid/sectors.py"
+2 "/x/site-packages/jax/numpy.py"
+
+FunctionNames
+1 "analyse_sectors"
+2 "free_gaps"
+3 "where"
+4 "blocked_intervals"
+
+FileLocations
+1 {file_name_id=1 function_name_id=1 line=10 end_line=10 column=1 end_column=2}
+2 {file_name_id=1 function_name_id=2 line=20 end_line=20 column=1 end_column=2}
+3 {file_name_id=2 function_name_id=3 line=30 end_line=30 column=1 end_column=2}
+4 {file_name_id=1 function_name_id=4 line=40 end_line=40 column=1 end_column=2}
+
+StackFrames
+1 {file_location_id=1 parent_frame_id=1}
+2 {file_location_id=2 parent_frame_id=1}
+3 {file_location_id=4 parent_frame_id=3}
+4 {file_location_id=3 parent_frame_id=3}
+5 {file_location_id=3 parent_frame_id=5}
+
+ENTRY %main {
+  %a = f32[4]{0} fusion(%p), kind=kLoop, calls=%f, metadata={op_name="x" stack_frame_id=2}
+  %b = f32[4]{0} fusion(%p), kind=kLoop, calls=%g, metadata={op_name="y" stack_frame_id=4}
+  ROOT %c = f32[4]{0} add(%a, %b), metadata={op_name="z" stack_frame_id=5}
+}
+"""
+
+
+def test_kernel_owners_walks_to_the_innermost_package_frame(throughput):
+    assert throughput.kernel_owners(HLO) == {"a": "sectors.free_gaps", "b": "sectors.blocked_intervals",
+                                             "c": "(other)"}
+
+
+def test_profile_shares_cover_the_step_and_name_the_planner(throughput):
+    rows = throughput.profile_step(batch=16, horizon=5)
+    assert sum(share for _, _, share in rows) == pytest.approx(1.0)
+    assert all(microseconds > 0 for _, microseconds, _ in rows)
+    assert {"sectors.free_gaps", "sectors.blocked_intervals"} <= {name for name, _, _ in rows}
