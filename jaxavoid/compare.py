@@ -58,7 +58,7 @@ from tqdm.auto import tqdm
 from jaxavoid.loop import Episode, Metrics, decide, evaluate, shard_scenarios
 from jaxavoid.params import METHODS, Params, SimConfig, validate_params
 from jaxavoid.scenarios import Scenario, concatenate_scenarios, paper_road, random_road
-from jaxavoid.stats import format_interval, format_number, mean_interval
+from jaxavoid.stats import format_interval, format_number, mean_interval, timed_calls
 from jaxavoid.storage import atomic_parquet, atomic_write
 from jaxavoid.validation import ValidationError, check_int
 
@@ -161,17 +161,6 @@ def machine_description() -> dict[str, object]:
             "platform": devices[0].platform, "devices": len(devices)}
 
 
-def _timed_calls(function, args, calls: int) -> np.ndarray:
-    """Wall seconds of ``calls`` calls of ``function(*args)`` (result ready), after one warm-up call."""
-    jax.block_until_ready(function(*args))
-    times = np.empty(calls)
-    for i in range(calls):
-        start = time.perf_counter()
-        jax.block_until_ready(function(*args))
-        times[i] = time.perf_counter() - start
-    return times
-
-
 def decision_latency(scenario: Scenario, params: Params, config: SimConfig, calls: int) -> np.ndarray:
     """Wall seconds of ``calls`` single decisions (:func:`jaxavoid.loop.decide` under jit) at an unbatched
     scenario's initial state; the warm-up call (compilation) is not counted.
@@ -186,7 +175,7 @@ def decision_latency(scenario: Scenario, params: Params, config: SimConfig, call
     def controller(vehicle, obstacles, subtarget_s):
         return decide(Scenario(path, obstacles, vehicle, subtarget_s), params, config)
 
-    return _timed_calls(jax.jit(controller), (scenario.vehicle, scenario.obstacles, scenario.subtarget_s), calls)
+    return timed_calls(jax.jit(controller), (scenario.vehicle, scenario.obstacles, scenario.subtarget_s), calls)
 
 
 def amortised_latency(scenarios: Scenario, params: Params, config: SimConfig, repeats: int) -> np.ndarray:
@@ -194,7 +183,7 @@ def amortised_latency(scenarios: Scenario, params: Params, config: SimConfig, re
     devices): the time of one call divided by S."""
     count = scenarios.count
     sharded, replicated, _ = shard_scenarios(scenarios, params, count)
-    return _timed_calls(_decide_batch, (sharded, replicated, config), repeats) / count
+    return timed_calls(_decide_batch, (sharded, replicated, config), repeats) / count
 
 
 def _outcome(metrics: dict[str, np.ndarray], row: int) -> str:

@@ -1,4 +1,4 @@
-"""Summary statistics shared by the commands, the comparison and the sweeps.
+"""Summary statistics shared by the commands, the comparison and the sweeps, and the timing of repeated calls.
 
 Intervals are the normal approximation mean ± z·s/√n (z = 1.96 for 95 %), with s the sample standard deviation
 (ddof = 1). For a rate (a mean of 0/1 values) this is the Wald interval; with n in the thousands and rates away
@@ -8,7 +8,9 @@ from 0 and 1 it agrees with the exact binomial interval to the digits reported.
 from __future__ import annotations
 
 import math
+import time
 
+import jax
 import numpy as np
 
 Z_95 = 1.96  # two-sided 95 % quantile of the standard normal
@@ -42,3 +44,14 @@ def format_interval(low: float, high: float, decimals: int, scale: float = 1.0, 
     if not (math.isfinite(low) and math.isfinite(high)):
         return "n/a"
     return f"[{low * scale:.{decimals}f}{unit}, {high * scale:.{decimals}f}{unit}]"
+
+
+def timed_calls(function, args, calls: int) -> np.ndarray:
+    """Wall seconds of ``calls`` calls of ``function(*args)`` (result ready), after one warm-up call that compiles."""
+    jax.block_until_ready(function(*args))
+    times = np.empty(calls)
+    for i in range(calls):
+        start = time.perf_counter()
+        jax.block_until_ready(function(*args))
+        times[i] = time.perf_counter() - start
+    return times

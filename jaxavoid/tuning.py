@@ -48,7 +48,7 @@ from jax.sharding import NamedSharding, PartitionSpec
 from jaxavoid.objectives import OBJECTIVE_NAMES, Objective, as_objective, hard_scores, relaxed_objective
 from jaxavoid.params import PARAM_GROUPS, Params, SimConfig, param_batch_size, split_name
 from jaxavoid.scenarios import Scenario, validate_scenario
-from jaxavoid.stats import mean_interval
+from jaxavoid.stats import mean_interval, timed_calls
 from jaxavoid.validation import NON_NEGATIVE, POSITIVE, ValidationError, check_choice, check_float, check_int
 
 # ε of the bounded maps: values stay at least ε·(b − a) inside [a, b], which float32 resolves at road scales.
@@ -473,13 +473,7 @@ def gradient_cost(scenarios: Scenario, params: Params | None = None, config: Sim
     steps = padded * config.horizon
     result = {"vehicle_steps": float(steps)}
     for name, call in calls.items():
-        jax.block_until_ready(call())
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            jax.block_until_ready(call())
-            times.append(time.perf_counter() - start)
-        result[name] = float(np.median(times)) / steps
+        result[name] = float(np.median(timed_calls(call, (), repeats))) / steps
     return result
 
 
