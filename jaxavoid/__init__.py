@@ -1,80 +1,46 @@
 """jaxavoid: the moving-sub-target obstacle-avoidance method as a JAX-vectorised batch evaluator.
 
-The public surface re-exports the building blocks; each concept lives in its own module:
-``path`` (global path and sub-target, eq 1–7), ``dynamics`` (bicycle model, eq 8–9, 11), ``obstacles`` (eq 10),
-``reward`` (eq 12–17), ``sectors`` (eq 18–20), ``loop`` (the closed loop: ``rollout`` and batched ``evaluate``),
-``scenarios`` (builders) and ``params`` (parameters and configuration); ``apf`` and ``dwa`` (reference planners);
-``compare`` (the paper's tests and statistics); ``sweep``, ``samplers``, ``sensitivity`` (parameter sweeps and
-Sobol/Morris indices); ``relaxed``, ``objectives``, ``tuning``, ``gradcheck`` (the differentiable planner and
-gradient-based tuning).
+Layers, each importing only the ones before it (``tests/test_architecture.py`` checks this):
+
+- ``core``: geometry, validation, pytrees, JAX configuration, device meshes;
+- ``model``: parameters, path and sub-target (eq 1–7), bicycle model (eq 8–9, 11), obstacles (eq 10), reward
+  (eq 12–17), scenarios, metrics;
+- ``recorded``: importers of recorded traffic (CommonRoad);
+- ``suites``: graded scenario families and named benchmark suites;
+- ``planners``: one module per planner, hard and relaxed side by side (free sectors eq 18–20, APF, DWA, direct),
+  behind one protocol and a registry;
+- ``sim``: the closed loop, one ``lax.scan`` for every mode, and batched ``evaluate``;
+- ``rl``: learning environments and training;
+- ``experiments``: the paper's comparison, sweeps, samplers, sensitivity indices, tuning, objectives, gradient
+  checks, statistics and storage;
+- ``viz``: figures (the only layer that imports matplotlib);
+- ``cli``: the command line (the only layer that imports argparse).
+
+``import jaxavoid`` loads the layers up to ``sim`` (JAX and NumPy only); ``experiments``, ``viz`` and their heavy
+dependencies (pandas, pyarrow, optax, SALib, tqdm, matplotlib) load when first used.
 """
 
-import os as _os
+from __future__ import annotations
 
-__version__ = "0.1.0"
+import importlib as _importlib
+from importlib.metadata import PackageNotFoundError as _PackageNotFoundError
+from importlib.metadata import version as _version
 
-import jax as _jax
+from jaxavoid.core.config import configure_at_import as _configure_at_import
+from jaxavoid.core.config import configure_cpu
 
+try:
+    __version__ = _version("jaxavoid")
+except _PackageNotFoundError:  # running from a source tree that was never installed
+    __version__ = "0+unknown"
 
-def _use_every_cpu_core() -> None:
-    """Split the CPU into one JAX device per core, so that ``evaluate`` shards scenarios over all of them.
+_configure_at_import()
 
-    ``JAXAVOID_CPU_DEVICES=N`` asks for N devices (1 turns this off). Nothing is changed when the user already chose
-    (``jax_num_cpu_devices``, or ``--xla_force_host_platform_device_count`` in ``XLA_FLAGS``) or when JAX has already
-    started its backends (jaxavoid imported after a first JAX computation). Accelerators are not affected.
-    """
-    wanted = _os.environ.get("JAXAVOID_CPU_DEVICES", "")
-    count = int(wanted) if wanted.strip().isdigit() else (_os.cpu_count() or 1)
-    if count <= 1 or _jax.config.jax_num_cpu_devices != -1:
-        return
-    if "xla_force_host_platform_device_count" in _os.environ.get("XLA_FLAGS", ""):
-        return
-    try:
-        _jax.config.update("jax_num_cpu_devices", count)
-    except RuntimeError:
-        pass  # backends already initialised: keep what the user has
-
-
-def _run_small_calls_inline() -> None:
-    """Run single-device CPU computations on the calling thread (``jax_cpu_enable_async_dispatch=False``).
-
-    Every jaxavoid call waits for its result, so dispatching to a worker thread buys no overlap, and the hand-over
-    costs more than a single-vehicle decision itself: 54–96 µs per decision with it, 24 µs without (measured with
-    ``compare.decision_latency``). Sharded computations (``evaluate`` over several devices) are not affected. Left
-    alone when ``JAX_CPU_ENABLE_ASYNC_DISPATCH`` is set (the user's choice) or JAX has already started its backends.
-    """
-    if "JAX_CPU_ENABLE_ASYNC_DISPATCH" in _os.environ:
-        return
-    try:
-        _jax.config.update("jax_cpu_enable_async_dispatch", False)
-    except RuntimeError:
-        pass
-
-
-_use_every_cpu_core()
-_run_small_calls_inline()
-
-from jaxavoid import (
-    compare,
-    dynamics,
-    geometry,
-    gradcheck,
-    loop,
-    objectives,
-    obstacles,
-    path,
-    relaxed,
-    reward,
-    samplers,
-    scenarios,
-    sectors,
-    sensitivity,
-    tuning,
-)
-from jaxavoid.dynamics import Control, VehicleState
-from jaxavoid.loop import Episode, Metrics, Trajectory, evaluate, rollout
-from jaxavoid.obstacles import Obstacles
-from jaxavoid.params import (
+from jaxavoid.core.validation import ValidationError  # noqa: E402
+from jaxavoid.model.dynamics import Control, VehicleState  # noqa: E402
+from jaxavoid.model.metrics import Metrics  # noqa: E402
+from jaxavoid.model.obstacles import Obstacles  # noqa: E402
+from jaxavoid.model.params import (  # noqa: E402
     Params,
     PlannerParams,
     RelaxationParams,
@@ -85,17 +51,58 @@ from jaxavoid.params import (
     parameter_names,
     stack_params,
 )
-from jaxavoid.path import Path, make_path
-from jaxavoid.scenarios import Scenario, concatenate_scenarios, from_arrays, paper_road, random_road, stack_scenarios
-from jaxavoid.sweep import load_results, run_sweep
-from jaxavoid.tuning import tune
-from jaxavoid.validation import ValidationError
+from jaxavoid.model.path import Path, make_path  # noqa: E402
+from jaxavoid.model.scenarios import (  # noqa: E402
+    Scenario,
+    concatenate_scenarios,
+    from_arrays,
+    paper_road,
+    random_road,
+    stack_scenarios,
+)
+from jaxavoid.sim.loop import Episode, Trajectory, evaluate, rollout  # noqa: E402
+
+# Public modules of earlier versions, and the heavy parts, by their new homes; imported on first use (PEP 562).
+_LAZY_MODULES = {
+    "geometry": "jaxavoid.core.geometry", "validation": "jaxavoid.core.validation",
+    "params": "jaxavoid.model.params", "path": "jaxavoid.model.path", "dynamics": "jaxavoid.model.dynamics",
+    "obstacles": "jaxavoid.model.obstacles", "reward": "jaxavoid.model.reward",
+    "scenarios": "jaxavoid.model.scenarios", "metrics": "jaxavoid.model.metrics",
+    "sectors": "jaxavoid.planners.free_sectors", "apf": "jaxavoid.planners.apf", "dwa": "jaxavoid.planners.dwa",
+    "planners": "jaxavoid.planners", "loop": "jaxavoid.sim.loop", "relaxed": "jaxavoid.sim.relaxed",
+    "compare": "jaxavoid.experiments.compare", "gradcheck": "jaxavoid.experiments.gradcheck",
+    "objectives": "jaxavoid.experiments.objectives", "samplers": "jaxavoid.experiments.samplers",
+    "sensitivity": "jaxavoid.experiments.sensitivity", "sweep": "jaxavoid.experiments.sweep",
+    "tuning": "jaxavoid.experiments.tuning", "viz": "jaxavoid.viz",
+}
+_LAZY_FUNCTIONS = {
+    "load_results": ("jaxavoid.experiments.sweep", "load_results"),
+    "run_sweep": ("jaxavoid.experiments.sweep", "run_sweep"),
+    "tune": ("jaxavoid.experiments.tuning", "tune"),
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY_MODULES:
+        module = _importlib.import_module(_LAZY_MODULES[name])
+    elif name in _LAZY_FUNCTIONS:
+        home, attribute = _LAZY_FUNCTIONS[name]
+        module = getattr(_importlib.import_module(home), attribute)
+    else:
+        raise AttributeError(f"module 'jaxavoid' has no attribute {name!r}")
+    globals()[name] = module
+    return module
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY_MODULES) | set(_LAZY_FUNCTIONS))
+
 
 __all__ = [
     "Control", "Episode", "Metrics", "Obstacles", "Params", "Path", "PlannerParams", "RelaxationParams",
     "RewardParams", "Scenario", "SimConfig", "TrackingParams", "Trajectory", "ValidationError", "VehicleParams",
-    "VehicleState", "compare", "concatenate_scenarios", "dynamics", "evaluate", "from_arrays", "geometry",
-    "gradcheck", "load_results", "loop", "make_path", "objectives", "obstacles", "paper_road", "parameter_names",
-    "path", "random_road", "relaxed", "reward", "rollout", "run_sweep", "samplers", "scenarios", "sectors",
-    "sensitivity", "stack_params", "stack_scenarios", "tune", "tuning",
+    "VehicleState", "compare", "concatenate_scenarios", "configure_cpu", "dynamics", "evaluate", "from_arrays",
+    "geometry", "gradcheck", "load_results", "loop", "make_path", "objectives", "obstacles", "paper_road",
+    "parameter_names", "path", "random_road", "relaxed", "reward", "rollout", "run_sweep", "samplers",
+    "scenarios", "sectors", "sensitivity", "stack_params", "stack_scenarios", "tune", "tuning",
 ]

@@ -26,8 +26,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from scipy.stats import kendalltau, spearmanr
 
-from jaxavoid import sweep_plots
-from jaxavoid.sweep import run_example
+from jaxavoid.experiments.sweep import run_example
+from jaxavoid.viz import sweep_plots
 
 SPEC = Path(__file__).with_suffix(".toml")
 REWARD = ("reward.eta", "reward.beta")

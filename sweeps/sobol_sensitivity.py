@@ -21,9 +21,9 @@ from pathlib import Path
 
 import jax
 
-from jaxavoid import sweep_plots
-from jaxavoid.sensitivity import analyse_sweep
-from jaxavoid.sweep import indices_lines, run_example
+from jaxavoid.experiments.sensitivity import analyse_sweep
+from jaxavoid.experiments.sweep import indices_lines, run_example
+from jaxavoid.viz import sweep_plots
 
 SPEC = Path(__file__).with_suffix(".toml")
 REWARD_ONLY = ("reward.eta", "reward.beta")

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from jaxavoid import sweep_plots
-from jaxavoid.sweep import run_example
+from jaxavoid.experiments.sweep import run_example
+from jaxavoid.viz import sweep_plots
 
 SPEC = Path(__file__).with_suffix(".toml")
 THETA = ("planner.theta_min", "planner.theta_mid")

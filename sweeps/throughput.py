@@ -32,8 +32,8 @@ import jax
 import numpy as np
 
 import jaxavoid
-from jaxavoid.compare import decision_latency
-from jaxavoid.tuning import gradient_cost
+from jaxavoid.experiments.compare import decision_latency
+from jaxavoid.experiments.tuning import gradient_cost
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 from tests import numpy_reference as reference  # noqa: E402  (the independent NumPy reference of the test suite)

@@ -23,7 +23,7 @@ import sys
 import jax
 
 import jaxavoid as ja
-from jaxavoid.tuning import configure_parser, gradient_cost, run_command
+from jaxavoid.experiments.tuning import configure_parser, gradient_cost, run_command
 
 
 def print_gradient_cost(batch: int, horizon: int) -> None:

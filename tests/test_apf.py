@@ -1,4 +1,4 @@
-"""The artificial-potential-field reference planner (jaxavoid.apf)."""
+"""The artificial-potential-field reference planner (jaxavoid.planners.apf)."""
 
 import jax
 import jax.numpy as jnp
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import jaxavoid
-from jaxavoid.apf import DISTANCE_FLOOR, apf_direction, repulsion
-from jaxavoid.obstacles import Obstacles
+from jaxavoid.model.obstacles import Obstacles
+from jaxavoid.planners.apf import DISTANCE_FLOOR, apf_direction, repulsion
 
 
 def _obstacles(positions, radii, velocities=None, valid=None):

@@ -8,8 +8,8 @@ import pandas as pd
 import pytest
 
 import jaxavoid
-from jaxavoid import compare
 from jaxavoid.cli import main
+from jaxavoid.experiments import compare
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 REQUIRED_METRICS = {"success_rate", "collision_rate", "timeout_rate", "time_to_goal", "path_length", "min_clearance",

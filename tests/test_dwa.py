@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import jaxavoid
-from jaxavoid.dwa import dwa_control, dwa_scores
+from jaxavoid.planners.dwa import dwa_control, dwa_scores
 
 CONFIG = jaxavoid.SimConfig(method="dwa")
 

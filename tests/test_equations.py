@@ -15,9 +15,11 @@ import numpy as np
 import pytest
 
 import jaxavoid
-from jaxavoid import dynamics, geometry, obstacles, path, reward, sectors
-from jaxavoid.dynamics import Control, VehicleState
-from jaxavoid.params import Params, RewardParams, SimConfig, TrackingParams, VehicleParams
+from jaxavoid.core import geometry
+from jaxavoid.model import dynamics, obstacles, path, reward
+from jaxavoid.model.dynamics import Control, VehicleState
+from jaxavoid.model.params import Params, RewardParams, SimConfig, TrackingParams, VehicleParams
+from jaxavoid.planners import free_sectors as sectors
 
 RTOL = 1e-5
 ATOL = 1e-6

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import jaxavoid as ja
-from jaxavoid.gradcheck import FD_RTOL, finite_difference_check, perturbation_check
+from jaxavoid.experiments.gradcheck import FD_RTOL, finite_difference_check, perturbation_check
 
 NAMES = ("planner.k1", "planner.k2", "planner.k3", "planner.theta_mid", "planner.safety_margin", "tracking.k",
          "tracking.alpha")

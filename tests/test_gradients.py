@@ -18,8 +18,9 @@ import numpy as np
 import pytest
 
 import jaxavoid as ja
-from jaxavoid import dynamics, obstacles, path, reward, sectors
-from jaxavoid.loop import rollout_unchecked
+from jaxavoid.model import dynamics, obstacles, path, reward
+from jaxavoid.planners import free_sectors as sectors
+from jaxavoid.sim.loop import rollout_unchecked
 
 F32 = jnp.float32
 DT = 0.05

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import jaxavoid as ja
-from jaxavoid.validation import ValidationError
+from jaxavoid.core.validation import ValidationError
 
 
 def test_round_trip_text_and_file(tmp_path):

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import jaxavoid
-from jaxavoid.sectors import analyse_sectors, blocked_intervals, free_gaps
+from jaxavoid.planners.free_sectors import analyse_sectors, blocked_intervals, free_gaps
 from tests import numpy_reference
 
 HORIZON = 400

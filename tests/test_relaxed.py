@@ -1,6 +1,6 @@
-"""The relaxed planner (jaxavoid.relaxed): it tends to the hard one as its temperatures go to 0, per decision and
-over a trajectory; the straight-through forward pass is the hard rollout exactly; gradients reach every tuned
-parameter."""
+"""The relaxed planners (their relaxed decisions in jaxavoid.planners): they tend to the hard ones as the
+temperatures go to 0, per decision and over a trajectory; the straight-through forward pass is the hard rollout
+exactly; gradients reach every tuned parameter."""
 
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 import jaxavoid as ja
-from jaxavoid.geometry import wrap_angle
-from jaxavoid.objectives import Objective, differentiable_rollout, relaxed_objective
-from jaxavoid.relaxed import soft_argmin, soft_sector_choice
-from jaxavoid.sectors import analyse_sectors
-from jaxavoid.tuning import DEFAULT_NAMES
+from jaxavoid.core.geometry import wrap_angle
+from jaxavoid.experiments.objectives import Objective, differentiable_rollout, relaxed_objective
+from jaxavoid.experiments.tuning import DEFAULT_NAMES
+from jaxavoid.planners.base import soft_argmin
+from jaxavoid.planners.free_sectors import analyse_sectors, soft_sector_choice
 
 COLD = {"relaxation.cost_temperature": 1e-5, "relaxation.threshold_width": 1e-6,
         "relaxation.clearance_softness": 1e-6, "relaxation.goal_softness": 1e-6}
@@ -106,10 +106,12 @@ def test_straight_through_forward_is_the_hard_rollout(method):
     config = ja.SimConfig(horizon=80 if method == "dwa" else 90, method=method, record=True)
     hard = ja.evaluate(scenarios, ja.Params(), config)
     straight = ja.evaluate(scenarios, ja.Params(), config.replace(planner_mode="straight_through"))
-    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(hard), jax.tree_util.tree_leaves(straight),
+    assert hard.soft is None and straight.soft is not None  # the surrogates come with the relaxed modes only
+    compared = (hard.metrics, hard.trajectory), (straight.metrics, straight.trajectory)
+    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(compared[0]), jax.tree_util.tree_leaves(compared[1]),
                             strict=True):
         name = jax.tree_util.keystr(path)
-        if method == "dwa" and name == ".metrics.rms_jerk":
+        if method == "dwa" and name == "[0].rms_jerk":
             # every trajectory value is identical, but XLA fuses the jerk sum of the two programs differently:
             # 1 ulp apart in one of six episodes (measured with six)
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, err_msg=name)

@@ -5,9 +5,9 @@ import itertools
 import numpy as np
 import pytest
 
-from jaxavoid import samplers
-from jaxavoid.params import Params
-from jaxavoid.validation import ValidationError
+from jaxavoid.core.validation import ValidationError
+from jaxavoid.experiments import samplers
+from jaxavoid.model.params import Params
 
 BOUNDS = {"planner.k1": (2.0, 8.0), "planner.safety_margin": (0.25, 1.5), "reward.eta": (-4.0, -0.5)}
 

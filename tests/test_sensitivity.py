@@ -9,9 +9,10 @@ import pandas as pd
 import pytest
 from scipy.stats import norm
 
-from jaxavoid import samplers, sensitivity, sweep_plots
-from jaxavoid.sweep import SweepResults
-from jaxavoid.validation import ValidationError
+from jaxavoid.core.validation import ValidationError
+from jaxavoid.experiments import samplers, sensitivity
+from jaxavoid.experiments.sweep import SweepResults
+from jaxavoid.viz import sweep_plots
 
 # Stand-ins for the Ishigami inputs x1, x2, x3 ∈ [−π, π]: real parameter names whose allowed range is unbounded,
 # so the design goes through the same validation as a sweep's.

@@ -22,9 +22,9 @@ import pandas as pd
 import pytest
 
 import jaxavoid as ja
-from jaxavoid import loop
-from jaxavoid.sweep import METRIC_NAMES, SweepDirectoryError, load_results, run_sweep
-from jaxavoid.sweep_spec import load_spec
+from jaxavoid.experiments.sweep import METRIC_NAMES, SweepDirectoryError, load_results, run_sweep
+from jaxavoid.experiments.sweep_spec import load_spec
+from jaxavoid.sim import loop
 
 SPEC = {
     "method": "paper",
@@ -61,7 +61,7 @@ _CHILD = """
 import json, sys, time
 import jax
 import jaxavoid
-from jaxavoid.sweep import run_sweep
+from jaxavoid.experiments.sweep import run_sweep
 
 spec, out, hold_after = json.loads(sys.argv[1]), sys.argv[2], int(sys.argv[3])
 assert len(jax.devices()) == int(sys.argv[4]), jax.devices()

@@ -7,10 +7,10 @@ import textwrap
 import numpy as np
 import pytest
 
-from jaxavoid import sweep_spec
-from jaxavoid.params import Params
-from jaxavoid.sweep_spec import load_spec
-from jaxavoid.validation import ValidationError
+from jaxavoid.core.validation import ValidationError
+from jaxavoid.experiments import sweep_spec
+from jaxavoid.experiments.sweep_spec import load_spec
+from jaxavoid.model.params import Params
 
 VALID = {
     "method": "paper",

@@ -14,8 +14,8 @@ import pytest
 
 import jaxavoid as ja
 from jaxavoid import cli
-from jaxavoid.objectives import Objective
-from jaxavoid.tuning import (
+from jaxavoid.experiments.objectives import Objective
+from jaxavoid.experiments.tuning import (
     DEFAULT_NAMES,
     OptimiserSettings,
     Reparametrisation,

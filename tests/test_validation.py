@@ -17,9 +17,9 @@ import pytest
 
 import jaxavoid
 from jaxavoid import Params, SimConfig, ValidationError
-from jaxavoid import loop as rm
-from jaxavoid.params import validate_params
-from jaxavoid.scenarios import validate_scenario
+from jaxavoid.model.params import validate_params
+from jaxavoid.model.scenarios import validate_scenario
+from jaxavoid.sim import loop as rm
 
 CAPACITY = 4
 CONFIG = SimConfig(horizon=5, obstacle_capacity=CAPACITY)

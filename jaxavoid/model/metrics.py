@@ -1,0 +1,64 @@
+"""Episode metrics: the record of one episode, their names, units and outcomes, in one place.
+
+Every table, sweep and comparison reads metric names, units and outcomes from here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from jaxavoid.core.pytree import pytree_dataclass
+
+
+@pytree_dataclass
+class Metrics:
+    """Episode metrics. Scalars for one episode; (S,) or (P, S) from :func:`evaluate`.
+
+    Times are simulated seconds; NaN marks "did not happen" (time_to_goal without success, reaction_time without
+    a threat and a reaction); min_clearance and min_ttc are +inf without obstacles.
+
+    Attributes:
+        success, collision, timeout: bool outcomes (exactly one holds).
+        steps: active steps (until the goal, a collision, or the horizon).
+        time_to_goal: s.  path_length: m, travelled.  min_clearance: m, smallest surface distance.
+        min_ttc: s, smallest time-to-collision at constant velocities.
+        steering_reversals: sign changes of δ outside ±``reversal_deadband`` (unnecessary manoeuvres).
+        maneuvers_without_threat: avoiding commands started while no obstacle was a threat (see ``first_threat_time``);
+            a command is avoiding when it differs from the method's own choice with no obstacle in view (see
+            :func:`plan`), the same definition for every method.
+        first_threat_time: s, first time an obstacle was on a collision course with a vehicle driving straight at
+            the sub-target (within the time to cross the sensing range): the method-independent threat event.
+        reaction_time: s, from that moment to the first avoiding command.
+        rms_jerk: m/s³, RMS of the change of (longitudinal, lateral) acceleration.
+        max_lateral_deviation: m, largest distance from the global path.
+        episode_return: Σ r_t (eq 12); reward_goal … reward_angle: Σ of each term.
+        share_eq1, share_eq2: share of steps meeting the control objectives eq 1 (ρ < d_ρ) and eq 2 (|θ − φ_d| ≤ d_θ).
+    """
+
+    success: Any
+    collision: Any
+    timeout: Any
+    steps: Any
+    time_to_goal: Any
+    path_length: Any
+    min_clearance: Any
+    min_ttc: Any
+    steering_reversals: Any
+    maneuvers_without_threat: Any
+    first_threat_time: Any
+    reaction_time: Any
+    rms_jerk: Any
+    max_lateral_deviation: Any
+    episode_return: Any
+    reward_goal: Any
+    reward_collision: Any
+    reward_time: Any
+    reward_distance: Any
+    reward_angle: Any
+    share_eq1: Any
+    share_eq2: Any
+
+
+METRIC_NAMES = tuple(field.name for field in dataclasses.fields(Metrics))
+OUTCOMES = ("success", "collision", "timeout")

@@ -1,0 +1,182 @@
+"""Artificial potential field (APF) reference planner (``SimConfig(method="apf")``).
+
+The classic potential field of Khatib (1986, "Real-time obstacle avoidance for manipulators and mobile robots",
+IJRR 5(1)), steering the vehicle toward the resulting force through the same tracking law (eq 6–7) as the paper's
+method. For one vehicle at p with heading θ and N obstacle rows (``params.apf`` unless said otherwise):
+
+1. Attraction toward the sub-target P(s), of constant magnitude so that it does not fade with distance:
+
+       F_att = k_att · (P(s) − p) / ‖P(s) − p‖            (0 when the sub-target is at the vehicle)
+
+2. Each valid obstacle i within sensing range (‖q_i − p‖ − r_i ≤ ``planner.sensing_range``) is seen at its
+   predicted position q̂_i = q_i + τ_i·u_i, τ_i from :func:`jaxavoid.model.obstacles.time_to_reach` with the current
+   centre distance (eq 10, exactly as :func:`jaxavoid.planners.free_sectors.blocked_intervals`). With the surface
+   distance
+   ρ_i = ‖p − q̂_i‖ − r_i − r_v and n_i = (p − q̂_i)/‖p − q̂_i‖ the unit vector from the obstacle to the vehicle,
+
+       F_rep,i = k_rep · max(1/ρ̄_i − 1/ρ_0, 0) / ρ̄_i² · n_i,     ρ̄_i = max(ρ_i, ρ_floor),
+
+   the gradient of Khatib's FIRAS potential ½·k_rep·(1/ρ − 1/ρ_0)² (up to its sign convention), zero beyond
+   the influence distance ρ_0 and continuous there. ρ_floor = :data:`DISTANCE_FLOOR` = 0.1 m keeps it finite
+   (and its gradient finite) when the discs touch or overlap: below the floor the magnitude is held at its floor
+   value, k_rep·(10 − 1/ρ_0)·100 — far stronger than any attraction. When q̂_i is on top of the vehicle n_i is
+   undefined; −(cos θ, sin θ) (backwards) is used.
+
+3. Vortex (circulating field): the classic remedy for the local minima of a potential field — a vehicle facing an
+   obstacle head-on with the target straight behind it feels attraction and repulsion cancel, or at least no
+   lateral force (De Medio & Oriolo 1991, "Robot obstacle avoidance using vortex fields"; the "circulating
+   fields" of later work). Each repulsion is complemented by a tangential term of the same magnitude times
+   k_vortex, perpendicular to it:
+
+       F_vor,i = k_vortex · σ_i · R(−90°) F_rep,i,       R(−90°)(x, y) = (y, −x),
+
+   with σ_i = +1 when that tangent does not point backwards (R(−90°)F_rep,i · (cos θ, sin θ) ≥ 0) and −1 otherwise:
+   the vehicle circulates around each obstacle in its direction of travel. Head-on (the tie) σ_i = +1, which turns
+   the vehicle to its *left* — the overtaking side, the same tie-break as the paper planner's ``side_bias``. Once
+   the vehicle turns left the heading keeps the same sense (hysteresis for free); an obstacle alongside pushes the
+   vehicle forwards, never round.
+
+4. Direction: φ_F = atan2(F_y, F_x) of F = F_att + Σ_i (F_rep,i + F_vor,i); when F is numerically zero (the
+   sub-target at the vehicle and nothing near) φ_F = φ_{s−1}, the previous direction. Oscillation guard: a first
+   order low-pass filter on the direction,
+
+       φ_s = wrap(φ_{s−1} + (1 − λ)·wrap(φ_F − φ_{s−1})),     λ = ``smoothing`` ∈ [0, 1),
+
+   then limited to θ ± :data:`MAX_RELATIVE_DIRECTION` (1.2 rad, *addition*): a direction behind the vehicle would
+   give V_ref = k_v·ρ·cos Δφ ≤ 0 (eq 7), and a stopped bicycle cannot turn, so it would stand still for good.
+
+5. Braking: APF always has a direction, so ``has_candidate`` is True except when the vehicle lies inside some
+   sensed obstacle's enlarged disc (ρ_i ≤ 0 at the predicted position, r_i + r_v): steering cannot move it away
+   in time, so it brakes (V_ref = 0) like the paper's method with no free sector.
+
+Everything is traced and branch-free; x and y components are handled separately (no (N, 2) reductions), as in
+:mod:`jaxavoid.planners.free_sectors`, and values and gradients stay finite at the singular points (obstacle on the
+vehicle,
+zero speed, sub-target at the vehicle). Padding rows (``valid`` False) contribute exactly zero.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from jaxavoid.core.geometry import angle_difference, safe_atan2, wrap_angle
+from jaxavoid.model.obstacles import Obstacles, sensed_predicted_offsets
+from jaxavoid.model.params import Params, SimConfig
+from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction
+
+# ρ_floor (m): surface distances below it use the floor's repulsion, so the force stays finite on contact.
+DISTANCE_FLOOR = 0.1
+
+# The chosen direction stays within ±this of the heading (rad): a direction behind the vehicle gives V_ref = 0
+# through cos Δφ (eq 7), and a stopped bicycle cannot turn, a deadlock.
+MAX_RELATIVE_DIRECTION = 1.2
+
+# Below this squared length (m²) an offset has no direction.
+_TINY_SQUARED = 1e-12
+
+
+def _unit(x, y, fallback_x, fallback_y):
+    """(x, y)/‖(x, y)‖ and the norm, or the fallback unit vector (and norm 0) at the origin; finite gradients."""
+    squared = x * x + y * y
+    nonzero = squared > _TINY_SQUARED
+    norm = jnp.sqrt(jnp.where(nonzero, squared, 1.0))
+    return (jnp.where(nonzero, x / norm, fallback_x), jnp.where(nonzero, y / norm, fallback_y),
+            jnp.where(nonzero, norm, 0.0))
+
+
+def predicted_offsets(position, speed, obstacles: Obstacles, params: Params):
+    """Offsets q̂_i − p (x, y), each (N,), of the obstacles at their predicted positions (eq 10), and the (N,) bool
+    mask of rows that are valid and within sensing range (current surface distance ≤ sensing range)."""
+    return sensed_predicted_offsets(position, speed, obstacles, params.vehicle.radius, params.planner.sensing_range,
+                                    params.tracking.min_steer_speed, params.planner.prediction_horizon)
+
+
+def repulsion(position, predicted_position, radius, active, params: Params, heading=0.0):
+    """Khatib's repulsion from each obstacle row (step 2 of the module docstring), without the vortex.
+
+    Args:
+        position: (2,) vehicle position p.
+        predicted_position: (N, 2) obstacle centres q̂_i (already predicted).
+        radius: (N,) obstacle radii r_i; the vehicle radius r_v is ``params.vehicle.radius``.
+        active: (N,) bool; inactive rows give exactly zero.
+        heading: world heading θ, only for the direction used when q̂_i = p (backwards).
+    Returns:
+        (fx, fy, surface_distance): the force components, each (N,), and ρ_i (N,) (+inf for inactive rows).
+    """
+    ex = predicted_position[:, 0] - position[0]
+    ey = predicted_position[:, 1] - position[1]
+    fx, fy, surface = _repulsion_components(ex, ey, radius, active, heading, params)
+    return fx, fy, surface
+
+
+def _repulsion_components(ex, ey, radius, active, heading, params: Params):
+    """Repulsion from offsets e_i = q̂_i − p (components (N,)); see :func:`repulsion`."""
+    apf = params.apf
+    nx, ny, distance = _unit(-ex, -ey, -jnp.cos(heading), -jnp.sin(heading))
+    surface = distance - radius - params.vehicle.radius
+    floored = jnp.maximum(surface, DISTANCE_FLOOR)
+    inverse = 1.0 / floored
+    magnitude = apf.repulsion_gain * jnp.maximum(inverse - 1.0 / apf.influence_distance, 0.0) * inverse * inverse
+    magnitude = jnp.where(active, magnitude, 0.0)
+    return magnitude * nx, magnitude * ny, jnp.where(active, surface, jnp.inf)
+
+
+def apf_force(position, heading, speed, obstacles: Obstacles, target, params: Params):
+    """The net force F = F_att + Σ_i (F_rep,i + F_vor,i) (steps 1–3). Returns (F_x, F_y, inside): inside is True
+    when the vehicle lies within some sensed obstacle's enlarged disc r_i + r_v at its predicted position."""
+    apf = params.apf
+    ex, ey, sensed = predicted_offsets(position, speed, obstacles, params)
+    rx, ry, surface = _repulsion_components(ex, ey, obstacles.radius, sensed, heading, params)
+    # Vortex: R(−90°)F_rep = (F_y, −F_x), its sign chosen not to point backwards (ties: left when head-on).
+    cos_h, sin_h = jnp.cos(heading), jnp.sin(heading)
+    tx, ty = ry, -rx
+    sign = jnp.where(tx * cos_h + ty * sin_h >= 0.0, 1.0, -1.0)
+    obstacle_x = jnp.sum(rx + apf.vortex_gain * sign * tx)
+    obstacle_y = jnp.sum(ry + apf.vortex_gain * sign * ty)
+    ax, ay, _ = _unit(target[0] - position[0], target[1] - position[1], 0.0, 0.0)
+    inside = jnp.any(sensed & (surface <= 0.0))
+    return apf.attraction_gain * ax + obstacle_x, apf.attraction_gain * ay + obstacle_y, inside
+
+
+def _filtered_direction(force_x, force_y, heading, previous_direction, params: Params):
+    """Step 4: the force's direction through the low-pass filter, limited to θ ± MAX_RELATIVE_DIRECTION."""
+    force_direction = safe_atan2(force_y, force_x, fallback=previous_direction)
+    step = (1.0 - params.apf.smoothing) * wrap_angle(force_direction - previous_direction)
+    relative = jnp.clip(wrap_angle(previous_direction + step - heading), -MAX_RELATIVE_DIRECTION,
+                        MAX_RELATIVE_DIRECTION)
+    return wrap_angle(heading + relative)
+
+
+def apf_direction(position, heading, speed, obstacles: Obstacles, target, previous_direction, params: Params):
+    """The APF planner for one vehicle: position (2,), world heading and speed (scalars), obstacles (N rows),
+    target (2,) the sub-target P(s), previous_direction φ_{s−1}.
+
+    Returns (φ_s, has_candidate): the low-pass filtered world direction of the net force, in [−π, π], and False
+    only when the vehicle is inside an obstacle's enlarged disc (then the tracking law brakes).
+    """
+    force_x, force_y, inside = apf_force(position, heading, speed, obstacles, target, params)
+    return _filtered_direction(force_x, force_y, heading, previous_direction, params), ~inside
+
+
+def apf_unobstructed_direction(position, heading, target, previous_direction, params: Params):
+    """The direction APF would choose with no obstacle in view (attraction alone, the same filter and limit):
+    the reference against which the loop decides whether a command is *avoiding*."""
+    ax, ay, _ = _unit(target[0] - position[0], target[1] - position[1], 0.0, 0.0)
+    return _filtered_direction(ax, ay, heading, previous_direction, params)
+
+
+def hard_decision(situation: Situation, own, params: Params, context: Context, config: SimConfig) -> Decision:
+    """The APF decision (:func:`apf_direction`) through the tracking law; ``own`` is ``params.apf``. It deviates
+    when its direction is more than ``config.avoid_tolerance`` from :func:`apf_unobstructed_direction`'s. APF is
+    smooth already: it plans the same in every mode."""
+    state = situation.state
+    direction, has_candidate = apf_direction(state.position, state.heading, state.speed, situation.obstacles,
+                                             situation.target, situation.previous_direction, params)
+    unobstructed = apf_unobstructed_direction(state.position, state.heading, situation.target,
+                                              situation.previous_direction, params)
+    deviates = angle_difference(direction, unobstructed) > config.avoid_tolerance
+    control = follow_direction(situation, direction, has_candidate, params)
+    return Decision(control=control, direction=direction, has_candidate=has_candidate, deviates=deviates)
+
+
+PLANNER = Planner(name="apf", description="APF", parameters=lambda params: params.apf, hard=hard_decision)

@@ -1,0 +1,1 @@
+"""Graded scenario families and named, versioned benchmark suites. Above ``model``, beside ``recorded``."""

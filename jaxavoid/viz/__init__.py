@@ -1,0 +1,1 @@
+"""Figures: the only layer that imports matplotlib. Loaded on first use."""
