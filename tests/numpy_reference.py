@@ -12,6 +12,8 @@ Public API
   ``(trajectory, metrics)``.
 - ``free_sectors(...)``: the planner of spec step 2 on its own.
 - ``step_reward(...)``: the reward of spec step 10 on its own.
+- ``signed_edge_distance(...)``: the signed edge distance e(p) of the spec's "Road edges" section.
+- ``edge_intervals(...)``: each road side's blocked interval of the spec's "Road edges", free sectors 1-3.
 
 Readings of the spec where it is silent or ambiguous (the most literal reading was chosen):
 - Step 2.d: "sort by lo'" uses a *stable* sort (ties keep the order originals-then-copies).  Ties only
@@ -28,6 +30,33 @@ Readings of the spec where it is silent or ambiguous (the most literal reading w
   ``min_ttc`` are +inf then (as when there is no valid obstacle).
 - A path whose segments all have zero length has no tangent; this reference then uses t_j = (0, 0).
 - Unknown parameter names raise ``KeyError`` (so that a typo cannot silently fall back to a default).
+
+Readings of the "Road edges" section:
+- ``edge_start = edge_end = edge_valid = None`` (no road) gives exactly the output of the reference
+  without edges (the same trajectory and the same metric keys).  When edge arrays are given, the metrics
+  gain off_road, min_edge_clearance and time_off_road; when none of their segments is valid, the road is
+  skipped as the spec says (no edge rows in the planner, e = +inf, so off_road False, min_edge_clearance
+  +inf, time_off_road 0) and everything else is as without edges.
+- The look-ahead's a_max is vehicle.max_accel; v is the pre-step speed the planner sees (spec 2).
+- A valid segment is "active" after the clipping of free sectors 1 iff the quadratic has real roots
+  (discriminant >= 0, so t1 <= t2) and max(t1, 0) <= min(t2, 1) (a touching, one-point clip is kept); a
+  zero-length segment (u.u < 1e-12) is active iff |a - p| <= Lh, with a' = b' = a.
+- "nearest point" of a clipped segment is the spec's segment geometry (t = clip(...), t = 0 when
+  u'.u' < 1e-12) applied to a' -> b'; "the side's active segment nearest to p" is the first on ties.
+  Bearings of the end points use the same 1e-9 guard as beta_n (it cannot trigger: d_e >= |q - p| > R).
+- The side's row enters spec 2.a-2.c with beta = centre = (low_s + high_s)/2 (not wrapped: wrapping it
+  would only swap which of the two copies of 2.b is the "original"), lo = centre - half, hi = centre +
+  half, sensed = the side has an active segment.  Rows are ordered obstacles, left side, right side,
+  then the 2.b copies in the same order.  A side without an active segment returns (0.0, 0.0, False)
+  from ``edge_intervals``; its row is then inactive (lo' = hi' = -W) and changes no gap.
+- The r_off_road term is paid at every active step with off_now, in both road_departure modes (in record
+  mode too), and is summed into reward_collision (it is part of eq 14's term).  It is added even at a
+  step that also reaches the goal; the goal term is unchanged by off_now.
+- terminate: off_road = the ending step has off_now and not collided (a step both collided and off the
+  road counts as a collision only: "exactly one of" the four outcomes); timeout = none of success,
+  collision, off_road.  record: off_road = any off_now; timeout = not success and not collision (the
+  base definition; an off-road episode that neither reached nor collided is also a timeout).
+- time_off_road is dt times the integer count of off-road active steps.
 """
 
 from __future__ import annotations
@@ -36,7 +65,15 @@ import math
 
 import numpy as np
 
-__all__ = ["DEFAULT_PARAMS", "free_sectors", "simulate", "step_reward", "wrap"]
+__all__ = [
+    "DEFAULT_PARAMS",
+    "edge_intervals",
+    "free_sectors",
+    "signed_edge_distance",
+    "simulate",
+    "step_reward",
+    "wrap",
+]
 
 DEFAULT_PARAMS = {
     "vehicle": {
@@ -69,6 +106,8 @@ DEFAULT_PARAMS = {
         "fov": math.pi,  # rad, full width centred on the heading
         "prediction_horizon": 3.0,  # s
         "side_bias": 1e-3,
+        "edge_margin": 0.25,  # m, R = r_v + edge_margin for the road edges' blocked intervals
+        "edge_lookahead": 10.0,  # m, Lh = min(v^2 / (2 a_max) + edge_lookahead, sensing_range)
     },
     "reward": {
         "r_goal": 15.0,
@@ -80,6 +119,7 @@ DEFAULT_PARAMS = {
         "angle_threshold": 0.9,  # rad
         "collision_margin": 0.0,  # m
         "finish_half_width": 3.5,  # m
+        "r_off_road": -15.0,  # added to eq 14's term at a step that ends off the road
     },
 }
 
@@ -174,9 +214,178 @@ def _obstacles(position, velocity, radius, valid):
 
 
 # ----------------------------------------------------------------------------------------------
+# spec "Road edges": geometry, signed distance, blocked intervals
+# ----------------------------------------------------------------------------------------------
+_SIGMA = (-1.0, 1.0)  # orientation sign: side 0 is the LEFT edge (road on its right), side 1 the RIGHT edge
+
+
+def _edges(edge_start, edge_end, edge_valid):
+    """(a, b, ok): (2, K, 2), (2, K, 2), (2, K) bool, or None when no edge arrays are given."""
+    given = [value is not None for value in (edge_start, edge_end, edge_valid)]
+    if not any(given):
+        return None
+    if not all(given):
+        raise ValueError("edge_start, edge_end and edge_valid must be given together")
+    a = np.asarray(edge_start, dtype=np.float64)
+    b = np.asarray(edge_end, dtype=np.float64)
+    ok = np.asarray(edge_valid, dtype=bool)
+    if a.ndim != 3 or a.shape[0] != 2 or a.shape[2] != 2 or b.shape != a.shape or ok.shape != a.shape[:2]:
+        raise ValueError(f"edges must be (2, K, 2), (2, K, 2), (2, K); got {a.shape}, {b.shape}, {ok.shape}")
+    return a, b, ok
+
+
+def _segment_geometry(p, a, b):
+    """Spec "Segment geometry for a point p", vectorised over segments: (t, q, dist_k, cross_k).
+
+    u = b - a, t = clip(((p - a).u)/(u.u), 0, 1) (t = 0 when u.u < 1e-12), q = a + t u, dist_k = |p - q|,
+    cross_k = u_x (p - a)_y - u_y (p - a)_x.
+    """
+    with np.errstate(all="ignore"):  # padding segments may hold anything; callers mask them
+        u = b - a
+        pa = p - a
+        uu = np.sum(u * u, axis=-1)
+        small = uu < 1e-12
+        t = np.where(small, 0.0, np.clip(np.sum(pa * u, axis=-1) / np.where(small, 1.0, uu), 0.0, 1.0))
+        q = a + t[..., None] * u
+        dist = _norm(p - q)
+        cross = u[..., 0] * pa[..., 1] - u[..., 1] * pa[..., 0]
+    return t, q, dist, cross
+
+
+def _signed_edge_distance(p, a, b, ok):
+    """e(p) (spec "Road edges", signed edge distance); +inf when no side has a valid segment."""
+    e = math.inf
+    for side in (0, 1):
+        if not np.any(ok[side]):
+            continue
+        _, _, dist, cross = _segment_geometry(p, a[side], b[side])
+        dist = np.where(ok[side], dist, np.inf)
+        k = int(np.argmin(dist))  # k* = argmin over valid k, the first on ties
+        e_s = float(dist[k]) if _SIGMA[side] * float(cross[k]) >= 0.0 else -float(dist[k])
+        e = min(e, e_s)
+    return e
+
+
+def signed_edge_distance(p, edge_start, edge_end, edge_valid):
+    """Signed edge distance e(p) of the spec's "Road edges" section.
+
+    For each side s with a valid segment: the nearest valid segment k* (first on ties) gives e_s = +dist_k* when
+    sigma_s * cross_k* >= 0 (p on the road's side of that edge), else -dist_k*; sigma_0 = -1 (left), sigma_1 = +1
+    (right). e(p) = min over sides, +inf when no side has a valid segment. The edge clearance is e(p) - r_v.
+
+    Args:
+      p: (2,) point.  edge_start, edge_end: (2, K, 2) segment ends a_k -> b_k (driving direction);
+      edge_valid: (2, K) bool (invalid segments are padding).
+    """
+    a, b, ok = _edges(edge_start, edge_end, edge_valid)
+    return _signed_edge_distance(np.asarray(p, dtype=np.float64).reshape(2), a, b, ok)
+
+
+def _bearing(offset, cos_h, sin_h):
+    """Vehicle-frame bearing: atan2 of the offset rotated by -heading; 0 when |offset| < 1e-9."""
+    x = cos_h * offset[..., 0] + sin_h * offset[..., 1]
+    y = -sin_h * offset[..., 0] + cos_h * offset[..., 1]
+    return np.where(_norm(offset) < 1e-9, 0.0, np.arctan2(y, x))
+
+
+def _clip_to_disc(p, a, b, lh):
+    """Spec "Road edges", free sectors 1: clip segments a -> b to the disc |x - p| <= Lh.
+
+    With d = a - p, |d + t u|^2 = Lh^2 gives t1 <= t2; the clipped part is [max(t1, 0), min(t2, 1)] when it is not
+    empty. A zero-length segment (u.u < 1e-12) stays (as a point) iff |d| <= Lh. Returns (a', b', active).
+    """
+    with np.errstate(all="ignore"):
+        u = b - a
+        d = a - p
+        uu = np.sum(u * u, axis=-1)
+        du = np.sum(d * u, axis=-1)
+        dd = np.sum(d * d, axis=-1)
+        small = uu < 1e-12
+        disc = du * du - uu * (dd - lh * lh)
+        root = np.sqrt(np.maximum(disc, 0.0))
+        safe = np.where(small, 1.0, uu)
+        t_lo = np.maximum((-du - root) / safe, 0.0)
+        t_hi = np.minimum((-du + root) / safe, 1.0)
+        active = np.where(small, np.sqrt(dd) <= lh, (disc >= 0.0) & (t_lo <= t_hi))
+        t_lo = np.where(small, 0.0, t_lo)
+        t_hi = np.where(small, 0.0, t_hi)
+        return a + t_lo[..., None] * u, a + t_hi[..., None] * u, active
+
+
+def _side_interval(p, cos_h, sin_h, a, b, ok, lh, big_r):
+    """One side's blocked interval (spec "Road edges", free sectors 1-3): (low_s, high_s, active)."""
+    a1, b1, clipped = _clip_to_disc(p, a, b, lh)
+    active = ok & clipped
+    if not np.any(active):
+        return 0.0, 0.0, False
+    with np.errstate(all="ignore"):  # inactive rows may hold anything; they are masked below
+        # 2. nearest point of the clipped segment, its bearing; a segment within R blocks a half plane
+        _, q, dq, _ = _segment_geometry(p, a1, b1)
+        beta_n = _bearing(q - p, cos_h, sin_h)
+        ends = []
+        for e in (a1, b1):
+            offset = e - p
+            d_e = _norm(offset)
+            beta_e = wrap(_bearing(offset, cos_h, sin_h) - beta_n)
+            gamma_e = np.where(
+                d_e > big_r, np.arctan2(big_r, np.sqrt(np.maximum(d_e * d_e - big_r * big_r, 0.0))), math.pi / 2
+            )
+            ends.append((beta_e, gamma_e))
+        inside = dq <= big_r
+        lo = np.where(
+            inside, beta_n - math.pi / 2, beta_n + np.minimum(ends[0][0] - ends[0][1], ends[1][0] - ends[1][1])
+        )
+        hi = np.where(
+            inside, beta_n + math.pi / 2, beta_n + np.maximum(ends[0][0] + ends[0][1], ends[1][0] + ends[1][1])
+        )
+        # 3. the side's interval around the bearing of its nearest active segment (first on ties)
+        k = int(np.argmin(np.where(active, dq, np.inf)))
+        beta_s = float(beta_n[k])
+        centre, half = (lo + hi) / 2.0, (hi - lo) / 2.0
+        rel = wrap(centre - beta_s)
+        low = beta_s + float(np.min((rel - half)[active]))
+        high = beta_s + float(np.max((rel + half)[active]))
+    return low, high, True
+
+
+def _edge_intervals(p, theta, v, a, b, ok, prm):
+    """Spec "Road edges", free sectors: both sides' (low, high, active), params already merged."""
+    lh = min(
+        v * v / (2.0 * prm["vehicle"]["max_accel"]) + prm["planner"]["edge_lookahead"], prm["planner"]["sensing_range"]
+    )
+    big_r = prm["vehicle"]["radius"] + prm["planner"]["edge_margin"]
+    cos_h, sin_h = math.cos(theta), math.sin(theta)
+    return [_side_interval(p, cos_h, sin_h, a[s], b[s], ok[s], lh, big_r) for s in (0, 1)]
+
+
+def edge_intervals(p, theta, v, edge_start, edge_end, edge_valid, prm=None):
+    """Each road side's blocked interval for the free-sector planner (spec "Road edges", free sectors 1-3).
+
+    With R = r_v + edge_margin and Lh = min(v^2 / (2 max_accel) + edge_lookahead, sensing_range): every valid
+    segment is clipped to the disc |x - p| <= Lh (1); a clipped segment within R of p blocks
+    [beta_n - pi/2, beta_n + pi/2], otherwise the angles its end points subtend, widened by their gamma_e (2); a
+    side's interval spans its active segments' intervals around the bearing of its nearest one (3).
+
+    Args:
+      p: (2,) vehicle position.  theta: heading (unwrapped is fine).  v: speed.
+      edge_start, edge_end: (2, K, 2); edge_valid: (2, K) bool.  prm: nested params like DEFAULT_PARAMS
+        (missing entries -> defaults).
+
+    Returns [(low_0, high_0, active_0), (low_1, high_1, active_1)] for the left (0) and right (1) side, in the
+    vehicle frame (radians, counter-clockwise positive, not wrapped); (0.0, 0.0, False) for a side with no active
+    segment.
+    """
+    a, b, ok = _edges(edge_start, edge_end, edge_valid)
+    return _edge_intervals(
+        np.asarray(p, dtype=np.float64).reshape(2), float(theta), float(v), a, b, ok, _merge_params(prm)
+    )
+
+
+# ----------------------------------------------------------------------------------------------
 # spec step 2: the planner
 # ----------------------------------------------------------------------------------------------
-def _planner(p, theta, v, q, u, r, valid, phi_t, phi_prev, prm, candidates):
+def _planner(p, theta, v, q, u, r, valid, phi_t, phi_prev, prm, candidates, edge_rows=None):
+    """Spec step 2; ``edge_rows`` (the road sides' (low, high, active), spec "Road edges") are extra rows."""
     veh, pl = prm["vehicle"], prm["planner"]
     if candidates not in ("nearest", "all"):
         raise ValueError(f"candidates must be 'nearest' or 'all', not {candidates!r}")
@@ -196,6 +405,16 @@ def _planner(p, theta, v, q, u, r, valid, phi_t, phi_prev, prm, candidates):
         beta = np.where(d > 1e-9, wrap(np.arctan2(eh[:, 1], eh[:, 0]) - theta), 0.0)
         gamma = np.where(big_r < d, np.arcsin(np.where(big_r < d, big_r / d, 0.0)), math.pi / 2)
         lo, hi = beta - gamma, beta + gamma
+        if edge_rows is not None:
+            # Road edges: each side is one more row, centre (low + high)/2, half width (high - low)/2,
+            # sensed when the side has an active segment; it then goes through 2.b-2.c like an obstacle.
+            low_e = np.array([row[0] for row in edge_rows], dtype=np.float64)
+            high_e = np.array([row[1] for row in edge_rows], dtype=np.float64)
+            centre_e, half_e = (low_e + high_e) / 2.0, (high_e - low_e) / 2.0
+            beta = np.concatenate([beta, centre_e])
+            lo = np.concatenate([lo, centre_e - half_e])
+            hi = np.concatenate([hi, centre_e + half_e])
+            sensed = np.concatenate([sensed, np.array([bool(row[2]) for row in edge_rows])])
         # 2.b originals first, then copies shifted by -2 pi sign(beta)
         shift = -_TWO_PI * np.sign(beta)
         lo2 = np.concatenate([lo, lo + shift])
@@ -270,6 +489,10 @@ def free_sectors(
     previous_direction,
     params=None,
     candidates="nearest",
+    *,
+    edge_start=None,
+    edge_end=None,
+    edge_valid=None,
 ):
     """The planner of spec step 2 (paper eq 18-20) on its own.
 
@@ -279,6 +502,9 @@ def free_sectors(
       target_direction: phi_T (world frame, the sub-target direction phi_d of spec step 1).
       previous_direction: phi_prev.
       params: nested dict like DEFAULT_PARAMS.  candidates: "nearest" (spec 2.g) or "all".
+      edge_start, edge_end, edge_valid: optional road edges (2, K, 2), (2, K, 2), (2, K) (spec "Road edges"):
+        each side adds one blocked row (``edge_intervals``) after the N obstacle rows, so N becomes N + 2 below;
+        None, or no valid segment: no edge rows.
 
     Returns dict with
       direction: phi_s (spec 2.i), has_candidate: bool,
@@ -288,6 +514,11 @@ def free_sectors(
     """
     q, u, r, ok = _obstacles(obstacle_position, obstacle_velocity, obstacle_radius, obstacle_valid)
     p = np.asarray(position, dtype=np.float64).reshape(2)
+    prm = _merge_params(params)
+    edges = _edges(edge_start, edge_end, edge_valid)
+    edge_rows = None
+    if edges is not None and np.any(edges[2]):
+        edge_rows = _edge_intervals(p, float(heading), float(speed), *edges, prm)
     return _planner(
         p,
         float(heading),
@@ -298,8 +529,9 @@ def free_sectors(
         ok,
         float(target_direction),
         float(previous_direction),
-        _merge_params(params),
+        prm,
         candidates,
+        edge_rows,
     )
 
 
@@ -313,14 +545,17 @@ def _goal_bearing(to_goal, heading):
     return float(wrap(math.atan2(to_goal[1], to_goal[0]) - heading))
 
 
-def step_reward(prev_position, position, prev_heading, heading, goal, clearance, reward_params, goal_direction=None):
-    """Reward of one step (spec step 10, paper eq 12-17).
+def step_reward(
+    prev_position, position, prev_heading, heading, goal, clearance, reward_params, goal_direction=None, off_road=False
+):
+    """Reward of one step (spec step 10, paper eq 12-17; with road edges eq 14 also gets r_off_road).
 
     Args:
       prev_position p, position p' ((2,) each), prev_heading theta, heading theta', goal g (2,),
       clearance: min over valid obstacles of |q' - p'| - r_i - r_v (+inf if none),
       reward_params: dict like DEFAULT_PARAMS["reward"] (missing entries -> defaults).
       goal_direction: t_g (2,), the path's final tangent, for the finish-line test (None: no finish line).
+      off_road: off_now of spec "Road edges" (edge clearance of p' < 0): eq 14's term gets r_off_road.
 
     Returns dict of floats goal, collision, time, distance, angle, total and the bool reached.
     """
@@ -342,6 +577,8 @@ def step_reward(prev_position, position, prev_heading, heading, goal, clearance,
             reached = abs(float(c[0] * t_g[1] - c[1] * t_g[0])) < rp["finish_half_width"]
     r_goal = rp["r_goal"] if reached else 0.0
     r_coll = rp["r_collision"] if clearance < rp["collision_margin"] else 0.0
+    if off_road:  # spec "Road edges": r^c_t = [clearance < margin] r_c + [off_now] r_off_road
+        r_coll += rp["r_off_road"]
     r_time = rp["r_time"] if not reached else 0.0
     r_dist = rp["eta"] * (dist - dist_prev) if not reached else 0.0
     ang_prev = _goal_bearing(g - p, theta)
@@ -390,6 +627,10 @@ def simulate(
     candidates="nearest",
     avoid_tolerance=0.02,
     reversal_deadband=0.02,
+    edge_start=None,
+    edge_end=None,
+    edge_valid=None,
+    road_departure="terminate",
 ):
     """Roll the closed loop of the spec out for ``horizon`` steps of ``dt`` (spec "One step", 1-11).
 
@@ -400,11 +641,15 @@ def simulate(
       initial_state: dict with x, y, heading, speed, steer.  s0: initial sub-target arc length.
       params: nested dict like DEFAULT_PARAMS (missing entries -> defaults).
       dt, horizon, candidates ("nearest" | "all"), avoid_tolerance, reversal_deadband: configuration.
+      edge_start, edge_end: (2, K, 2), edge_valid: (2, K) bool: the road edges (spec "Road edges"; side 0 left,
+        side 1 right, segments in the driving direction); None: no road, exactly the loop without edges.
+      road_departure: "terminate" (leaving the road ends the episode) or "record" (spec "Leaving the road").
 
     Returns (trajectory, metrics).  trajectory holds the POST-step values, one row per step (rows
     repeat the frozen state once done): x, y, heading, speed, steer, subtarget_s, direction (phi_s),
     has_candidate, accel, steer_rate (clipped controls), reward (0 after done), obstacle_position
-    (H, N, 2), done.  metrics is a dict of python scalars (see the spec's "Metrics").
+    (H, N, 2), done.  metrics is a dict of python scalars (see the spec's "Metrics"); with edge arrays given
+    it also holds off_road, min_edge_clearance and time_off_road (spec "Road edges", Metrics).
     """
     prm = _merge_params(params)
     veh, trk, pl = prm["vehicle"], prm["tracking"], prm["planner"]
@@ -414,6 +659,11 @@ def simulate(
     n_obs = r.shape[0]
     r_v, l_w = veh["radius"], veh["wheelbase"]
     dt, horizon = float(dt), int(horizon)
+    if road_departure not in ("terminate", "record"):
+        raise ValueError(f"road_departure must be 'terminate' or 'record', not {road_departure!r}")
+    terminate = road_departure == "terminate"
+    edges = _edges(edge_start, edge_end, edge_valid)
+    has_road = edges is not None and bool(np.any(edges[2]))  # all segments invalid: the road is skipped
 
     # loop state
     x, y = float(initial_state["x"]), float(initial_state["y"])
@@ -435,6 +685,9 @@ def simulate(
     max_lat = 0.0
     sums = {"total": 0.0, "goal": 0.0, "collision": 0.0, "time": 0.0, "distance": 0.0, "angle": 0.0}
     n_eq1 = n_eq2 = 0
+    off_road = False
+    min_edge_clearance = math.inf
+    n_off_road = 0
 
     rows = {
         key: []
@@ -475,7 +728,8 @@ def simulate(
         phi_d_dot = (rel[0] * rel_dot[1] - rel[1] * rel_dot[0]) / max(rho2, 0.25)
 
         # 2. planner at the obstacles' current positions
-        plan = _planner(p, theta, v, q, u, r, ok, phi_d, phi_prev, prm, candidates)
+        edge_rows = _edge_intervals(p, theta, v, *edges, prm) if has_road else None  # spec "Road edges"
+        plan = _planner(p, theta, v, q, u, r, ok, phi_d, phi_prev, prm, candidates, edge_rows)
         phi_s, has = plan["direction"], plan["has_candidate"]
 
         # 3. tracking law (eq 6-7)
@@ -507,17 +761,28 @@ def simulate(
         with np.errstate(all="ignore"):
             gaps_now = np.where(ok, _norm(q1 - p1) - r - r_v, np.inf)
         clearance = float(np.min(gaps_now)) if n_obs else math.inf
+        # road edges: edge clearance after the step, leaving the road
+        edge_clearance = _signed_edge_distance(p1, *edges) - r_v if has_road else math.inf
+        off_now = edge_clearance < 0.0
 
         # 10. reward; 11. termination
-        rew = step_reward(p, p1, theta, theta1, goal, clearance, prm["reward"], goal_direction=path.goal_direction)
+        rew = step_reward(
+            p, p1, theta, theta1, goal, clearance, prm["reward"], goal_direction=path.goal_direction, off_road=off_now
+        )
         reached = rew["reached"]
         collided = clearance < 0.0
 
         # metrics (this is an active step)
         steps += 1
-        if reached and not collided:
+        if reached and not collided and not (terminate and off_now):
             success, time_to_goal = True, (n + 1) * dt
         collision = collision or collided
+        if terminate:
+            off_road = off_road or (off_now and not collided)  # the ending step's outcome; collision first
+        else:
+            off_road = off_road or off_now
+        min_edge_clearance = min(min_edge_clearance, edge_clearance)
+        n_off_road += off_now
         path_length += float(_norm(p1 - p))
         min_clearance = min(min_clearance, clearance)
         if n_obs:
@@ -558,7 +823,7 @@ def simulate(
 
         # commit the new state
         x, y, theta, v, delta, s, q, phi_prev = x1, y1, theta1, v1, delta1, s1, q1, phi_s
-        done = reached or collided
+        done = reached or collided or (terminate and off_now)
         last = {
             "x": x,
             "y": y,
@@ -590,7 +855,7 @@ def simulate(
         "steps": int(steps),
         "success": bool(success),
         "collision": bool(collision),
-        "timeout": bool(not success and not collision),
+        "timeout": bool(not success and not collision and not (terminate and off_road)),
         "time_to_goal": float(time_to_goal),
         "path_length": float(path_length),
         "min_clearance": float(min_clearance),
@@ -610,4 +875,8 @@ def simulate(
         "share_eq1": float(n_eq1 / max(steps, 1)),
         "share_eq2": float(n_eq2 / max(steps, 1)),
     }
+    if edges is not None:  # spec "Road edges", Metrics
+        metrics["off_road"] = bool(off_road)
+        metrics["min_edge_clearance"] = float(min_edge_clearance)
+        metrics["time_off_road"] = float(dt * n_off_road)
     return trajectory, metrics

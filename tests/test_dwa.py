@@ -188,7 +188,7 @@ def test_brakes_when_every_sample_collides(case):
 def _outputs(state, obstacles, target_direction=0.0):
     control, direction, has_candidate, _ = dwa_control(state, obstacles, _target(state), jnp.asarray(target_direction),
                                                     jaxavoid.Params(), CONFIG)
-    _, score, clearance, _, _, _, _ = dwa_scores(state, obstacles, _target(state), jnp.asarray(target_direction),
+    _, score, clearance, _, _, _, _, _ = dwa_scores(state, obstacles, _target(state), jnp.asarray(target_direction),
                                               jaxavoid.Params(), CONFIG)
     return (float(control.accel), float(control.steer_rate), float(direction), bool(has_candidate),
             np.asarray(score), np.asarray(clearance))
@@ -225,7 +225,7 @@ def test_finite_values_and_gradients(case):
         obstacles = jaxavoid.Obstacles(obstacle_position[None], jnp.zeros((1, 2)), jnp.ones(1), jnp.ones(1, bool))
         target = jnp.stack([x + 7.0, jnp.asarray(0.0)])
         control, direction, _, _ = dwa_control(state, obstacles, target, jnp.asarray(0.0), params, CONFIG)
-        _, score, clearance, _, _, _, _ = dwa_scores(state, obstacles, target, jnp.asarray(0.0), params, CONFIG)
+        _, score, clearance, _, _, _, _, _ = dwa_scores(state, obstacles, target, jnp.asarray(0.0), params, CONFIG)
         finite_score = jnp.where(jnp.isfinite(score), score, 0.0)
         return (control.accel + control.steer_rate + direction + jnp.sum(finite_score)
                 + jnp.sum(jnp.minimum(clearance, 3.0)))

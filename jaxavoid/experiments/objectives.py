@@ -12,7 +12,9 @@ with m = ``clearance_margin``, T the time to goal (the whole horizon H·Δt when
 relaxed surrogates in the same places: the expected collision Σ A_n·p_coll,n, σ_c·softplus((m − c̃)/σ_c) of the
 soft minimum clearance c̃ = −σ_c·log Σ_n A_n e^(−c_n/σ_c), the expected time to goal, the survival-weighted path
 length and the soft reversal count (definitions in :mod:`jaxavoid.relaxed`). A timeout costs w_t·H·Δt, a
-collision w_c plus that. The defaults make one collision cost as much as 20 s of driving and keep 0.5 m free.
+collision w_c plus that. Leaving the road counts as a collision, in the hard loss (``off_road``) and in the relaxed
+one (the soft failure probability of :mod:`jaxavoid.sim.soft` joins the edge's to the obstacles'). The defaults
+make one collision cost as much as 20 s of driving and keep 0.5 m free.
 """
 
 from __future__ import annotations
@@ -105,7 +107,8 @@ def hard_loss(metrics: Metrics, objective: Objective, config: SimConfig):
     horizon_time = config.horizon * config.dt
     time = jnp.where(metrics.success, metrics.time_to_goal, horizon_time)
     shortfall = jnp.maximum(w.clearance_margin - jnp.minimum(metrics.min_clearance, 1e3), 0.0)
-    return (w.collision * metrics.collision + w.clearance * shortfall + w.time * time
+    failed = metrics.collision | metrics.off_road  # leaving the road counts like a collision
+    return (w.collision * failed + w.clearance * shortfall + w.time * time
             + w.path_length * metrics.path_length + w.reversals * metrics.steering_reversals)
 
 

@@ -19,7 +19,8 @@ class Metrics:
     a threat and a reaction); min_clearance and min_ttc are +inf without obstacles.
 
     Attributes:
-        success, collision, timeout: bool outcomes (exactly one holds).
+        success, collision, timeout: bool outcomes; with ``road_departure="terminate"`` (the default) exactly one
+            of success, collision, off_road and timeout holds, with ``"record"`` exactly one of the first three.
         steps: active steps (until the goal, a collision, or the horizon).
         time_to_goal: s.  path_length: m, travelled.  min_clearance: m, smallest surface distance.
         min_ttc: s, smallest time-to-collision at constant velocities.
@@ -34,6 +35,9 @@ class Metrics:
         max_lateral_deviation: m, largest distance from the global path.
         episode_return: Σ r_t (eq 12); reward_goal … reward_angle: Σ of each term.
         share_eq1, share_eq2: share of steps meeting the control objectives eq 1 (ρ < d_ρ) and eq 2 (|θ − φ_d| ≤ d_θ).
+        off_road: bool, the vehicle's disc crossed a road edge (the episode's end with ``"terminate"``).
+        min_edge_clearance: m, smallest signed edge distance minus r_v (negative: over the edge; +inf without edges).
+        time_off_road: s, active time with the disc over an edge.
     """
 
     success: Any
@@ -58,6 +62,9 @@ class Metrics:
     reward_angle: Any
     share_eq1: Any
     share_eq2: Any
+    off_road: Any
+    min_edge_clearance: Any
+    time_off_road: Any
 
 
 METRIC_NAMES = tuple(field.name for field in dataclasses.fields(Metrics))

@@ -91,6 +91,9 @@ class PlannerParams:
     fov: Any = _param(math.pi, Interval(0.0, 2 * math.pi, True), "rad", "full width of the field of view")
     prediction_horizon: Any = _param(3.0, NON_NEGATIVE, "s", "cap of the time-to-reach used for prediction")
     side_bias: Any = _param(1e-3, ANY, "1/rad", "tie-break: cost −= side_bias·(candidate angle from heading)")
+    edge_margin: Any = _param(0.25, NON_NEGATIVE, "m", "road edges are widened by the vehicle radius plus this")
+    edge_lookahead: Any = _param(10.0, NON_NEGATIVE, "m",
+                                 "edges block directions within v²/(2·a_max) + this (capped by the sensing range)")
 
 
 @pytree_dataclass
@@ -113,6 +116,7 @@ class RewardParams:
     goal_radius: Any = _param(0.3, POSITIVE, "m", "goal reached within this distance (eq 13, 15, 16)")
     angle_threshold: Any = _param(0.9, Interval(0.0, math.pi), "rad", "eq 17 applies above this change")
     collision_margin: Any = _param(0.0, ANY, "m", "'collision risk' of eq 14: clearance below this")
+    r_off_road: Any = _param(-15.0, ANY, "", "eq 14's failure penalty for leaving the road")
     finish_half_width: Any = _param(3.5, NON_NEGATIVE, "m",
                                     "goal also reached crossing the finish line this close to g (0: eq 13 alone)")
 
@@ -134,6 +138,8 @@ class APFParams:
     influence_distance: Any = _param(20.0, POSITIVE, "m", "ρ_0: farther obstacles (surface distance) do not repel")
     vortex_gain: Any = _param(2.0, NON_NEGATIVE, "", "share of repulsion turned 90° (travel sense; left head-on)")
     smoothing: Any = _param(0.5, Interval(0.0, 1.0, high_open=True), "", "low-pass factor on the direction (0: none)")
+    edge_gain: Any = _param(0.5, NON_NEGATIVE, "m", "k_rep of each road edge's repulsion from its nearest point")
+    edge_influence: Any = _param(1.0, POSITIVE, "m", "ρ_0 of the road edges: farther edges (surface) do not repel")
 
 
 @pytree_dataclass
@@ -155,7 +161,8 @@ class DWAParams:
 @pytree_dataclass
 class RelaxationParams:
     """Temperatures of the relaxed (differentiable) rollout, ``SimConfig(planner_mode="relaxed")`` or
-    ``"straight_through"`` (module ``jaxavoid.relaxed``), used only to get gradients for tuning; the hard planner
+    ``"straight_through"`` (:mod:`jaxavoid.sim.soft` and each planner's relaxed decision), used only to get gradients
+    for tuning; the hard planner
     ignores them. Each is the width of one smooth step in place of a hard decision; as all of them go to 0 the
     relaxed rollout tends to the hard one.
     """
@@ -308,6 +315,7 @@ def validate_params(params: Params) -> None:
 
 CANDIDATE_RULES = ("nearest", "all")
 PLANNER_MODES = ("hard", "relaxed", "straight_through")
+ROAD_DEPARTURES = ("terminate", "record")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -332,7 +340,10 @@ class SimConfig:
         planner_mode: ``"hard"`` (the paper's argmin and hard termination: every evaluation), ``"relaxed"``
             (softmin planner, soft termination, smooth surrogates; gradients for tuning) or ``"straight_through"``
             (forward pass exactly the hard rollout, backward pass through the relaxed planner); see
-            ``jaxavoid.relaxed``. APF is smooth already and plans the same in every mode.
+            :mod:`jaxavoid.sim.soft`. APF and direct are smooth already and plan the same in every mode.
+        road_departure: ``"terminate"`` (the vehicle's disc crossing a road edge ends the episode: ``off_road`` is a
+            fourth outcome beside success, collision and timeout) or ``"record"`` (the car drives on; ``off_road`` is
+            a flag beside the three outcomes).
     """
 
     dt: float = 0.05
@@ -346,6 +357,7 @@ class SimConfig:
     dwa_samples: tuple[int, int] = (5, 9)
     dwa_prediction_steps: int = 10
     planner_mode: str = "hard"
+    road_departure: str = "terminate"
 
     def __post_init__(self):
         check_float("config.dt", self.dt, POSITIVE, unit="s")
@@ -364,6 +376,7 @@ class SimConfig:
         check_int("config.dwa_samples[1]", self.dwa_samples[1], 1)
         check_int("config.dwa_prediction_steps", self.dwa_prediction_steps, 1)
         check_choice("config.planner_mode", self.planner_mode, PLANNER_MODES)
+        check_choice("config.road_departure", self.road_departure, ROAD_DEPARTURES)
 
     def replace(self, **changes) -> SimConfig:
         return dataclasses.replace(self, **changes)

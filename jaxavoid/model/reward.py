@@ -62,10 +62,11 @@ def crosses_finish_line(prev_position, position, goal, goal_direction, half_widt
 
 
 def step_reward(prev_position, position, prev_heading, heading, goal, clearance,
-                reward_params: RewardParams, goal_direction=None) -> RewardTerms:
+                reward_params: RewardParams, goal_direction=None, off_road=None) -> RewardTerms:
     """Eq 12–17 for one step from (p_{t−1}, θ_{t−1}) to (p_t, θ_t); ``clearance`` is the minimum surface distance
     to any obstacle after the step (m). Positions are (2,), everything else scalar. With ``goal_direction`` (the
-    path's final unit tangent) the finish-line test applies too."""
+    path's final unit tangent) the finish-line test applies too; with ``off_road`` (bool: the vehicle's disc is over
+    a road edge after the step) eq 14's failure term also pays ``r_off_road``."""
     reached = point_segment_distance(goal, prev_position, position) < reward_params.goal_radius
     if goal_direction is not None:
         reached |= crosses_finish_line(prev_position, position, goal, goal_direction,
@@ -77,6 +78,8 @@ def step_reward(prev_position, position, prev_heading, heading, goal, clearance,
     zero = jnp.zeros_like(distance_now)
     goal_term = jnp.where(reached, reward_params.r_goal, zero)
     collision_term = jnp.where(clearance < reward_params.collision_margin, reward_params.r_collision, zero)
+    if off_road is not None:
+        collision_term = collision_term + jnp.where(off_road, reward_params.r_off_road, zero)
     time_term = jnp.where(reached, zero, reward_params.r_time)
     distance_term = jnp.where(reached, zero, reward_params.eta * (distance_now - distance_before))
     angle_term = jnp.where((angle_change > reward_params.angle_threshold) & ~reached,

@@ -39,6 +39,7 @@ from jaxavoid.model.dynamics import VehicleState
 from jaxavoid.model.obstacles import Obstacles
 from jaxavoid.model.params import SimConfig
 from jaxavoid.model.path import Path, make_path, point_at
+from jaxavoid.model.road import RoadEdges, edges_from_polylines, offset_edges
 
 ROAD_LENGTH = 150.0  # m, the paper's test section
 # tan δ must stay finite: the bicycle step clips δ to ±max_steer only after using the initial one.
@@ -55,12 +56,15 @@ class Scenario:
         obstacles: (N, 2)/(N,) padded obstacles, N = ``SimConfig.obstacle_capacity``.
         vehicle: initial :class:`~jaxavoid.model.dynamics.VehicleState`.
         subtarget_s: initial arc length s_0 of the sub-target, m.
+        edges: the road's :class:`~jaxavoid.model.road.RoadEdges`, (2, K, 2) segments per side; None for an open
+            area (no road: nothing is off the road, and the planners see no edges).
     """
 
     path: Path
     obstacles: Obstacles
     vehicle: VehicleState
     subtarget_s: Any
+    edges: RoadEdges | None = None
 
     def __getitem__(self, index) -> Scenario:
         """Select scenarios of a batch (an int gives one unbatched scenario)."""
@@ -137,10 +141,42 @@ def validate_scenario(scenario: Scenario, config: SimConfig, *, batched: bool) -
     valid = host_array("obstacles.valid", scenario.obstacles.valid, dtype=None)
     if valid is not None and valid.dtype != np.bool_:
         raise ValidationError(f"obstacles.valid must be boolean, got dtype {valid.dtype}")
+    if scenario.edges is not None:
+        _validate_edges(scenario.edges, lead)
     length = host_array("path.arc_length", scenario.path.arc_length)
     if length is not None and np.any(length[..., -1] <= 0.0):
         raise ValidationError("path.points must hold at least 2 distinct points (path length > 0 m)")
     return count
+
+
+def _validate_edges(edges: RoadEdges, lead: tuple) -> None:
+    if not isinstance(edges, RoadEdges):
+        raise ValidationError(f"edges must be a jaxavoid RoadEdges or None, got {type(edges).__name__}")
+    shape = np.shape(edges.start)
+    if len(shape) != len(lead) + 3 or shape[len(lead)] != 2 or shape[-1] != 2:
+        raise ValidationError(f"edges.start must have shape {_shape_text(lead + (2, 'K', 2))}, got {shape}")
+    capacity = shape[-2]
+    for name, value, expected in (("edges.start", edges.start, lead + (2, capacity, 2)),
+                                  ("edges.end", edges.end, lead + (2, capacity, 2)),
+                                  ("edges.valid", edges.valid, lead + (2, capacity))):
+        if np.shape(value) != expected:
+            raise ValidationError(f"{name} must have shape {_shape_text(expected)}, got {np.shape(value)}")
+    check_values("edges.start", edges.start, ANY, unit="m")
+    check_values("edges.end", edges.end, ANY, unit="m")
+    valid = host_array("edges.valid", edges.valid, dtype=None)
+    if valid is not None and valid.dtype != np.bool_:
+        raise ValidationError(f"edges.valid must be boolean, got dtype {valid.dtype}")
+
+
+def _road_offsets(lane_width: float, lanes: tuple[int, int]) -> tuple[float, float]:
+    """(left, right) edge offsets from the path, m: the ego lane centred on the path, ``lanes`` = (lanes to its
+    left, lanes to its right)."""
+    check_float("lane_width", lane_width, POSITIVE, unit="m")
+    if not (isinstance(lanes, (tuple, list)) and len(lanes) == 2):
+        raise ValidationError(f"lanes must be a pair (lanes left of the ego lane, lanes right of it), got {lanes!r}")
+    check_int("lanes (left)", lanes[0], 0)
+    check_int("lanes (right)", lanes[1], 0)
+    return lane_width * (0.5 + lanes[0]), lane_width * (0.5 + lanes[1])
 
 
 def _shape_text(shape) -> str:
@@ -154,7 +190,8 @@ def _float_dtype():
 
 def from_arrays(path_points, obstacle_position=None, obstacle_velocity=None, obstacle_radius=None, *,
                 capacity: int = 8, start_speed: float = 10.0, start_heading: float | None = None,
-                start_position=None, start_steer: float = 0.0, subtarget_s: float = 7.0) -> Scenario:
+                start_position=None, start_steer: float = 0.0, subtarget_s: float = 7.0, left_edge=None,
+                right_edge=None, edge_capacity: int | None = None) -> Scenario:
     """One scenario from plain arrays.
 
     Args:
@@ -164,6 +201,9 @@ def from_arrays(path_points, obstacle_position=None, obstacle_velocity=None, obs
         capacity: N, rows after padding; padding rows are invalid.
         start_speed: m/s, ≥ 0. start_heading: rad (default: the path's initial tangent).
         start_position: (2,) (default: the path's first point). subtarget_s: initial sub-target arc length, m.
+        left_edge, right_edge: the road's boundary polylines, (M_l, 2) and (M_r, 2) points in the driving direction
+            (the road to the right of the left one, to the left of the right one); both omitted: an open area.
+        edge_capacity: K, segments per side after padding (default: the longer polyline's segment count).
     """
     check_int("capacity", capacity, 1)
     points = host_array("path_points", path_points)
@@ -213,7 +253,29 @@ def from_arrays(path_points, obstacle_position=None, obstacle_velocity=None, obs
     )
     vehicle = VehicleState(*(jnp.asarray(v, dtype) for v in (start[0], start[1], start_heading, start_speed,
                                                                start_steer)))
-    return Scenario(path=path, obstacles=obstacles, vehicle=vehicle, subtarget_s=jnp.asarray(subtarget_s, dtype))
+    edges = _edges_from_arrays(left_edge, right_edge, edge_capacity, dtype)
+    return Scenario(path=path, obstacles=obstacles, vehicle=vehicle, subtarget_s=jnp.asarray(subtarget_s, dtype),
+                    edges=edges)
+
+
+def _edges_from_arrays(left_edge, right_edge, edge_capacity, dtype) -> RoadEdges | None:
+    if left_edge is None and right_edge is None:
+        return None
+    polylines = []
+    for name, points in (("left_edge", left_edge), ("right_edge", right_edge)):
+        if points is None:
+            polylines.append(None)
+            continue
+        points = host_array(name, points)
+        check_shape(name, points, (None, 2))
+        if points.shape[0] < 2:
+            raise ValidationError(f"{name} must hold at least 2 points, got {points.shape[0]}")
+        check_values(name, points, unit="m")
+        polylines.append(points)
+    needed = max(0 if p is None else p.shape[0] - 1 for p in polylines)
+    capacity = needed if edge_capacity is None else edge_capacity
+    check_int("edge_capacity", capacity, max(needed, 1))
+    return edges_from_polylines(polylines[0], polylines[1], capacity, dtype)
 
 
 OBSTACLE_KINDS = ("static", "vehicle", "pedestrian")
@@ -221,7 +283,8 @@ OBSTACLE_KINDS = ("static", "vehicle", "pedestrian")
 
 def paper_road(obstacle_distances=(30.0, 20.0, 10.0), *, kind: str = "pedestrian", obstacle_speed: float | None = None,
                obstacle_radius: float | None = None, lateral_offset: float = 0.0, start_speed: float = 10.0,
-               capacity: int = 8, road_length: float = ROAD_LENGTH) -> Scenario:
+               capacity: int = 8, road_length: float = ROAD_LENGTH, lane_width: float = LANE_WIDTH,
+               lanes: tuple[int, int] = (1, 0), road: bool = False) -> Scenario:
     """The paper's §2 road: one scenario per distance, each with one obstacle that many metres ahead of the vehicle.
 
     The road runs from (0, 0) to (``road_length``, 0); the vehicle starts at the origin at ``start_speed``.
@@ -232,6 +295,9 @@ def paper_road(obstacle_distances=(30.0, 20.0, 10.0), *, kind: str = "pedestrian
             car in the lane driving +x at ``obstacle_speed``, default 5 m/s, radius 1.0 m) or ``"pedestrian"`` (radius
             0.4 m, starting 4 m to the right of the lane centre and crossing to the left at ``obstacle_speed``,
             default 1.5 m/s: it reaches the lane centre about 2.7 s later).
+        lane_width, lanes: the carriageway: the ego lane centred on the path, ``lanes`` = (lanes to its left, lanes
+            to its right); the default is the ego lane and the oncoming lane to its left, edges 1.75 m right and
+            5.25 m left of the path, with ``road=True`` (off by default for now); ``road=False``: an open area.
     """
     if kind not in OBSTACLE_KINDS:
         raise ValidationError(f"kind must be one of {list(OBSTACLE_KINDS)}, got {kind!r}")
@@ -246,6 +312,8 @@ def paper_road(obstacle_distances=(30.0, 20.0, 10.0), *, kind: str = "pedestrian
     check_float("obstacle_speed", speed, NON_NEGATIVE, unit="m/s")
     check_float("obstacle_radius", radius, NON_NEGATIVE, unit="m")
     path = np.array([[0.0, 0.0], [road_length, 0.0]])
+    left_offset, right_offset = _road_offsets(lane_width, lanes)
+    edges = {"left_edge": path + [0.0, left_offset], "right_edge": path - [0.0, right_offset]} if road else {}
     scenarios = []
     for distance in distances:
         if kind == "pedestrian":
@@ -255,7 +323,7 @@ def paper_road(obstacle_distances=(30.0, 20.0, 10.0), *, kind: str = "pedestrian
         else:
             position, velocity = [distance, lateral_offset], [0.0, 0.0]
         scenarios.append(from_arrays(path, [position], [velocity], [radius], capacity=capacity,
-                                     start_speed=start_speed))
+                                     start_speed=start_speed, **edges))
     return stack_scenarios(scenarios)
 
 
@@ -264,7 +332,8 @@ def random_road(key, count: int, *, num_obstacles: int | tuple[int, int] = (4, 8
                 start_speed: tuple[float, float] = (8.0, 12.0),
                 kind_weights: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0),
                 crossing_speed: tuple[float, float] = (0.5, 2.5), oncoming_speed: tuple[float, float] = (3.0, 10.0),
-                same_direction_speed: tuple[float, float] = (2.0, 6.0)) -> Scenario:
+                same_direction_speed: tuple[float, float] = (2.0, 6.0), lane_width: float = LANE_WIDTH,
+                lanes: tuple[int, int] = (1, 0), road: bool = False) -> Scenario:
     """``count`` random road scenarios from ``key``, generated in one vectorised call (no Python loop).
 
     Each path runs ``road_length`` metres along x with a lateral sine of random amplitude in
@@ -273,7 +342,8 @@ def random_road(key, count: int, *, num_obstacles: int | tuple[int, int] = (4, 8
     ``capacity``, each of one kind drawn with probabilities proportional to ``kind_weights`` (parked, crossing,
     oncoming, same direction):
 
-    - parked: radius 0.8–1.2 m, at rest, lateral offset ±2 m from the path;
+    - parked: radius 0.8–1.2 m, at rest, lateral offset up to ±2 m from the path, moved inward where needed so
+      that the whole car stands on the carriageway;
     - crossing: a pedestrian or cyclist, radius 0.3–0.6 m, starting 3–8 m to one side and crossing at
       ``crossing_speed`` (m/s, a (low, high) range);
     - oncoming: a car, radius 1.0 m, in the opposite lane (+3.5 m) driving toward the vehicle at ``oncoming_speed``;
@@ -281,6 +351,12 @@ def random_road(key, count: int, *, num_obstacles: int | tuple[int, int] = (4, 8
 
     Obstacles start between min(25 m, L/5) and min(140 m, 0.95·L) along the path (arc length), so no scenario
     starts in collision. The vehicle starts on the path's first point at a speed drawn from ``start_speed``.
+
+    The road (``road=True``; off by default until every planner meets the road's targets): edges parallel to the
+    path, the ego lane of ``lane_width`` centred on it and
+    ``lanes`` = (lanes to its left, to its right) beside it; by default the oncoming lane to the left, so the right
+    edge is 1.75 m right of the path and the left edge 5.25 m left of it. Crossing pedestrians start on the right
+    shoulder (outside the right edge) or in the oncoming lane.
     """
     check_int("count", count, 1)
     check_int("capacity", capacity, 1)
@@ -301,9 +377,10 @@ def random_road(key, count: int, *, num_obstacles: int | tuple[int, int] = (4, 8
     if not weights.sum() > 0.0:
         raise ValidationError("kind_weights must have a positive sum (weights of parked, crossing, oncoming, same "
                               f"direction), got {tuple(weights.tolist())}")
+    offsets = _road_offsets(lane_width, lanes) if road else None
     key = jnp.asarray(key) if not isinstance(key, int) else jax.random.key(key)
     return _random_road(key, count, low, high, capacity, float(road_length), float(curvature_amplitude), path_points,
-                        speeds, tuple(float(w) for w in weights / weights.sum()))
+                        speeds, tuple(float(w) for w in weights / weights.sum()), offsets)
 
 
 def _speed_range(name: str, value) -> tuple[float, float]:
@@ -315,15 +392,16 @@ def _speed_range(name: str, value) -> tuple[float, float]:
     return float(pair[0]), float(pair[1])
 
 
-@partial(jax.jit, static_argnums=tuple(range(1, 10)))
-def _random_road(key, count, low, high, capacity, road_length, amplitude, path_points, speeds, weights):
+@partial(jax.jit, static_argnums=tuple(range(1, 11)))
+def _random_road(key, count, low, high, capacity, road_length, amplitude, path_points, speeds, weights, offsets):
     dtype = _float_dtype()
     keys = jax.random.split(key, count)
     return jax.vmap(lambda k: _one_random_road(k, low, high, capacity, road_length, amplitude, path_points,
-                                               speeds, weights, dtype))(keys)
+                                               speeds, weights, offsets, dtype))(keys)
 
 
-def _one_random_road(key, low, high, capacity, road_length, amplitude, path_points, speeds, weights, dtype):
+def _one_random_road(key, low, high, capacity, road_length, amplitude, path_points, speeds, weights, offsets,
+                     dtype):
     keys = jax.random.split(key, 11)
     k_amp, k_wave, k_phase, k_count, k_kind, k_s, k_side, k_lat, k_speed, k_radius, k_start = keys
     uniform = partial(jax.random.uniform, dtype=dtype)
@@ -357,6 +435,8 @@ def _one_random_road(key, low, high, capacity, road_length, amplitude, path_poin
     direction = jnp.where(crossing[:, None], -side[:, None] * normal,
                           jnp.where(oncoming[:, None], -tangent, tangent))
     radius = jnp.where(parked, 0.8 + 0.4 * unit_radius, jnp.where(crossing, 0.3 + 0.3 * unit_radius, 1.0))
+    if offsets is not None:  # a parked car stands wholly on the carriageway
+        lateral = jnp.where(parked, jnp.clip(lateral, -offsets[1] + radius, offsets[0] - radius), lateral)
     position = base + lateral[:, None] * normal
     obstacles = Obstacles(
         position=jnp.where(valid[:, None], position, 0.0),
@@ -368,4 +448,6 @@ def _one_random_road(key, low, high, capacity, road_length, amplitude, path_poin
     zero = jnp.zeros((), dtype)
     vehicle = VehicleState(x=path.points[0, 0], y=path.points[0, 1], heading=heading,
                            speed=uniform(k_start, (), minval=start_low, maxval=start_high), steer=zero)
-    return Scenario(path=path, obstacles=obstacles, vehicle=vehicle, subtarget_s=jnp.full((), 7.0, dtype))
+    edges = None if offsets is None else offset_edges(path.points, offsets[0], offsets[1])
+    return Scenario(path=path, obstacles=obstacles, vehicle=vehicle, subtarget_s=jnp.full((), 7.0, dtype),
+                    edges=edges)

@@ -59,9 +59,10 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxavoid.core.geometry import angle_difference, safe_atan2, wrap_angle
+from jaxavoid.core.geometry import angle_difference, offset_from_segment, safe_atan2, safe_hypot, wrap_angle
 from jaxavoid.model.obstacles import Obstacles, sensed_predicted_offsets
 from jaxavoid.model.params import Params, SimConfig
+from jaxavoid.model.road import clip_to_disc, edge_lookahead
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction
 
 # ρ_floor (m): surface distances below it use the floor's repulsion, so the force stays finite on contact.
@@ -121,7 +122,27 @@ def _repulsion_components(ex, ey, radius, active, heading, params: Params):
     return magnitude * nx, magnitude * ny, jnp.where(active, surface, jnp.inf)
 
 
-def apf_force(position, heading, speed, obstacles: Obstacles, target, params: Params):
+def edge_repulsion(position, speed, edges, params: Params):
+    """The road edges' repulsion (``tests/closed_loop_spec.md``, "Road edges"): each side whose edge reaches into
+    the look-ahead L(v) repels from its nearest point q_s there, k_e·max(1/ρ̄ − 1/ρ_e, 0)/ρ̄² along
+    (p − q_s)/‖p − q_s‖, ρ̄ = max(‖p − q_s‖ − r_v, ρ_floor), with ``edge_gain`` k_e and ``edge_influence`` ρ_e; no
+    vortex. Returns (F_x, F_y)."""
+    apf = params.apf
+    x0, y0, x1, y1, active = clip_to_disc(edges, position, edge_lookahead(speed, params))
+    gx, gy = offset_from_segment(-x0, -y0, x1 - x0, y1 - y0)  # p − q, the vehicle relative to the nearest point
+    distance = jnp.where(active, safe_hypot(gx, gy), jnp.inf)
+    chosen = distance == jnp.min(distance, axis=-1, keepdims=True)
+    chosen = chosen & (jnp.cumsum(chosen, axis=-1) == 1) & active
+    px, py = jnp.sum(jnp.where(chosen, gx, 0.0), axis=-1), jnp.sum(jnp.where(chosen, gy, 0.0), axis=-1)
+    nx, ny, norm = _unit(px, py, 0.0, 0.0)
+    floored = jnp.maximum(norm - params.vehicle.radius, DISTANCE_FLOOR)
+    inverse = 1.0 / floored
+    magnitude = apf.edge_gain * jnp.maximum(inverse - 1.0 / apf.edge_influence, 0.0) * inverse * inverse
+    magnitude = jnp.where(jnp.any(active, axis=-1), magnitude, 0.0)
+    return jnp.sum(magnitude * nx), jnp.sum(magnitude * ny)
+
+
+def apf_force(position, heading, speed, obstacles: Obstacles, target, params: Params, edges=None):
     """The net force F = F_att + Σ_i (F_rep,i + F_vor,i) (steps 1–3). Returns (F_x, F_y, inside): inside is True
     when the vehicle lies within some sensed obstacle's enlarged disc r_i + r_v at its predicted position."""
     apf = params.apf
@@ -135,6 +156,9 @@ def apf_force(position, heading, speed, obstacles: Obstacles, target, params: Pa
     obstacle_y = jnp.sum(ry + apf.vortex_gain * sign * ty)
     ax, ay, _ = _unit(target[0] - position[0], target[1] - position[1], 0.0, 0.0)
     inside = jnp.any(sensed & (surface <= 0.0))
+    if edges is not None:
+        edge_x, edge_y = edge_repulsion(position, speed, edges, params)
+        obstacle_x, obstacle_y = obstacle_x + edge_x, obstacle_y + edge_y
     return apf.attraction_gain * ax + obstacle_x, apf.attraction_gain * ay + obstacle_y, inside
 
 
@@ -147,14 +171,15 @@ def _filtered_direction(force_x, force_y, heading, previous_direction, params: P
     return wrap_angle(heading + relative)
 
 
-def apf_direction(position, heading, speed, obstacles: Obstacles, target, previous_direction, params: Params):
+def apf_direction(position, heading, speed, obstacles: Obstacles, target, previous_direction, params: Params,
+                  edges=None):
     """The APF planner for one vehicle: position (2,), world heading and speed (scalars), obstacles (N rows),
     target (2,) the sub-target P(s), previous_direction φ_{s−1}.
 
     Returns (φ_s, has_candidate): the low-pass filtered world direction of the net force, in [−π, π], and False
     only when the vehicle is inside an obstacle's enlarged disc (then the tracking law brakes).
     """
-    force_x, force_y, inside = apf_force(position, heading, speed, obstacles, target, params)
+    force_x, force_y, inside = apf_force(position, heading, speed, obstacles, target, params, edges)
     return _filtered_direction(force_x, force_y, heading, previous_direction, params), ~inside
 
 
@@ -171,7 +196,7 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
     smooth already: it plans the same in every mode."""
     state = situation.state
     direction, has_candidate = apf_direction(state.position, state.heading, state.speed, situation.obstacles,
-                                             situation.target, situation.previous_direction, params)
+                                             situation.target, situation.previous_direction, params, context.edges)
     unobstructed = apf_unobstructed_direction(state.position, state.heading, situation.target,
                                               situation.previous_direction, params)
     deviates = angle_difference(direction, unobstructed) > config.avoid_tolerance

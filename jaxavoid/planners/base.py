@@ -34,6 +34,7 @@ from jaxavoid.model.dynamics import Control, VehicleState, clip_control, low_lev
 from jaxavoid.model.obstacles import Obstacles
 from jaxavoid.model.params import Params, SimConfig
 from jaxavoid.model.path import Path, tracking_law
+from jaxavoid.model.road import RoadEdges
 
 # Clearances are capped here (m) before entering a sigmoid or an exponential: +inf means "no obstacle", and an
 # inf inside exp/sigmoid would give 0·inf = NaN in the backward pass.
@@ -69,9 +70,11 @@ class Context:
 
     Attributes:
         path: the global :class:`~jaxavoid.model.path.Path`.
+        edges: the road's :class:`~jaxavoid.model.road.RoadEdges`, or None in an open area.
     """
 
     path: Path
+    edges: RoadEdges | None = None
 
 
 @pytree_dataclass

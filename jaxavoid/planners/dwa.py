@@ -92,6 +92,7 @@ from jaxavoid.model.dynamics import Control, VehicleState, bicycle_step, clip_co
 from jaxavoid.model.obstacles import Obstacles, sensed_mask
 from jaxavoid.model.params import Params, SimConfig
 from jaxavoid.model.path import tracking_law
+from jaxavoid.model.road import signed_edge_distance
 from jaxavoid.planners.base import CLEARANCE_CAP, Context, Decision, Planner, Situation, soft_argmin
 
 
@@ -183,25 +184,42 @@ def sample_score(end: VehicleState, clearance, target_direction, v_ref, dwa):
             - dwa.speed_weight * jnp.abs(end.speed - v_ref))
 
 
+def predicted_edge_clearance(xs, ys, edges, params: Params):
+    """(M,): the smallest edge clearance (signed edge distance minus r_v,
+    :func:`jaxavoid.model.road.signed_edge_distance`) over each sample's predicted points (xs, ys (K, M));
+    +inf without edges. Below 0 the sample's prediction leaves the road."""
+    if edges is None:
+        return jnp.full(xs.shape[1:], jnp.inf, xs.dtype)
+    distance = jax.vmap(jax.vmap(lambda x, y: signed_edge_distance(edges, jnp.stack([x, y]))))(xs, ys)
+    return jnp.min(distance, axis=0) - params.vehicle.radius
+
+
 def dwa_scores(state: VehicleState, obstacles: Obstacles, target, target_direction, params: Params,
-               config: SimConfig):
-    """Steps 1–4 for every sample: (controls, score, clearance, collides, end_x, end_y, unobstructed_score), all
-    (M,) (controls a Control of (M,)). ``score`` is −inf for colliding samples; ``unobstructed_score`` is the
-    score with no obstacle in view (every sample free, clearance at its cap)."""
+               config: SimConfig, edges=None):
+    """Steps 1–4 for every sample: (controls, score, clearance, collides, end_x, end_y, unobstructed_score,
+    edge_clearance), all (M,) (controls a Control of (M,)). ``score`` is −inf for colliding samples;
+    ``unobstructed_score`` is the score with no obstacle in view (every sample free, clearance at its cap).
+
+    With road edges a sample whose prediction leaves the road is refused too, but only while some sample stays on
+    it: when none does (the car already heading off the road faster than any sample can turn back within the
+    prediction), refusing them all would brake in a straight line, off the road; :func:`dwa_control` then turns
+    toward the sample that stays on the road longest (the largest ``edge_clearance``) while braking."""
     dtype = jnp.result_type(state.x)
     dwa = params.dwa
     controls = sample_controls(params, config, dtype)
     xs, ys, end = predict(state, controls, params, config)
     clearance = predicted_clearance(xs, ys, state, obstacles, params, config)
-    collides = clearance < dwa.safety_margin
+    edge_clearance = predicted_edge_clearance(xs, ys, edges, params)
+    stays = edge_clearance >= 0.0
+    collides = (clearance < dwa.safety_margin) | (~stays & jnp.any(stays))
     v_ref = reference_speed(state, target, target_direction, params)
     score = jnp.where(collides, -jnp.inf, sample_score(end, clearance, target_direction, v_ref, dwa))
     unobstructed_score = sample_score(end, dwa.clearance_cap, target_direction, v_ref, dwa)
-    return controls, score, clearance, collides, end.x, end.y, unobstructed_score
+    return controls, score, clearance, collides, end.x, end.y, unobstructed_score, edge_clearance
 
 
 def dwa_control(state: VehicleState, obstacles: Obstacles, target, target_direction, params: Params,
-                config: SimConfig):
+                config: SimConfig, edges=None):
     """One DWA decision (see the module docstring) for one vehicle.
 
     Args:
@@ -216,8 +234,8 @@ def dwa_control(state: VehicleState, obstacles: Obstacles, target, target_direct
         ω = 0 and direction = ``target_direction``), and the :class:`UnobstructedChoice` of the sample DWA would
         choose with no obstacle in view (the reference of the loop's *avoiding* test).
     """
-    controls, score, _, collides, end_x, end_y, unobstructed_score = dwa_scores(state, obstacles, target,
-                                                                                target_direction, params, config)
+    controls, score, _, collides, end_x, end_y, unobstructed_score, edge_clearance = dwa_scores(
+        state, obstacles, target, target_direction, params, config, edges)
     best = jnp.argmax(score)
     has_candidate = jnp.any(~collides)
     direction = safe_atan2(end_y[best] - state.y, end_x[best] - state.x, fallback=state.heading)
@@ -228,14 +246,20 @@ def dwa_control(state: VehicleState, obstacles: Obstacles, target, target_direct
     brake = -params.vehicle.max_accel * jnp.ones_like(controls.accel[best])
     control = Control(
         accel=jnp.where(has_candidate, controls.accel[best], brake),
-        steer_rate=jnp.where(has_candidate, controls.steer_rate[best], 0.0),
+        steer_rate=jnp.where(has_candidate, controls.steer_rate[best], _off_road_turn(controls, edge_clearance)),
     )
     direction = jnp.where(has_candidate, direction, target_direction)
     return control, direction, has_candidate, unobstructed
 
 
+def _off_road_turn(controls: Control, edge_clearance):
+    """The steering rate of the braking fallback: 0 (straight), unless every sample leaves the road, then that of
+    the sample that stays on it longest."""
+    return jnp.where(jnp.any(edge_clearance >= 0.0), 0.0, controls.steer_rate[jnp.argmax(edge_clearance)])
+
+
 def soft_dwa(state: VehicleState, obstacles: Obstacles, target, target_direction, params: Params,
-              config: SimConfig):
+              config: SimConfig, edges=None):
     """DWA with a soft argmax over the samples (:func:`soft_argmin` of −score, the score of
     :func:`dwa_scores`; a sample exists with weight σ((c_m − d_safe)/σ_c) instead of being
     refused). Returns (control, direction, feasible weight): the probability-weighted control, blended toward
@@ -247,7 +271,8 @@ def soft_dwa(state: VehicleState, obstacles: Obstacles, target, target_direction
     clearance = jnp.minimum(predicted_clearance(xs, ys, state, obstacles, params, config), CLEARANCE_CAP)
     v_ref = reference_speed(state, target, target_direction, params)
     score = sample_score(end, clearance, target_direction, v_ref, dwa)  # colliding samples are down-weighted below
-    safe = (clearance - dwa.safety_margin) / relax.clearance_softness
+    edge_clearance = jnp.minimum(predicted_edge_clearance(xs, ys, edges, params), CLEARANCE_CAP)
+    safe = jnp.minimum(clearance - dwa.safety_margin, edge_clearance) / relax.clearance_softness
     probability = soft_argmin(-score, jax.nn.sigmoid(safe), relax.dwa_temperature)
     feasible = 1.0 - jnp.exp(jnp.sum(jax.nn.log_sigmoid(-safe)))
     brake = -params.vehicle.max_accel
@@ -263,7 +288,7 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
     direction is more than ``config.avoid_tolerance`` from the unobstructed choice's, or its acceleration differs."""
     control, direction, has_candidate, unobstructed = dwa_control(situation.state, situation.obstacles,
                                                                   situation.target, situation.target_direction,
-                                                                  params, config)
+                                                                  params, config, context.edges)
     deviates = (angle_difference(direction, unobstructed.direction) > config.avoid_tolerance) | (
         control.accel != unobstructed.accel)
     return Decision(control=clip_control(control, params.vehicle), direction=direction, has_candidate=has_candidate,
@@ -274,7 +299,7 @@ def relaxed_decision(situation: Situation, own, params: Params, context: Context
     """The soft DWA (:func:`soft_dwa`): has_candidate is the feasible weight > ½, and deviates compares the
     direction with φ_T (a diagnostic)."""
     control, direction, feasible = soft_dwa(situation.state, situation.obstacles, situation.target,
-                                            situation.target_direction, params, config)
+                                            situation.target_direction, params, config, context.edges)
     deviates = angle_difference(direction, situation.target_direction) > config.avoid_tolerance
     return Decision(control=clip_control(control, params.vehicle), direction=direction, has_candidate=feasible > 0.5,
                     deviates=deviates)

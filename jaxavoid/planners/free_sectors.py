@@ -50,10 +50,19 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from jaxavoid.core.geometry import TWO_PI, angle_difference, arctan2, safe_atan2, wrap_angle
+from jaxavoid.core.geometry import (
+    TWO_PI,
+    angle_difference,
+    arctan2,
+    offset_from_segment,
+    safe_atan2,
+    safe_hypot,
+    wrap_angle,
+)
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.model.obstacles import Obstacles, sensed_predicted_offsets
 from jaxavoid.model.params import Params, SimConfig
+from jaxavoid.model.road import RoadEdges, clip_to_disc, edge_lookahead
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction, product, soft_argmin
 
 
@@ -108,7 +117,8 @@ class SectorAnalysis:
     has_candidate: Any
 
 
-def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Params) -> BlockedIntervals:
+def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Params, edges=None
+                      ) -> BlockedIntervals:
     """Step 1 for one vehicle at ``position`` (2,) with world ``heading`` and ``speed``.
 
     Obstacle i is sensed when valid and ‖q_i − p‖ − r_i ≤ sensing range. It is seen at q_i + τ_i·u_i with
@@ -133,6 +143,11 @@ def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Pa
     outside = enlarged * enlarged < squared
     tangent_length = jnp.sqrt(jnp.where(outside, squared - enlarged * enlarged, 1.0))
     half_width = jnp.where(outside, arctan2(enlarged, tangent_length), 0.5 * jnp.pi)
+    if edges is not None:  # each road side is one more row (``edge_rows``)
+        edge_centre, edge_half, edge_sensed = edge_rows(position, heading, speed, edges, params)
+        centre = jnp.concatenate([centre, edge_centre])
+        half_width = jnp.concatenate([half_width, edge_half])
+        sensed = jnp.concatenate([sensed, edge_sensed])
     low, high = centre - half_width, centre + half_width
     half_fov = 0.5 * planner.fov
     start, end = jnp.maximum(low, -half_fov), jnp.minimum(high, half_fov)
@@ -143,6 +158,55 @@ def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Pa
         start=jnp.where(active, start, half_fov), end=jnp.where(active, end, half_fov), active=active,
         wrap_left_end=jnp.maximum(wrap_left_end, -half_fov), wrap_right_start=jnp.minimum(wrap_right_start, half_fov),
     )
+
+
+def edge_rows(position, heading, speed, edges: RoadEdges, params: Params):
+    """The road's blocked directions as one row per side (``tests/closed_loop_spec.md``, "Road edges"):
+    (centre, half_width, sensed), each (2,), vehicle frame.
+
+    A direction is blocked when its ray meets an edge widened by R = r_v + ``edge_margin`` within the look-ahead
+    L(v) (:func:`edge_lookahead`). Each segment is clipped to the disc of radius L(v); seen from p, a clipped
+    segment widened by R (a capsule) blocks exactly [min_e(β_e − γ_e), max_e(β_e + γ_e)] over its two end points e
+    (β_e the bearing, γ_e = asin(R/d_e)): the extreme tangents of a convex capsule touch its end caps. From inside
+    the capsule (nearest point q within R) it blocks the half-plane [β_q − π/2, β_q + π/2]. The segments of one
+    side form a connected chain, whose angular image is connected, so their union is one interval, taken relative
+    to the bearing of the side's nearest point so that it does not wrap.
+    """
+    reach = params.vehicle.radius + params.planner.edge_margin
+    x0, y0, x1, y1, active = clip_to_disc(edges, position, edge_lookahead(speed, params))
+    cos_h, sin_h = jnp.cos(heading), jnp.sin(heading)
+
+    def frame(x, y):
+        return cos_h * x + sin_h * y, cos_h * y - sin_h * x
+
+    (f0, l0), (f1, l1) = frame(x0, y0), frame(x1, y1)
+    gx, gy = offset_from_segment(-f0, -l0, f1 - f0, l1 - l0)  # −q: origin minus the nearest point
+    nearest_distance = safe_hypot(gx, gy)
+    nearest_bearing = safe_atan2(-gy, -gx)
+
+    def relative_cone(forward, leftward):
+        distance = safe_hypot(forward, leftward)
+        bearing = wrap_angle(safe_atan2(leftward, forward) - nearest_bearing)
+        outside = distance > reach
+        half = jnp.where(outside, arctan2(reach, jnp.sqrt(jnp.where(outside, distance * distance - reach * reach,
+                                                                       1.0))), 0.5 * jnp.pi)
+        return bearing - half, bearing + half
+
+    (low0, high0), (low1, high1) = relative_cone(f0, l0), relative_cone(f1, l1)
+    inside = nearest_distance <= reach
+    low = jnp.where(inside, -0.5 * jnp.pi, jnp.minimum(low0, low1))
+    high = jnp.where(inside, 0.5 * jnp.pi, jnp.maximum(high0, high1))
+    centre, half = nearest_bearing + 0.5 * (low + high), 0.5 * (high - low)
+    masked = jnp.where(active, nearest_distance, jnp.inf)
+    chosen = (masked == jnp.min(masked, axis=-1, keepdims=True)) & (jnp.cumsum(
+        masked == jnp.min(masked, axis=-1, keepdims=True), axis=-1) == 1)
+    reference = jnp.sum(jnp.where(chosen & active, nearest_bearing, 0.0), axis=-1, keepdims=True)
+    relative = wrap_angle(centre - reference)
+    side_low = reference[:, 0] + jnp.min(jnp.where(active, relative - half, jnp.inf), axis=-1)
+    side_high = reference[:, 0] + jnp.max(jnp.where(active, relative + half, -jnp.inf), axis=-1)
+    sensed = jnp.any(active, axis=-1)
+    side_low, side_high = jnp.where(sensed, side_low, 0.0), jnp.where(sensed, side_high, 0.0)
+    return 0.5 * (side_low + side_high), 0.5 * (side_high - side_low), sensed
 
 
 def free_gaps(blocked: BlockedIntervals, half_fov, *, unroll: bool = True):
@@ -197,11 +261,11 @@ def candidate_cost(angle, target, previous, planner):
 
 
 def analyse_sectors(position, heading, speed, obstacles: Obstacles, target_direction, previous_direction,
-                    params: Params, *, candidates: str = "nearest") -> SectorAnalysis:
+                    params: Params, *, candidates: str = "nearest", edges=None) -> SectorAnalysis:
     """Steps 1–4 for one vehicle. Directions ``target_direction`` (φ_T) and ``previous_direction`` (φ_{s−1})
     are world angles; see the module docstring for the rules."""
     planner = params.planner
-    right, left = free_gaps(blocked_intervals(position, heading, speed, obstacles, params), 0.5 * planner.fov)
+    right, left = free_gaps(blocked_intervals(position, heading, speed, obstacles, params, edges), 0.5 * planner.fov)
     width = left - right
     free = width > planner.theta_min
     narrow = free & (width < planner.theta_mid)
@@ -280,11 +344,11 @@ def _unshadowed(free, distance):
 
 
 def soft_sector_choice(position, heading, speed, obstacles: Obstacles, target_direction, previous_direction,
-                       params: Params, *, candidates: str = "nearest") -> SoftChoice:
+                       params: Params, *, candidates: str = "nearest", edges=None) -> SoftChoice:
     """The relaxed eq 18–20 for one vehicle (module docstring); arguments as :func:`analyse_sectors`."""
     planner, relax = params.planner, params.relaxation
-    right, left = free_gaps(blocked_intervals(position, heading, speed, obstacles, params), 0.5 * planner.fov,
-                            unroll=False)
+    right, left = free_gaps(blocked_intervals(position, heading, speed, obstacles, params, edges),
+                            0.5 * planner.fov, unroll=False)
     width = left - right
     exists = width > 0.0  # empty slots (width 0) are no gaps at all, whatever the temperature
     sharpness = 1.0 / relax.threshold_width
@@ -325,7 +389,7 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
     state = situation.state
     sectors = analyse_sectors(state.position, state.heading, state.speed, situation.obstacles,
                               situation.target_direction, situation.previous_direction, params,
-                              candidates=config.candidates)
+                              candidates=config.candidates, edges=context.edges)
     deviates = angle_difference(sectors.direction, situation.target_direction) > config.avoid_tolerance
     control = follow_direction(situation, sectors.direction, sectors.has_candidate, params)
     return Decision(control=control, direction=sectors.direction, has_candidate=sectors.has_candidate,
@@ -338,7 +402,7 @@ def relaxed_decision(situation: Situation, own, params: Params, context: Context
     state = situation.state
     soft = soft_sector_choice(state.position, state.heading, state.speed, situation.obstacles,
                               situation.target_direction, situation.previous_direction, params,
-                              candidates=config.candidates)
+                              candidates=config.candidates, edges=context.edges)
     control = follow_direction(situation, soft.direction, True, params, speed_weight=soft.has_weight)
     deviates = angle_difference(soft.direction, situation.target_direction) > config.avoid_tolerance
     return Decision(control=control, direction=soft.direction, has_candidate=soft.has_weight > 0.5,

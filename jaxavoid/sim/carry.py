@@ -70,6 +70,9 @@ class Statistics:
     reward_angle: Any
     eq1_count: Any
     eq2_count: Any
+    off_road: Any
+    min_edge_clearance: Any
+    off_road_steps: Any
 
 
 @pytree_dataclass
@@ -87,7 +90,8 @@ class StepObservation:
     """What one step observed, for the statistics (scalars; times in s, lengths in m).
 
     Attributes:
-        time: t_n, the step's start.  reached, collided: this step's goal and collision tests.
+        time: t_n, the step's start.  reached, collided: this step's goal and collision tests.  off_road: the
+        vehicle's disc is over a road edge after the step.  edge_clearance: signed edge distance minus r_v.
         travelled: ‖p_{n+1} − p_n‖.  clearance: the minimum surface distance after the step.  ttc: the minimum
         time-to-collision after the step.  threat: the method-independent threat event.  avoiding: the command
         brakes or deviates.  steer_side: −1, 0 or +1 outside the reversal deadband.  accel_lon, accel_lat: the
@@ -98,6 +102,8 @@ class StepObservation:
     time: Any
     reached: Any
     collided: Any
+    off_road: Any
+    edge_clearance: Any
     travelled: Any
     clearance: Any
     ttc: Any
@@ -126,14 +132,23 @@ def initial_carry(scenario: Scenario, config: SimConfig | None = None) -> Carry:
         maneuvers_without_threat=count, avoiding_prev=false, steering_reversals=count, last_steer_side=count,
         jerk_squared_sum=zero, jerk_count=count, prev_accel_lon=zero, prev_accel_lat=zero,
         max_lateral_deviation=zero, episode_return=zero, reward_goal=zero, reward_collision=zero, reward_time=zero,
-        reward_distance=zero, reward_angle=zero, eq1_count=count, eq2_count=count)
+        reward_distance=zero, reward_angle=zero, eq1_count=count, eq2_count=count, off_road=false,
+        min_edge_clearance=inf, off_road_steps=count)
     soft = None if config is None or config.planner_mode == "hard" else initial_soft_stats(scenario)
     return Carry(state=state, stats=stats, soft=soft)
 
 
-def update_statistics(stats: Statistics, seen: StepObservation, step, dt) -> Statistics:
-    """One step's update of the hard statistics (``step`` the active-step count before it)."""
+def update_statistics(stats: Statistics, seen: StepObservation, step, dt, terminate_off_road: bool = True
+                      ) -> Statistics:
+    """One step's update of the hard statistics (``step`` the active-step count before it). With
+    ``terminate_off_road`` leaving the road is an outcome (it ends the episode and success needs the road);
+    otherwise ``off_road`` is a flag that stays set once the road was left."""
     finished_by_goal = seen.reached & ~seen.collided
+    if terminate_off_road:
+        finished_by_goal = finished_by_goal & ~seen.off_road
+        off_road = seen.off_road & ~seen.collided
+    else:
+        off_road = stats.off_road | seen.off_road
     threat_seen = stats.threat_seen | seen.threat
     first_threat_time = jnp.where(seen.threat & ~stats.threat_seen, seen.time, stats.first_threat_time)
     reacts_now = threat_seen & seen.avoiding & ~stats.reacted
@@ -166,16 +181,21 @@ def update_statistics(stats: Statistics, seen: StepObservation, step, dt) -> Sta
         reward_time=stats.reward_time + reward.time,
         reward_distance=stats.reward_distance + reward.distance,
         reward_angle=stats.reward_angle + reward.angle,
-        eq1_count=stats.eq1_count + seen.eq1, eq2_count=stats.eq2_count + seen.eq2,
+        eq1_count=stats.eq1_count + seen.eq1, eq2_count=stats.eq2_count + seen.eq2, off_road=off_road,
+        min_edge_clearance=jnp.minimum(stats.min_edge_clearance, seen.edge_clearance),
+        off_road_steps=stats.off_road_steps + seen.off_road,
     )
 
 
-def finalize(carry: Carry) -> Metrics:
-    """The episode's :class:`~jaxavoid.model.metrics.Metrics` from its last carry."""
+def finalize(carry: Carry, config: SimConfig | None = None) -> Metrics:
+    """The episode's :class:`~jaxavoid.model.metrics.Metrics` from its last carry (``config`` for
+    ``road_departure`` and Δt; default ``SimConfig()``)."""
+    config = SimConfig() if config is None else config
     stats, steps = carry.stats, carry.state.step
+    failed = stats.collision | stats.off_road if config.road_departure == "terminate" else stats.collision
     per_step = jnp.maximum(steps, 1).astype(stats.path_length.dtype)
     return Metrics(
-        success=stats.success, collision=stats.collision, timeout=~stats.success & ~stats.collision, steps=steps,
+        success=stats.success, collision=stats.collision, timeout=~stats.success & ~failed, steps=steps,
         time_to_goal=stats.time_to_goal, path_length=stats.path_length, min_clearance=stats.min_clearance,
         min_ttc=stats.min_ttc, steering_reversals=stats.steering_reversals,
         maneuvers_without_threat=stats.maneuvers_without_threat, first_threat_time=stats.first_threat_time,
@@ -184,6 +204,8 @@ def finalize(carry: Carry) -> Metrics:
         max_lateral_deviation=stats.max_lateral_deviation, episode_return=stats.episode_return,
         reward_goal=stats.reward_goal, reward_collision=stats.reward_collision, reward_time=stats.reward_time,
         reward_distance=stats.reward_distance, reward_angle=stats.reward_angle,
-        share_eq1=stats.eq1_count / per_step, share_eq2=stats.eq2_count / per_step,
+        share_eq1=stats.eq1_count / per_step, share_eq2=stats.eq2_count / per_step, off_road=stats.off_road,
+        min_edge_clearance=stats.min_edge_clearance,
+        time_off_road=stats.off_road_steps.astype(per_step.dtype) * config.dt,
     )
 

@@ -8,7 +8,9 @@ One step (Δt = ``config.dt``), from the state at t_n = n·Δt:
    in ``config.planner_mode``, from the :class:`~jaxavoid.planners.base.Situation` (φ_T = φ_d, φ_{s−1} the
    previous choice): the direction φ_s and the clipped control (a, ω).
 3. bicycle step (eq 8, 9, 11); obstacles step (eq 10); s ← s + Δt·ṡ.
-4. clearance after the step, reward (eq 12–17), termination: the goal reached or a collision (clearance < 0).
+4. clearance after the step, edge clearance (the road, :mod:`jaxavoid.model.road`), reward (eq 12–17),
+   termination: the goal reached, a collision (clearance < 0), or (``road_departure="terminate"``) the vehicle's
+   disc over a road edge.
 
 Once an episode is done its state is frozen: no reward, no statistics updates (with ``planner_mode="relaxed"`` the
 state runs on under a soft survival weight instead, see :mod:`jaxavoid.sim.soft`). The normative description of
@@ -38,6 +40,7 @@ from jaxavoid.model.obstacles import Obstacles, clearances, on_collision_course,
 from jaxavoid.model.params import Params, SimConfig, param_batch_size, validate_params
 from jaxavoid.model.path import bearing, bearing_rate, control_objectives, distance_to_path, point_at, subtarget_speed
 from jaxavoid.model.reward import step_reward
+from jaxavoid.model.road import signed_edge_distance
 from jaxavoid.model.scenarios import Scenario, validate_scenario
 from jaxavoid.planners import Context, Decision, Situation, get_planner
 from jaxavoid.planners import decide as planner_decision
@@ -102,7 +105,7 @@ class Backprop:
 
 def context_of(scenario: Scenario) -> Context:
     """The scenario's static planning context."""
-    return Context(path=scenario.path)
+    return Context(path=scenario.path, edges=scenario.edges)
 
 
 def subtarget_view(path, subtarget_s, state: VehicleState, tracking):
@@ -142,8 +145,13 @@ def _observe(situation: Situation, decision: Decision, new_state: VehicleState, 
     state, path = situation.state, scenario.path
     position, new_position = state.position, new_state.position
     clearance = jnp.min(clearances(new_obstacles, new_position, vehicle.radius))
+    if scenario.edges is None:
+        edge_clearance, off_road = jnp.full_like(clearance, jnp.inf), None
+    else:
+        edge_clearance = signed_edge_distance(scenario.edges, new_position) - vehicle.radius
+        off_road = edge_clearance < 0.0
     reward = step_reward(position, new_position, state.heading, new_state.heading, path.goal, clearance,
-                         params.reward, goal_direction=path.goal_direction)
+                         params.reward, goal_direction=path.goal_direction, off_road=off_road)
     threat = on_collision_course(situation.obstacles, position, situation.target_direction,
                                  jnp.maximum(state.speed, tracking.min_steer_speed), vehicle.radius,
                                  planner.sensing_range)
@@ -153,6 +161,7 @@ def _observe(situation: Situation, decision: Decision, new_state: VehicleState, 
     eq1, eq2 = control_objectives(situation.rho, state.heading, situation.target_direction, tracking)
     return StepObservation(
         time=step.astype(situation.rho.dtype) * config.dt, reached=reward.reached, collided=clearance < 0.0,
+        off_road=jnp.zeros((), bool) if off_road is None else off_road, edge_clearance=edge_clearance,
         travelled=safe_norm(new_position - position), clearance=clearance,
         ttc=jnp.min(time_to_collision(new_obstacles, new_position, velocity, vehicle.radius)), threat=threat,
         avoiding=~decision.has_candidate | decision.deviates, steer_side=steer_side,
@@ -175,11 +184,12 @@ def step(carry: Carry, scenario: Scenario, params: Params, config: SimConfig):
     updated = Carry(
         state=LoopState(vehicle=new_vehicle, obstacle_position=new_obstacles.position,
                         subtarget_s=state.subtarget_s + config.dt * s_dot, previous_direction=decision.direction,
-                        done=seen.reached | seen.collided, step=state.step + 1),
-        stats=update_statistics(carry.stats, seen, state.step, config.dt),
+                        done=_ends(seen, config), step=state.step + 1),
+        stats=update_statistics(carry.stats, seen, state.step, config.dt, config.road_departure == "terminate"),
         soft=None if carry.soft is None else soft_step(
             carry.soft, state.vehicle.position, new_vehicle.position, state.vehicle.heading, new_vehicle.heading,
-            new_vehicle.steer, scenario.path.goal, scenario.path.goal_direction, seen.clearance, params, config),
+            new_vehicle.steer, scenario.path.goal, scenario.path.goal_direction, seen.clearance, params, config,
+            edge_clearance=None if scenario.edges is None else seen.edge_clearance),
     )
     active = ~state.done
     new_carry = jax.tree_util.tree_map(lambda new, old: jnp.where(active, new, old).astype(jnp.result_type(old)),
@@ -189,6 +199,12 @@ def step(carry: Carry, scenario: Scenario, params: Params, config: SimConfig):
         new_carry = Carry(state=running, stats=new_carry.stats, soft=updated.soft)
     record = _record(new_carry, decision, seen, active, scenario) if config.record else None
     return new_carry, record
+
+
+def _ends(seen: StepObservation, config: SimConfig):
+    """The episode ends at the goal, at a collision, and (``road_departure="terminate"``) off the road."""
+    ended = seen.reached | seen.collided
+    return ended | seen.off_road if config.road_departure == "terminate" else ended
 
 
 def _record(carry: Carry, decision: Decision, seen: StepObservation, active, scenario: Scenario) -> Trajectory:
@@ -240,7 +256,7 @@ def rollout_unchecked(scenario: Scenario, params: Params, config: SimConfig, bac
     if backprop is not None and backprop.checkpoint:
         body = jax.checkpoint(body)
     carry, records = jax.lax.scan(body, initial_carry(scenario, config), jnp.arange(config.horizon))
-    return Episode(metrics=finalize(carry), trajectory=records, soft=carry.soft)
+    return Episode(metrics=finalize(carry, config), trajectory=records, soft=carry.soft)
 
 
 _rollout_jit = jax.jit(rollout_unchecked, static_argnames=("config", "backprop"))

@@ -91,7 +91,7 @@ def _smooth_abs(x, epsilon=1e-3):
 
 
 def soft_step(soft: SoftStats, prev_position, position, prev_heading, heading, new_steer, goal, goal_direction,
-              clearance, params: Params, config: SimConfig) -> SoftStats:
+              clearance, params: Params, config: SimConfig, edge_clearance=None) -> SoftStats:
     """One step's update of :class:`SoftStats` (the soft eq 12–17 reward and termination, module docstring).
     ``clearance`` is the minimum surface distance after the step (+inf without obstacles)."""
     reward, relax = params.reward, params.relaxation
@@ -100,12 +100,17 @@ def soft_step(soft: SoftStats, prev_position, position, prev_heading, heading, n
     p_goal = soft_goal(prev_position, position, goal, goal_direction, reward, relax.goal_softness)
     p_collision = jax.nn.sigmoid(-clearance / relax.clearance_softness)
     p_risk = jax.nn.sigmoid((reward.collision_margin - clearance) / relax.clearance_softness)
+    off_penalty = 0.0
+    if edge_clearance is not None:  # leaving the road fails like a collision, and pays r_off_road
+        p_off = jax.nn.sigmoid(-jnp.minimum(edge_clearance, CLEARANCE_CAP) / relax.clearance_softness)
+        off_penalty = reward.r_off_road * p_off
+        p_collision = 1.0 - (1.0 - p_collision) * (1.0 - p_off)
     distance_change = safe_norm(position - goal) - safe_norm(prev_position - goal)
     angle_change = jnp.abs(wrap_angle(goal_angle(position, heading, goal) - goal_angle(prev_position, prev_heading,
                                                                                          goal)))
     over_threshold = jax.nn.sigmoid((angle_change - reward.angle_threshold) / relax.threshold_width)
     running = reward.r_time + reward.eta * distance_change + reward.beta * angle_change * over_threshold
-    step_reward = reward.r_goal * p_goal + reward.r_collision * p_risk + (1.0 - p_goal) * running
+    step_reward = reward.r_goal * p_goal + reward.r_collision * p_risk + off_penalty + (1.0 - p_goal) * running
     alive = soft.alive
     remaining = (config.horizon - soft.step - 1).astype(dtype) * config.dt
     side = jnp.tanh(new_steer / jnp.maximum(config.reversal_deadband, 1e-6))

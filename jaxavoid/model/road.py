@@ -1,0 +1,143 @@
+"""Road edges: the carriageway's left and right boundary as padded chains of segments, and the signed distance to
+them (``tests/closed_loop_spec.md``, "Road edges").
+
+:class:`RoadEdges` holds, for side 0 (left) and side 1 (right), K segments a_k → b_k in the driving direction;
+the road lies to the *right* of the left edge and to the *left* of the right edge. Padding segments are invalid; a
+road whose segments are all invalid is an open area (no edges). For a point p and a segment, with u = b − a and
+t = clip((p − a)·u / u·u, 0, 1), the nearest point is q = a + t·u and the cross product u × (p − a) tells the side.
+
+The signed edge distance e(p) is, for each side with a valid segment, the distance to its nearest segment, positive
+on the road's side (σ_left = −1, σ_right = +1 times the cross product ≥ 0) and negative beyond it; the minimum over
+both sides, +inf without edges. The vehicle's disc has left the road when e(p) − r_v < 0.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxavoid.core.geometry import offset_from_segment, safe_hypot
+from jaxavoid.core.pytree import pytree_dataclass
+from jaxavoid.model.params import Params
+
+SIDE_SIGN = (-1.0, 1.0)  # σ of the left and the right edge: the road is on the side where σ·(u × (p − a)) ≥ 0
+_TINY_SQUARED = 1e-12
+
+
+@pytree_dataclass
+class RoadEdges:
+    """Both edges of one road (or a batch, with a leading axis S on every leaf).
+
+    Attributes:
+        start, end: (2, K, 2) segment end points a_k, b_k; axis 0 is (left, right).
+        valid: (2, K) bool.
+    """
+
+    start: Any
+    end: Any
+    valid: Any
+
+
+def no_edges(capacity: int = 1, dtype=jnp.float32) -> RoadEdges:
+    """An open area: ``capacity`` invalid segments per side."""
+    return RoadEdges(start=jnp.zeros((2, capacity, 2), dtype), end=jnp.zeros((2, capacity, 2), dtype),
+                     valid=jnp.zeros((2, capacity), bool))
+
+
+def edges_from_polylines(left, right, capacity: int, dtype) -> RoadEdges:
+    """Host: edges from the left and right boundary polylines, (M_l, 2) and (M_r, 2) points in the driving
+    direction (None: that side has no edge), padded to ``capacity`` segments per side."""
+    starts, ends, valids = [], [], []
+    for points in (left, right):
+        points = np.zeros((0, 2)) if points is None else np.asarray(points, float)
+        count = max(points.shape[0] - 1, 0)
+        pad = capacity - count
+        starts.append(np.concatenate([points[:-1] if count else np.zeros((0, 2)), np.zeros((pad, 2))]))
+        ends.append(np.concatenate([points[1:] if count else np.zeros((0, 2)), np.zeros((pad, 2))]))
+        valids.append(np.arange(capacity) < count)
+    return RoadEdges(start=jnp.asarray(np.stack(starts), dtype), end=jnp.asarray(np.stack(ends), dtype),
+                     valid=jnp.asarray(np.stack(valids)))
+
+
+def offset_polyline(points, offset):
+    """The polyline ``points`` (M, 2) shifted by ``offset`` (m, positive to the left) along its vertex normals
+    (the mean of the adjoining segments' unit normals, rescaled so that straight stretches keep their distance).
+    Traceable."""
+    delta = points[1:] - points[:-1]
+    length = safe_hypot(delta[:, 0], delta[:, 1])
+    tangent = delta / jnp.maximum(length, 1e-9)[:, None]
+    normal = jnp.stack([-tangent[:, 1], tangent[:, 0]], axis=-1)
+    before = jnp.concatenate([normal[:1], normal])  # the normal of the segment ending at each vertex
+    after = jnp.concatenate([normal, normal[-1:]])  # ... and of the one starting there
+    summed = before + after
+    unit = summed / jnp.maximum(safe_hypot(summed[:, 0], summed[:, 1]), 1e-9)[:, None]
+    vertex = unit / jnp.maximum(jnp.sum(unit * before, axis=-1), 0.3)[:, None]  # a miter, bounded at sharp corners
+    return points + offset * vertex
+
+
+def offset_edges(points, left_offset, right_offset) -> RoadEdges:
+    """Edges parallel to the path ``points`` (M, 2): the left one ``left_offset`` m to its left, the right one
+    ``right_offset`` m to its right; M − 1 segments per side. Traceable (used by the scenario generators)."""
+    left = offset_polyline(points, left_offset)
+    right = offset_polyline(points, -right_offset)
+    count = points.shape[0] - 1
+    return RoadEdges(start=jnp.stack([left[:-1], right[:-1]]), end=jnp.stack([left[1:], right[1:]]),
+                     valid=jnp.ones((2, count), bool))
+
+
+def segment_offsets(edges: RoadEdges, point):
+    """For every segment: the offset q − p to its nearest point (x, y, each (2, K)) and the cross product
+    u × (p − a) (2, K)."""
+    ux = edges.end[..., 0] - edges.start[..., 0]
+    uy = edges.end[..., 1] - edges.start[..., 1]
+    px = point[0] - edges.start[..., 0]
+    py = point[1] - edges.start[..., 1]
+    ox, oy = offset_from_segment(px, py, ux, uy)  # p − q
+    return -ox, -oy, ux * py - uy * px
+
+
+def signed_edge_distance(edges: RoadEdges, point):
+    """e(p) (module docstring): positive on the road, negative beyond an edge, +inf without edges. Scalar."""
+    qx, qy, cross = segment_offsets(edges, point)
+    distance = jnp.where(edges.valid, safe_hypot(qx, qy), jnp.inf)  # (2, K)
+    nearest = jnp.min(distance, axis=-1, keepdims=True)
+    # the cross product of the nearest segment (the first one among exact ties)
+    first = jnp.cumsum(distance == nearest, axis=-1) == 1
+    chosen = (distance == nearest) & first
+    side_cross = jnp.sum(jnp.where(chosen, cross, 0.0), axis=-1)
+    sign = jnp.asarray(SIDE_SIGN, side_cross.dtype)
+    inside = sign * side_cross >= 0.0
+    per_side = jnp.where(inside, nearest[:, 0], -nearest[:, 0])
+    return jnp.min(per_side)
+
+
+def clip_to_disc(edges: RoadEdges, position, radius):
+    """Every segment clipped to the disc of ``radius`` around ``position``: the clipped end points relative to
+    ``position`` (x0, y0, x1, y1, each (2, K)) and whether anything of the segment lies in the disc (2, K).
+
+    With d = a − p it solves ‖d + t·u‖² = radius² for t and keeps [max(t₁, 0), min(t₂, 1)]; a zero-length segment
+    is kept when its point lies in the disc."""
+    dx = edges.start[..., 0] - position[0]
+    dy = edges.start[..., 1] - position[1]
+    ux = edges.end[..., 0] - edges.start[..., 0]
+    uy = edges.end[..., 1] - edges.start[..., 1]
+    a = ux * ux + uy * uy
+    half_b = dx * ux + dy * uy
+    c = dx * dx + dy * dy - radius * radius
+    long_enough = a > _TINY_SQUARED
+    safe_a = jnp.where(long_enough, a, 1.0)
+    discriminant = half_b * half_b - a * c
+    crosses = long_enough & (discriminant >= 0.0)
+    root = jnp.sqrt(jnp.where(crosses, discriminant, 0.0))
+    low = jnp.where(long_enough, jnp.maximum((-half_b - root) / safe_a, 0.0), 0.0)
+    high = jnp.where(long_enough, jnp.minimum((-half_b + root) / safe_a, 1.0), 0.0)
+    active = edges.valid & jnp.where(long_enough, crosses & (low <= high), c <= 0.0)
+    return dx + low * ux, dy + low * uy, dx + high * ux, dy + high * uy, active
+
+
+def edge_lookahead(speed, params: Params):
+    """L(v) = min(v²/(2·a_max) + ``edge_lookahead``, sensing range): the braking distance plus a margin, m."""
+    return jnp.minimum(speed * speed / (2.0 * params.vehicle.max_accel) + params.planner.edge_lookahead,
+                       params.planner.sensing_range)
