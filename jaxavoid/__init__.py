@@ -23,16 +23,10 @@ dependencies (pandas, pyarrow, optax, SALib, tqdm, matplotlib) load when first u
 from __future__ import annotations
 
 import importlib as _importlib
-from importlib.metadata import PackageNotFoundError as _PackageNotFoundError
-from importlib.metadata import version as _version
 
 from jaxavoid.core.config import configure_at_import as _configure_at_import
 from jaxavoid.core.config import configure_cpu
-
-try:
-    __version__ = _version("jaxavoid")
-except _PackageNotFoundError:  # running from a source tree that was never installed
-    __version__ = "0+unknown"
+from jaxavoid.core.version import __version__ as __version__
 
 _configure_at_import()
 
@@ -69,7 +63,7 @@ _LAZY_MODULES = {
     "obstacles": "jaxavoid.model.obstacles", "reward": "jaxavoid.model.reward",
     "scenarios": "jaxavoid.model.scenarios", "metrics": "jaxavoid.model.metrics",
     "sectors": "jaxavoid.planners.free_sectors", "apf": "jaxavoid.planners.apf", "dwa": "jaxavoid.planners.dwa",
-    "planners": "jaxavoid.planners", "loop": "jaxavoid.sim.loop", "relaxed": "jaxavoid.sim.relaxed",
+    "planners": "jaxavoid.planners", "loop": "jaxavoid.sim.loop", "relaxed": "jaxavoid.sim.soft",
     "compare": "jaxavoid.experiments.compare", "gradcheck": "jaxavoid.experiments.gradcheck",
     "objectives": "jaxavoid.experiments.objectives", "samplers": "jaxavoid.experiments.samplers",
     "sensitivity": "jaxavoid.experiments.sensitivity", "sweep": "jaxavoid.experiments.sweep",

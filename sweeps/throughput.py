@@ -33,7 +33,9 @@ import numpy as np
 
 import jaxavoid
 from jaxavoid.experiments.compare import decision_latency
+from jaxavoid.experiments.stats import timed_calls
 from jaxavoid.experiments.tuning import gradient_cost
+from jaxavoid.planners import METHODS
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 from tests import numpy_reference as reference  # noqa: E402  (the independent NumPy reference of the test suite)
@@ -48,16 +50,9 @@ def scenarios_for(batch: int, obstacles: int, seed: int = 0):
 
 def time_evaluate(scenarios, params, config, repeats: int):
     """(compile seconds, median run seconds): the first call compiles and runs, later calls only run."""
-    start = time.perf_counter()
-    jax.block_until_ready(jaxavoid.evaluate(scenarios, params, config))
-    first = time.perf_counter() - start
-    runs = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(jaxavoid.evaluate(scenarios, params, config))
-        runs.append(time.perf_counter() - start)
-    run = statistics.median(runs)
-    return max(first - run, 0.0), run
+    timing = timed_calls(jaxavoid.evaluate, (scenarios, params, config), repeats)
+    run = float(statistics.median(timing.runs))
+    return max(timing.first - run, 0.0), run
 
 
 def single_decision_us(calls: int = 200, config: jaxavoid.SimConfig | None = None) -> float:
@@ -202,9 +197,9 @@ def main(argv=None) -> int:
                 print(f"  {name:<40} {microseconds:8.1f} us/step {100 * share:5.1f} %")
         return 0
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    unknown = sorted(set(methods) - set(jaxavoid.params.METHODS))
+    unknown = sorted(set(methods) - set(METHODS))
     if unknown or "paper" not in methods:
-        parser.error(f"--methods must list 'paper' and only known planners {list(jaxavoid.params.METHODS)}, "
+        parser.error(f"--methods must list 'paper' and only known planners {list(METHODS)}, "
                      f"got {args.methods!r}")
     batches = [1, 64, 1024] if args.quick else [1, 64, 1024, 4096, 16384, 65536]
     # The reference planners are timed up to 4,096 vehicles (DWA predicts 45 samples per decision).

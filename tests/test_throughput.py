@@ -77,4 +77,4 @@ def test_profile_shares_cover_the_step_and_name_the_planner(throughput):
     rows = throughput.profile_step(batch=16, horizon=5)
     assert sum(share for _, _, share in rows) == pytest.approx(1.0)
     assert all(microseconds > 0 for _, microseconds, _ in rows)
-    assert {"sectors.free_gaps", "sectors.blocked_intervals"} <= {name for name, _, _ in rows}
+    assert {"free_sectors.free_gaps", "free_sectors.blocked_intervals"} <= {name for name, _, _ in rows}

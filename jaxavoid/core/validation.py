@@ -12,6 +12,9 @@ from dataclasses import dataclass
 import jax
 import numpy as np
 
+# The largest PRNG seed that the command line and the sweep specs accept: seeds are unsigned 32-bit integers.
+MAX_SEED = 2**32 - 1
+
 
 class ValidationError(ValueError):
     """Raised for input outside its allowed range; the message names the field and the range."""

@@ -56,6 +56,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from jaxavoid.core.validation import ValidationError, check_int
+from jaxavoid.core.version import __version__
 from jaxavoid.experiments.stats import format_interval, format_number, mean_interval, timed_calls
 from jaxavoid.experiments.storage import atomic_parquet, atomic_write
 from jaxavoid.model.params import Params, SimConfig, validate_params
@@ -146,7 +147,6 @@ class Comparison:
 
 def machine_description() -> dict[str, object]:
     """The CPU model, core count, platform, JAX version and devices, for reports."""
-    from jaxavoid import __version__
     model = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as handle:
@@ -176,7 +176,7 @@ def decision_latency(scenario: Scenario, params: Params, config: SimConfig, call
     def controller(vehicle, obstacles, subtarget_s):
         return decide(Scenario(path, obstacles, vehicle, subtarget_s), params, config)
 
-    return timed_calls(jax.jit(controller), (scenario.vehicle, scenario.obstacles, scenario.subtarget_s), calls)
+    return timed_calls(jax.jit(controller), (scenario.vehicle, scenario.obstacles, scenario.subtarget_s), calls).runs
 
 
 def amortised_latency(scenarios: Scenario, params: Params, config: SimConfig, repeats: int) -> np.ndarray:
@@ -184,7 +184,7 @@ def amortised_latency(scenarios: Scenario, params: Params, config: SimConfig, re
     devices): the time of one call divided by S."""
     count = scenarios.count
     sharded, replicated, _ = shard_scenarios(scenarios, params, count)
-    return timed_calls(_decide_batch, (sharded, replicated, config), repeats) / count
+    return timed_calls(_decide_batch, (sharded, replicated, config), repeats).runs / count
 
 
 def _outcome(metrics: dict[str, np.ndarray], row: int) -> str:

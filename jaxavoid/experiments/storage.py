@@ -7,6 +7,8 @@ half a file behind under the final name.
 from __future__ import annotations
 
 import contextlib
+import csv
+import io
 import os
 import tempfile
 from pathlib import Path
@@ -51,6 +53,25 @@ def atomic_parquet(frame: pd.DataFrame, path: Path) -> None:
     sink = pa.BufferOutputStream()
     pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), sink)
     atomic_write(path, sink.getvalue().to_pybytes())
+
+
+def atomic_csv(table, path: Path) -> Path:
+    """Write a table as CSV at ``path``, atomically, and return the path.
+
+    ``table`` is a DataFrame (written without its index, by ``DataFrame.to_csv``) or rows: dicts with the same keys,
+    the header from the first, each cell as the ``csv`` module writes it (``str`` of the value, "nan" and "inf"
+    for those floats, lines ending in CRLF)."""
+    if isinstance(table, pd.DataFrame):
+        text = table.to_csv(index=False)
+    else:
+        rows = list(table)
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+        text = buffer.getvalue()
+    atomic_write(path, text)
+    return Path(path)
 
 
 def _fsync_directory(folder: Path) -> None:

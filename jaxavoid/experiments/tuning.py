@@ -463,7 +463,7 @@ def gradient_cost(scenarios: Scenario, params: Params | None = None, config: Sim
     steps = padded * config.horizon
     result = {"vehicle_steps": float(steps)}
     for name, call in calls.items():
-        result[name] = float(np.median(timed_calls(call, (), repeats))) / steps
+        result[name] = float(np.median(timed_calls(call, (), repeats).runs)) / steps
     return result
 
 

@@ -62,3 +62,14 @@ class Metrics:
 
 METRIC_NAMES = tuple(field.name for field in dataclasses.fields(Metrics))
 OUTCOMES = ("success", "collision", "timeout")
+
+# Units of the metrics (fields without one are booleans, returns and rewards), and of the metrics that the comparison
+# derives from the decision timings. Dimensionless units ("steps", "count", "fraction") are listed too; a table that
+# labels physical units only leaves them out (see DIMENSIONLESS_UNITS).
+METRIC_UNITS = {
+    "steps": "steps", "time_to_goal": "s", "path_length": "m", "min_clearance": "m", "min_ttc": "s",
+    "steering_reversals": "count", "maneuvers_without_threat": "count", "first_threat_time": "s",
+    "reaction_time": "s", "rms_jerk": "m/s^3", "max_lateral_deviation": "m", "share_eq1": "fraction",
+    "share_eq2": "fraction", "decision_latency_ms": "ms", "decision_latency_amortised_ms": "ms",
+}
+DIMENSIONLESS_UNITS = frozenset({"steps", "count", "fraction"})
