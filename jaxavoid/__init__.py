@@ -70,7 +70,7 @@ _LAZY_MODULES = {
     "tuning": "jaxavoid.experiments.tuning", "viz": "jaxavoid.viz",
 }
 _LAZY_FUNCTIONS = {
-    "load_results": ("jaxavoid.experiments.sweep", "load_results"),
+    "load_results": ("jaxavoid.experiments.sweep_storage", "load_results"),
     "run_sweep": ("jaxavoid.experiments.sweep", "run_sweep"),
     "tune": ("jaxavoid.experiments.tuning", "tune"),
 }

@@ -22,12 +22,12 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 from scipy.stats import kendalltau, spearmanr
 
-from jaxavoid.experiments.sweep import run_example
+from jaxavoid.cli.sweep import run_example
+from jaxavoid.experiments.storage import atomic_csv
 from jaxavoid.viz import sweep_plots
+from jaxavoid.viz.canvas import new_figure
 
 SPEC = Path(__file__).with_suffix(".toml")
 REWARD = ("reward.eta", "reward.beta")
@@ -72,7 +72,7 @@ def main(argv=None) -> int:
     print(f"safety metrics independent of (eta, beta) for every controller: {bool((spread == 1).all().all())}")
 
     agreement = agreement_table(aggregate)
-    agreement.to_csv(out / "rank_agreement.csv", index=False)
+    atomic_csv(agreement, out / "rank_agreement.csv")
     print("\nrank agreement of the mean return with safety, over the 12 controllers, per (eta, beta):")
     print(agreement[[*REWARD, "kendall_return_success", "kendall_return_no_collision", "spearman_return_success",
                      "best_return_margin", "best_return_k", "best_return_success", "best_success"]]
@@ -95,8 +95,7 @@ def main(argv=None) -> int:
                         vmin=-1, vmax=1, title="Kendall tau: return vs -collision rate (12 controllers)")
     sweep_plots.save(figure, out / "eta_beta_heatmaps.png")
 
-    figure = Figure(figsize=(7.0, 4.5), layout="constrained")
-    FigureCanvasAgg(figure)
+    figure = new_figure(7.0, 4.5)
     axis = figure.subplots()
     for eta, beta in SHOWN_REWARDS:
         cell = aggregate[(aggregate["reward.eta"] == eta) & (aggregate["reward.beta"] == beta)]

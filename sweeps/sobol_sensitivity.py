@@ -21,8 +21,9 @@ from pathlib import Path
 
 import jax
 
+from jaxavoid.cli.sweep import indices_lines, run_example
 from jaxavoid.experiments.sensitivity import analyse_sweep
-from jaxavoid.experiments.sweep import indices_lines, run_example
+from jaxavoid.experiments.storage import atomic_csv, atomic_write
 from jaxavoid.viz import sweep_plots
 
 SPEC = Path(__file__).with_suffix(".toml")
@@ -42,13 +43,13 @@ def main(argv=None) -> int:
               "vehicle_steps": vehicle_steps,
               "vehicle_steps_per_second": vehicle_steps / results.wall_seconds if vehicle_steps else None,
               "devices": len(jax.devices()), "platform": jax.devices()[0].platform}
-    (out / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
+    atomic_write(out / "timing.json", json.dumps(timing, indent=2) + "\n")
     print(f"{sets} parameter sets x {scenarios} roads x {horizon} steps: {results.computed_chunks} chunks computed "
           f"in {results.wall_seconds:.1f} s" + (f" ({timing['vehicle_steps_per_second']:.3g} vehicle-steps/s, "
                                                 f"compilation included)" if vehicle_steps else ""))
 
     indices = analyse_sweep(results)
-    indices.to_csv(out / "sobol_indices.csv", index=False)
+    atomic_csv(indices, out / "sobol_indices.csv")
     print("\n".join(indices_lines(indices)))
     trajectory_outputs = indices[(indices["output"] != "mean_return") & indices["parameter"].isin(REWARD_ONLY)]
     largest = trajectory_outputs[["S1", "ST"]].abs().max().max()

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from jaxavoid.experiments.sweep import run_example
+from jaxavoid.cli.sweep import run_example
+from jaxavoid.experiments.storage import atomic_csv
 from jaxavoid.viz import sweep_plots
 
 SPEC = Path(__file__).with_suffix(".toml")
@@ -46,7 +47,7 @@ def main(argv=None) -> int:
     results, out = run_example(SPEC, quick, "16 roads instead of 512", description=__doc__.splitlines()[0], argv=argv)
     aggregate = results.aggregate
     summary = summary_table(aggregate)
-    summary.to_csv(out / "threshold_summary.csv", index=False)
+    atomic_csv(summary, out / "threshold_summary.csv")
     print(summary.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     for name in THETA:
         marginal = aggregate.groupby(name)[["success_rate", "collision_rate", "timeout_rate"]].mean()

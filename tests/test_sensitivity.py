@@ -11,7 +11,7 @@ from scipy.stats import norm
 
 from jaxavoid.core.validation import ValidationError
 from jaxavoid.experiments import samplers, sensitivity
-from jaxavoid.experiments.sweep import SweepResults
+from jaxavoid.experiments.sweep_storage import SweepResults
 from jaxavoid.viz import sweep_plots
 
 # Stand-ins for the Ishigami inputs x1, x2, x3 ∈ [−π, π]: real parameter names whose allowed range is unbounded,

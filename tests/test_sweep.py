@@ -22,8 +22,10 @@ import pandas as pd
 import pytest
 
 import jaxavoid as ja
-from jaxavoid.experiments.sweep import METRIC_NAMES, SweepDirectoryError, load_results, run_sweep
+from jaxavoid.experiments.sweep import run_sweep
 from jaxavoid.experiments.sweep_spec import load_spec
+from jaxavoid.experiments.sweep_storage import SweepDirectoryError, load_results
+from jaxavoid.model.metrics import METRIC_NAMES
 from jaxavoid.sim import loop
 
 SPEC = {

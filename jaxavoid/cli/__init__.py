@@ -161,7 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--no-progress", action="store_true", help="no progress bar")
     compare.set_defaults(handler=_compare, command_parser=compare)
 
-    from jaxavoid.experiments.sweep import add_sweep_command  # the command itself lives in jaxavoid.experiments.sweep
+    from jaxavoid.cli.sweep import add_sweep_command
 
     add_sweep_command(commands)
 

@@ -28,6 +28,7 @@ import numpy as np
 import pandas as pd
 
 from jaxavoid.core.validation import ValidationError
+from jaxavoid.experiments.aggregates import output_column
 from jaxavoid.experiments.samplers import Design
 
 SOBOL_COLUMNS = ("output", "parameter", "S1", "S1_conf", "ST", "ST_conf", "note")
@@ -80,10 +81,9 @@ def analyse(design: Design, outputs, **options) -> pd.DataFrame:
 
 
 def analyse_sweep(results, outputs=None, **options) -> pd.DataFrame:
-    """:func:`analyse` of a finished sweep (:class:`jaxavoid.experiments.sweep.SweepResults`) for the named outputs
-    (default: the manifest's), taken from its aggregate table (``"mean_return"`` → ``episode_return_mean``, ...)."""
-    from jaxavoid.experiments.sweep import output_column
-
+    """:func:`analyse` of a finished sweep (:class:`jaxavoid.experiments.sweep_storage.SweepResults`) for the named
+    outputs (default: the manifest's), taken from its aggregate table (``"mean_return"`` → ``episode_return_mean``,
+    ...)."""
     if not results.complete:
         raise ValidationError(f"the sweep in {results.out_dir} is not complete (missing chunks "
                               f"{list(results.missing_chunks)[:5]}); resume it before the analysis")

@@ -2,7 +2,7 @@
 
 Example (every key but ``parameters`` and ``sampler.samples`` — for the samplers that draw — has a default)::
 
-    method = "paper"                  # "paper", "apf" or "dwa"
+    method = "paper"                  # "paper", "apf", "dwa" or "direct"
     chunk_size = 64                   # parameter sets per evaluate call (static: the last chunk is padded)
     keep_scenarios = false            # store one row per (set, scenario) instead of per-set aggregates
     outputs = ["success_rate", "collision_rate", "mean_return", "path_length", "min_clearance", "time_to_goal"]
@@ -46,14 +46,13 @@ from pathlib import Path
 
 import jax
 
-from jaxavoid.core.validation import ValidationError
+from jaxavoid.core.validation import MAX_SEED, ValidationError
 from jaxavoid.experiments import samplers
-from jaxavoid.experiments.sweep import DEFAULT_OUTPUTS, OUTPUTS
+from jaxavoid.experiments.aggregates import DEFAULT_OUTPUTS, OUTPUTS
 from jaxavoid.model.params import Params, SimConfig, split_name, validate_params
 from jaxavoid.model.scenarios import OBSTACLE_KINDS, Scenario, concatenate_scenarios, paper_road, random_road
 from jaxavoid.planners import METHODS
 
-MAX_SEED = 2**32 - 1
 TOP_LEVEL_KEYS = ("method", "chunk_size", "keep_scenarios", "outputs", "sampler", "parameters", "fixed", "scenarios",
                   "config")
 SAMPLER_KEYS = {"grid": ("name",), "uniform": ("name", "samples", "seed"),
@@ -77,7 +76,7 @@ class SweepSpec:
         fixed: dotted name → value, applied to ``Params()`` for every set.
         scenarios: ``{"generator": "random_road" | "paper_road", ...}``.
         config: SimConfig keyword arguments (without method and record).
-        outputs: output names for the analysis (keys of :data:`jaxavoid.experiments.sweep.OUTPUTS`).
+        outputs: output names for the analysis (keys of :data:`jaxavoid.experiments.aggregates.OUTPUTS`).
         chunk_size: parameter sets per evaluation.
         keep_scenarios: store per-scenario rows.
     """

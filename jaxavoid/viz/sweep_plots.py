@@ -1,7 +1,8 @@
 """Figures of sweeps: Sobol and Morris bar charts with their intervals, heatmaps of a two-parameter grid.
 
-Drawn on the Agg canvas (``matplotlib.figure.Figure`` with ``FigureCanvasAgg``), without pyplot, like
-:mod:`jaxavoid.plotting`: nothing global changes, a notebook may display the returned figure.
+Drawn on the Agg canvas of :mod:`jaxavoid.viz.canvas`, without pyplot, like :mod:`jaxavoid.viz.plotting`: nothing
+global changes, a notebook may display the returned figure. :func:`write_sweep_figures` writes the figures of
+``jaxavoid sweep``.
 """
 
 from __future__ import annotations
@@ -11,8 +12,10 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+
+from jaxavoid.experiments.aggregates import output_column
+from jaxavoid.viz.canvas import new_figure, save
 
 PANEL_SIZE = (6.4, 3.6)  # in
 
@@ -71,13 +74,6 @@ def heatmap(axis, aggregate: pd.DataFrame, x: str, y: str, column: str, *, title
     return image
 
 
-def save(figure: Figure, path) -> Path:
-    """Save ``figure`` as PNG (120 dpi) and return the path."""
-    path = Path(path)
-    figure.savefig(path, dpi=120)
-    return path
-
-
 def _bar_panels(indices, outputs, series, columns, *, ylabel, ylim) -> Figure:
     outputs = list(dict.fromkeys(indices["output"])) if outputs is None else list(outputs)
     figure, axes = panels(len(outputs), columns)
@@ -109,11 +105,24 @@ def panels(count: int, columns: int, *, scale=(1.0, 1.0)) -> tuple[Figure, list]
     """A figure with ``count`` axes on a grid of ``columns`` columns (unused cells hidden): (figure, axes)."""
     columns = max(1, min(columns, count))
     rows = -(-count // columns)
-    figure = Figure(figsize=(PANEL_SIZE[0] * columns * scale[0], PANEL_SIZE[1] * rows * scale[1]),
-                    layout="constrained")
-    FigureCanvasAgg(figure)
+    figure = new_figure(PANEL_SIZE[0] * columns * scale[0], PANEL_SIZE[1] * rows * scale[1])
     grid = figure.subplots(rows, columns, squeeze=False)
     axes = list(grid.ravel())
     for axis in axes[count:]:
         axis.set_visible(False)
     return figure, axes[:count]
+
+
+def write_sweep_figures(design, aggregate: pd.DataFrame, outputs, out, indices: pd.DataFrame | None = None
+                        ) -> list[Path]:
+    """The figures of ``jaxavoid sweep`` in ``out``: ``{sampler}_indices.png`` for a Sobol or Morris design (from its
+    ``indices``), ``heatmaps.png`` of the ``outputs`` for a two-parameter grid, nothing otherwise; returns the paths."""
+    out = Path(out)
+    if design.sampler in ("sobol", "morris"):
+        figure = (sobol_bars if design.sampler == "sobol" else morris_bars)(indices)
+        return [save(figure, out / f"{design.sampler}_indices.png")]
+    if design.sampler == "grid" and len(design.names) == 2:
+        columns = [output_column(name) for name in outputs]
+        figure = grid_heatmaps(aggregate, design.names[0], design.names[1], columns, titles=list(outputs))
+        return [save(figure, out / "heatmaps.png")]
+    return []

@@ -1,0 +1,150 @@
+"""``jaxavoid sweep SPEC.toml``: a parameter sweep from a TOML spec, its summary, sensitivity indices and figures;
+and :func:`run_example`, the command line of the example studies in ``sweeps/``."""
+
+from __future__ import annotations
+
+import argparse
+import tomllib
+from pathlib import Path
+
+import jax
+import numpy as np
+import pandas as pd
+
+from jaxavoid.cli.options import refuse
+from jaxavoid.core.validation import ValidationError
+from jaxavoid.experiments.aggregates import output_column
+from jaxavoid.experiments.sensitivity import analyse_sweep
+from jaxavoid.experiments.storage import atomic_csv
+from jaxavoid.experiments.sweep import run_sweep
+from jaxavoid.experiments.sweep_spec import load_spec
+from jaxavoid.experiments.sweep_storage import SweepResults
+
+
+def add_sweep_command(commands) -> None:
+    """Register ``jaxavoid sweep SPEC.toml [--out DIR] [--resume] [--quiet]`` on the CLI's subparsers."""
+    parser = commands.add_parser(
+        "sweep", help="run a parameter sweep from a TOML spec; aggregate table, sensitivity indices, figures",
+        description="Run the parameter sweep described by SPEC.toml (see jaxavoid.sweep_spec), chunk by chunk, "
+                    "into DIR; print a summary (and the Sobol or Morris indices for those samplers); write "
+                    "DIR/aggregate.parquet, DIR/aggregate.csv and the figures.")
+    parser.add_argument("spec", metavar="SPEC.toml", help="the sweep specification")
+    parser.add_argument("--out", metavar="DIR", default=None,
+                        help="folder for the manifest, parts, tables and figures (default: SPEC's name + '-out')")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the sweep already in DIR (same manifest), skipping its finished chunks")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.set_defaults(handler=sweep_command, command_parser=parser)
+
+
+def sweep_command(args, parser) -> int:
+    """``jaxavoid sweep``: errors in the spec or the directory are one line on stderr and exit status 2."""
+    from jaxavoid.viz.sweep_plots import write_sweep_figures  # matplotlib only when figures are drawn
+
+    try:
+        spec = load_spec(args.spec)
+        out = Path(args.out if args.out is not None else f"{Path(args.spec).stem}-out")
+        design = spec.build_design()
+        config = spec.build_config()
+        roads = spec.scenarios.get("count", "paper-road")
+        print(f"{parser.prog}: {args.spec}: method {spec.method}, {design.count} parameter sets ({design.sampler}, "
+              f"{len(design.names)} parameter{'s' if len(design.names) != 1 else ''}) x {roads} scenarios x "
+              f"{config.horizon} steps, chunks of {spec.chunk_size}; JAX on {len(jax.devices())} "
+              f"{jax.devices()[0].platform} device(s)")
+        results = run_sweep(spec, out, resume=args.resume, progress=not args.quiet)
+    except ValidationError as error:
+        return refuse(parser, error)
+    print(computed_line(results))
+    aggregate = results.aggregate
+    print("\n".join(summary_lines(aggregate, spec.outputs, design.names)))
+    written = [out / "aggregate.parquet", out / "aggregate.csv"]
+    indices = None
+    if design.sampler in ("sobol", "morris"):
+        indices = analyse_sweep(results, spec.outputs)
+        print()
+        print("\n".join(indices_lines(indices)))
+        written.append(atomic_csv(indices, out / f"{design.sampler}_indices.csv"))
+    written += write_sweep_figures(design, aggregate, spec.outputs, out, indices)
+    print()
+    print("wrote " + ", ".join(str(path) for path in written))
+    return 0
+
+
+def computed_line(results: SweepResults) -> str:
+    """How many chunks this run computed, in how long, at how many vehicle-steps per second."""
+    manifest = results.manifest["sweep"]
+    computed = results.computed_chunks
+    steps = min(computed * manifest["chunk_size"], manifest["total_sets"]) * manifest["scenarios"]["count"]
+    steps *= manifest["config"]["horizon"]
+    rate = (f", {steps / results.wall_seconds:.3g} vehicle-steps/s (compilation included)"
+            if computed and results.wall_seconds > 0 else "")
+    return (f"{computed} of {manifest['chunks']} chunks computed in {results.wall_seconds:.1f} s "
+            f"({manifest['chunks'] - computed} found finished){rate}")
+
+
+def summary_lines(aggregate: pd.DataFrame, outputs, names) -> list[str]:
+    """The spread of each output over the parameter sets, and the set with the highest success rate."""
+    lines = [f"outputs over {len(aggregate)} parameter sets:",
+             f"  {'output':<26}{'min':>11}{'median':>11}{'max':>11}"]
+    for name in outputs:
+        values = aggregate[output_column(name)].to_numpy(dtype=float)
+        finite = values[np.isfinite(values)]
+        cells = ("n/a",) * 3 if finite.size == 0 else tuple(
+            f"{v:.4g}" for v in (finite.min(), np.median(finite), finite.max()))
+        undefined = f"  ({values.size - finite.size} sets undefined)" if finite.size < values.size else ""
+        lines.append(f"  {name:<26}{cells[0]:>11}{cells[1]:>11}{cells[2]:>11}{undefined}")
+    if len(aggregate):
+        best = aggregate.sort_values(["success_rate", "collision_rate"], ascending=[False, True]).iloc[0]
+        settings = ", ".join(f"{name}={best[name]:.4g}" for name in names)
+        lines.append(f"highest success rate: set {int(best['set'])} ({settings}): success {best['success_rate']:.1%} "
+                     f"[{best['success_ci_low']:.1%}, {best['success_ci_high']:.1%}], collision "
+                     f"{best['collision_rate']:.1%}, mean return {best['episode_return_mean']:.4g}")
+    return lines
+
+
+def indices_lines(indices: pd.DataFrame) -> list[str]:
+    """A text table of Sobol (S1, ST) or Morris (μ*, σ) indices with their confidence half-widths."""
+    sobol = "S1" in indices.columns
+    header = f"  {'output':<18}{'parameter':<26}" + (f"{'S1':>16}{'ST':>16}" if sobol else
+                                                      f"{'mu*':>20}{'sigma':>12}")
+    lines = [("Sobol indices (estimate ± 95% half-width)" if sobol else "Morris screening (mu* ± 95% half-width)"),
+             header]
+    for _, row in indices.iterrows():
+        if row["note"]:
+            lines.append(f"  {row['output']:<18}{row['parameter']:<26}  {row['note']}")
+            continue
+        if sobol:
+            cells = f"{row['S1']:>8.3f} ± {row['S1_conf']:<5.3f}{row['ST']:>8.3f} ± {row['ST_conf']:<5.3f}"
+        else:
+            cells = f"{row['mu_star']:>11.4g} ± {row['mu_star_conf']:<7.3g}{row['sigma']:>11.4g}"
+        lines.append(f"  {row['output']:<18}{row['parameter']:<26}{cells}")
+    return lines
+
+
+def run_example(spec_path, quick: dict[tuple[str, str], object], quick_help: str, *, description: str,
+                argv=None) -> tuple[SweepResults, Path]:
+    """The command line shared by the example studies in ``sweeps/``: ``[--out DIR] [--quick] [--resume]``.
+
+    Loads the TOML spec at ``spec_path``; with ``--quick`` sets each ``(table, key)`` of ``quick`` to its value
+    (smaller sizes); runs the sweep into DIR (default ``sweeps-out/<spec name>[-quick]``), prints its size and wall
+    time, and returns the results and the folder. A malformed spec or folder exits with status 2 and a one-line message.
+    """
+    spec_path = Path(spec_path)
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--out", metavar="DIR", default=None,
+                        help=f"output folder (default: sweeps-out/{spec_path.stem})")
+    parser.add_argument("--quick", action="store_true", help=quick_help)
+    parser.add_argument("--resume", action="store_true", help="finish an interrupted run in DIR")
+    args = parser.parse_args(argv)
+    spec = tomllib.loads(spec_path.read_text())
+    if args.quick:
+        for (table, key), value in quick.items():
+            spec[table][key] = value
+    out = Path(args.out or f"sweeps-out/{spec_path.stem}{'-quick' if args.quick else ''}")
+    try:
+        results = run_sweep(spec, out, resume=args.resume)
+    except ValidationError as error:
+        parser.exit(2, f"{parser.prog}: error: {error}\n")
+    scenarios = results.manifest["sweep"]["scenarios"]["count"]
+    print(f"{len(results.aggregate)} parameter sets x {scenarios} roads in {results.wall_seconds:.1f} s")
+    return results, out
