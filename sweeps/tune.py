@@ -23,7 +23,8 @@ import sys
 import jax
 
 import jaxavoid as ja
-from jaxavoid.experiments.tuning import configure_parser, gradient_cost, run_command
+from jaxavoid.cli.tune import configure_parser, run_command
+from jaxavoid.experiments.tuning import gradient_cost
 
 
 def print_gradient_cost(batch: int, horizon: int) -> None:

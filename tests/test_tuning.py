@@ -15,10 +15,10 @@ import pytest
 import jaxavoid as ja
 from jaxavoid import cli
 from jaxavoid.experiments.objectives import Objective
+from jaxavoid.experiments.reparametrisation import Reparametrisation
 from jaxavoid.experiments.tuning import (
     DEFAULT_NAMES,
     OptimiserSettings,
-    Reparametrisation,
     check_names,
     make_train_step,
     place_replicated,

@@ -165,10 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_sweep_command(commands)
 
-    from jaxavoid.experiments.tuning import (  # optax and tqdm load only with the command line
-        configure_parser,
-        run_command,
-    )
+    from jaxavoid.cli.tune import configure_parser, run_command
 
     tune = commands.add_parser(
         "tune", help="tune parameters by gradient descent through the relaxed planner; report before/after",

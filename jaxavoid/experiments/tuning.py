@@ -1,19 +1,13 @@
 """Gradient-based tuning with optax through the relaxed, differentiable rollout.
 
 :func:`tune` minimises a relaxed objective (:mod:`jaxavoid.experiments.objectives`) over a chosen subset of dotted
-parameter
-names, on minibatches of training scenarios, with several starts in parallel (``vmap``), and every few steps
-judges the *hard* planner on held-out scenarios; it returns the best parameters by that held-out score, with the
-whole history. ``jaxavoid tune`` (:func:`run_command`) and ``sweeps/tune.py`` wrap it with a before/after table.
+parameter names, on minibatches of training scenarios, with several starts in parallel (``vmap``), and every few
+steps judges the *hard* planner on held-out scenarios; it returns the best parameters by that held-out score, with
+the whole history. ``jaxavoid tune`` (:mod:`jaxavoid.cli.tune`) and ``sweeps/tune.py`` wrap it with a before/after
+table (:mod:`jaxavoid.experiments.tuning_report`).
 
-**Reparametrisation.** Adam works on unconstrained raw values u, mapped into each field's allowed range
-(``allowed`` metadata of :mod:`jaxavoid.model.params`) so that every iterate is valid by construction:
-
-- bounded [a, b]: x = a + (b − a)·(ε + (1 − 2ε)·σ(u)), ε = 10⁻³ (strictly inside, also in float32);
-- bounded below only: x = a + s·softplus(u) (+ 10⁻⁶·s if the bound is open), s = (x₀ − a)/log 2 so that u = 0
-  is the starting value x₀ and a step in u is a relative step in x;
-- θ_mid > θ_min by construction: θ_mid = θ_min + (2π − θ_min)·(ε + (1 − 2ε)·σ(u)); θ_min alone (θ_mid fixed)
-  lies in [0, θ_mid) the same way.
+**Reparametrisation.** Adam works on unconstrained raw values, mapped into each field's allowed range so that every
+iterate is valid by construction (:mod:`jaxavoid.experiments.reparametrisation`).
 
 **Optimiser.** ``optax.apply_if_finite(optax.chain(optax.clip_by_global_norm(c), optax.adam(schedule)))``: the
 schedule is a linear warm-up then cosine decay to a tenth; a step whose gradient has a NaN or inf (a bad scenario
@@ -32,8 +26,6 @@ get gradients too (the hard argmax alone gives none: it is piecewise constant in
 
 from __future__ import annotations
 
-import argparse
-import csv
 import dataclasses
 import functools
 import math
@@ -47,15 +39,12 @@ import optax
 
 from jaxavoid.core.devices import replicate, shard_leading
 from jaxavoid.core.validation import NON_NEGATIVE, POSITIVE, ValidationError, check_choice, check_float, check_int
-from jaxavoid.experiments.objectives import OBJECTIVE_NAMES, Objective, as_objective, hard_scores, relaxed_objective
-from jaxavoid.experiments.stats import mean_interval, timed_calls
-from jaxavoid.model.params import PARAM_GROUPS, Params, SimConfig, param_batch_size, split_name
+from jaxavoid.experiments.objectives import Objective, as_objective, hard_scores, relaxed_objective
+from jaxavoid.experiments.reparametrisation import Reparametrisation
+from jaxavoid.experiments.stats import timed_calls
+from jaxavoid.model.params import Params, SimConfig, param_batch_size, split_name
 from jaxavoid.model.scenarios import Scenario, validate_scenario
 
-# ε of the bounded maps: values stay at least ε·(b − a) inside [a, b], which float32 resolves at road scales.
-BOUND_MARGIN = 1e-3
-# A start value on or beyond a bound is moved this far inside (relative) before inverting the map.
-_INVERSE_CLIP = 1e-6
 TUNED_MODES = ("relaxed", "straight_through")
 
 # What tune() tunes when no names are given. Every name of the paper's planner and tracking law can be tuned
@@ -105,113 +94,6 @@ def check_names(names, method: str = "paper") -> tuple[str, ...]:
     if duplicated:
         raise ValidationError(f"parameter names must be distinct, got {duplicated[0]!r} twice")
     return names
-
-
-def _allowed(name: str):
-    group, field = split_name(name)
-    return next(f for f in dataclasses.fields(PARAM_GROUPS[group]) if f.name == field).metadata["allowed"]
-
-
-def _softplus_inverse(y):
-    return np.log(np.expm1(np.maximum(y, _INVERSE_CLIP)))
-
-
-def _logit(u):
-    u = np.clip(u, _INVERSE_CLIP, 1.0 - _INVERSE_CLIP)
-    return np.log(u) - np.log1p(-u)
-
-
-def _unit_interval(raw):
-    """ε + (1 − 2ε)·σ(u), in [ε, 1 − ε] for every finite u (also in float32)."""
-    return BOUND_MARGIN + (1.0 - 2.0 * BOUND_MARGIN) * jax.nn.sigmoid(raw)
-
-
-def _from_unit(value, low, high):
-    return _logit(((value - low) / (high - low) - BOUND_MARGIN) / (1.0 - 2.0 * BOUND_MARGIN))
-
-
-@dataclasses.dataclass(frozen=True)
-class Reparametrisation:
-    """Raw ↔ parameter maps for the tuned ``names`` (module docstring); ``scales`` fix the softplus maps at the
-    starting values. Hashable: a static part of the compiled tuning step."""
-
-    names: tuple[str, ...]
-    scales: tuple[float, ...]
-
-    @classmethod
-    def around(cls, names, params: Params) -> Reparametrisation:
-        """Maps whose raw value 0 is ``params`` for the softplus-mapped names."""
-        names = tuple(names)
-        flat = params.flat()
-        scales = []
-        for name in names:
-            allowed = _allowed(name)
-            value = float(flat[name])
-            if allowed.low is not None:
-                scale = max(value - allowed.low, 1e-3) / math.log(2.0)
-            elif allowed.high is not None:
-                scale = max(allowed.high - value, 1e-3) / math.log(2.0)
-            else:
-                scale = max(abs(value), 1e-3)
-            scales.append(float(scale))
-        return cls(names, tuple(scales))
-
-    def _kind(self, name):
-        if name == "planner.theta_mid":
-            return "above_theta_min"
-        if name == "planner.theta_min" and "planner.theta_mid" not in self.names:
-            return "below_theta_mid"
-        allowed = _allowed(name)
-        if allowed.low is not None and allowed.high is not None:
-            return "bounded"
-        if allowed.low is not None:
-            return "lower"
-        return "upper" if allowed.high is not None else "free"
-
-    def to_params(self, raw, base: Params) -> Params:
-        """Parameters for raw values ``raw`` (D,), the untuned fields from ``base``; traceable."""
-        values = {}
-        order = sorted(range(len(self.names)), key=lambda i: self.names[i] == "planner.theta_mid")
-        for i in order:
-            name, u, scale = self.names[i], raw[i], self.scales[i]
-            allowed, kind = _allowed(name), self._kind(name)
-            if kind == "above_theta_min":
-                low = values.get("planner.theta_min", base.planner.theta_min)
-                high = allowed.high
-                value = low + (high - low) * _unit_interval(u)
-            elif kind == "below_theta_mid":
-                low = allowed.low
-                value = low + (base.planner.theta_mid - low) * _unit_interval(u)
-            elif kind == "bounded":
-                value = allowed.low + (allowed.high - allowed.low) * _unit_interval(u)
-            elif kind == "lower":
-                value = allowed.low + scale * jax.nn.softplus(u) + (1e-6 * scale if allowed.low_open else 0.0)
-            elif kind == "upper":
-                value = allowed.high - scale * jax.nn.softplus(u) - (1e-6 * scale if allowed.high_open else 0.0)
-            else:
-                value = scale * u
-            values[name] = value
-        return base.replace(**values)
-
-    def to_raw(self, params: Params) -> np.ndarray:
-        """Raw values (D,) of one parameter set (host, float64): the inverse of :meth:`to_params`."""
-        flat = {name: float(value) for name, value in params.flat().items()}
-        raw = []
-        for name, scale in zip(self.names, self.scales, strict=True):
-            allowed, kind, value = _allowed(name), self._kind(name), flat[name]
-            if kind == "above_theta_min":
-                raw.append(_from_unit(value, flat["planner.theta_min"], allowed.high))
-            elif kind == "below_theta_mid":
-                raw.append(_from_unit(value, allowed.low, flat["planner.theta_mid"]))
-            elif kind == "bounded":
-                raw.append(_from_unit(value, allowed.low, allowed.high))
-            elif kind == "lower":
-                raw.append(_softplus_inverse((value - allowed.low) / scale))
-            elif kind == "upper":
-                raw.append(_softplus_inverse((allowed.high - value) / scale))
-            else:
-                raw.append(value / scale)
-        return np.asarray(raw, dtype=np.float64)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -351,38 +233,17 @@ def tune(train: Scenario, heldout: Scenario, *, names=None, params: Params | Non
     config = SimConfig() if config is None else config
     params = Params() if params is None else params
     objective = as_objective(objective)
-    check_choice("mode", mode, TUNED_MODES)
-    names = check_names(DEFAULT_NAMES[config.method] if names is None else names, config.method)
-    for label, value, low in (("steps", steps, 1), ("batch_size", batch_size, 1), ("truncation", truncation, 0),
-                              ("starts", starts, 1), ("eval_every", eval_every, 1), ("warmup", warmup, 0),
-                              ("seed", seed, 0)):
-        check_int(label, value, low)
-    check_float("learning_rate", learning_rate, POSITIVE)
-    check_float("max_grad_norm", max_grad_norm, POSITIVE)
-    check_float("start_spread", start_spread, POSITIVE)
-    check_float("scenario_clip", scenario_clip, NON_NEGATIVE)
-    if param_batch_size(params) is not None:
-        raise ValidationError("tune starts from one parameter set (scalar leaves); use init=[...] for several")
-    train_count = validate_scenario(train, config, batched=True)
-    validate_scenario(heldout, config, batched=True)
-    if batch_size > train_count:
-        raise ValidationError(f"batch_size must be <= the number of training scenarios ({train_count}), "
-                              f"got {batch_size}")
+    names = _names_to_tune(names, mode, config)
+    _check_numbers(steps=steps, batch_size=batch_size, truncation=truncation, starts=starts, eval_every=eval_every,
+                   warmup=warmup, seed=seed, learning_rate=learning_rate, max_grad_norm=max_grad_norm,
+                   start_spread=start_spread, scenario_clip=scenario_clip)
+    train_count = _check_data(train, heldout, params, config, batch_size)
     rng = np.random.default_rng(seed)
     reparam = Reparametrisation.around(names, params)
-    if init is not None:
-        init = list(init)
-        if not init or not all(isinstance(p, Params) for p in init):
-            raise ValidationError("init must be a non-empty list of jaxavoid.Params")
-        raw = np.stack([reparam.to_raw(p) for p in init])
-        starts = len(init)
-    else:
-        base_raw = reparam.to_raw(params)
-        raw = base_raw[None, :] + start_spread * rng.standard_normal((starts, len(names)))
-        raw[0] = base_raw
-    dtype = jnp.result_type(train.vehicle.x)
-    raw = jnp.asarray(raw, dtype)
-    base = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
+    raw = _starting_raw(reparam, params, init, starts, start_spread, rng)
+    starts = raw.shape[0]
+    dtype = jnp.result_type(train.vehicle.x)  # raw values and parameters in the scenarios' float type
+    raw, base = jnp.asarray(raw, dtype), jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
     settings = OptimiserSettings(float(learning_rate), int(steps), int(warmup), float(max_grad_norm),
                                  scenario_clip=float(scenario_clip))
     step_fn, optimizer = make_train_step(reparam, config.replace(planner_mode=mode, record=False), objective,
@@ -403,26 +264,19 @@ def tune(train: Scenario, heldout: Scenario, *, names=None, params: Params | Non
     best = (float(scores.min()), 0, int(scores.argmin()), _host_params(stacked, int(scores.argmin())))
     _record(history, 0, stacked, names, np.full(starts, np.nan), np.full(starts, np.nan), np.zeros(starts, bool),
             math.nan, scores)
-    order, cursor = rng.permutation(train_count), 0
+    batches = _minibatches(rng, train_count, batch_size)
     bar = _progress_bar(steps, progress)
     skipped = 0
     try:
         for step in range(1, steps + 1):
-            if cursor + batch_size > train_count:
-                order, cursor = rng.permutation(train_count), 0
-            batch = shard_batch(train[jnp.asarray(order[cursor:cursor + batch_size])], devices)
-            cursor += batch_size
+            batch = shard_batch(train[jnp.asarray(next(batches))], devices)
             raw, state, loss, grad_norm, finite = step_fn(raw, state, base, batch)
             loss, grad_norm, finite = np.asarray(loss), np.asarray(grad_norm), np.asarray(finite)
             skipped += int(np.sum(~finite))
-            evaluated = step % eval_every == 0 or step == steps
-            scores = np.full(starts, np.nan)
-            stacked = to_params(raw, base)
-            if evaluated:
+            scores, stacked = np.full(starts, np.nan), to_params(raw, base)
+            if step % eval_every == 0 or step == steps:
                 scores, stacked = judge(raw)
-                if float(scores.min()) < best[0]:
-                    index = int(scores.argmin())
-                    best = (float(scores.min()), step, index, _host_params(stacked, index))
+                best = _better(best, scores, stacked, step)
             _record(history, step, stacked, names, loss, grad_norm, ~finite, schedule_values[step - 1], scores)
             if bar is not None:
                 bar.update(1)
@@ -434,6 +288,74 @@ def tune(train: Scenario, heldout: Scenario, *, names=None, params: Params | Non
     return TuneResult(params=best[3], score=best[0], step=best[1], start=best[2], initial_scores=initial_scores,
                       final_params=[_host_params(final, i) for i in range(starts)], history=history, names=names,
                       objective=objective, seconds=time.perf_counter() - started)
+
+
+def _names_to_tune(names, mode: str, config: SimConfig) -> tuple[str, ...]:
+    """The checked names to tune (default: :data:`DEFAULT_NAMES` of the method; none for a method without
+    parameters, which is refused), after refusing a mode that cannot be tuned."""
+    check_choice("mode", mode, TUNED_MODES)
+    return check_names(DEFAULT_NAMES.get(config.method, ()) if names is None else names, config.method)
+
+
+_INTEGER_SETTINGS = (("steps", 1), ("batch_size", 1), ("truncation", 0), ("starts", 1), ("eval_every", 1),
+                     ("warmup", 0), ("seed", 0))
+_FLOAT_SETTINGS = (("learning_rate", POSITIVE), ("max_grad_norm", POSITIVE), ("start_spread", POSITIVE),
+                   ("scenario_clip", NON_NEGATIVE))
+
+
+def _check_numbers(**settings) -> None:
+    """Refuse a setting of :func:`tune` outside its range, naming it (integers first, in signature order)."""
+    for label, low in _INTEGER_SETTINGS:
+        check_int(label, settings[label], low)
+    for label, allowed in _FLOAT_SETTINGS:
+        check_float(label, settings[label], allowed)
+
+
+def _check_data(train: Scenario, heldout: Scenario, params: Params, config: SimConfig, batch_size: int) -> int:
+    """Refuse stacked starting parameters, malformed scenarios and a minibatch larger than the training set;
+    returns the number of training scenarios."""
+    if param_batch_size(params) is not None:
+        raise ValidationError("tune starts from one parameter set (scalar leaves); use init=[...] for several")
+    train_count = validate_scenario(train, config, batched=True)
+    validate_scenario(heldout, config, batched=True)
+    if batch_size > train_count:
+        raise ValidationError(f"batch_size must be <= the number of training scenarios ({train_count}), "
+                              f"got {batch_size}")
+    return train_count
+
+
+def _starting_raw(reparam: Reparametrisation, params: Params, init, starts: int, start_spread: float,
+                  rng: np.random.Generator) -> np.ndarray:
+    """Raw values (P, D) of the starts: ``init``'s parameter sets, or start 0 at ``params`` and P − 1 more
+    perturbed by ``start_spread`` standard normals in raw space."""
+    if init is not None:
+        init = list(init)
+        if not init or not all(isinstance(p, Params) for p in init):
+            raise ValidationError("init must be a non-empty list of jaxavoid.Params")
+        return np.stack([reparam.to_raw(p) for p in init])
+    base_raw = reparam.to_raw(params)
+    raw = base_raw[None, :] + start_spread * rng.standard_normal((starts, len(reparam.names)))
+    raw[0] = base_raw
+    return raw
+
+
+def _minibatches(rng: np.random.Generator, count: int, size: int):
+    """Endless minibatches of ``size`` indices into ``count`` scenarios: passes over a fresh permutation each,
+    without replacement within a pass (a pass's remainder smaller than ``size`` is skipped)."""
+    order, cursor = rng.permutation(count), 0
+    while True:
+        if cursor + size > count:
+            order, cursor = rng.permutation(count), 0
+        yield order[cursor:cursor + size]
+        cursor += size
+
+
+def _better(best: tuple, scores: np.ndarray, stacked: Params, step: int) -> tuple:
+    """(score, step, start, parameters) of the best held-out score so far, updated with this step's scores."""
+    if float(scores.min()) < best[0]:
+        index = int(scores.argmin())
+        return float(scores.min()), step, index, _host_params(stacked, index)
+    return best
 
 
 def gradient_cost(scenarios: Scenario, params: Params | None = None, config: SimConfig | None = None,
@@ -489,195 +411,3 @@ def _progress_bar(total, enabled):
 
     return tqdm(total=total, desc="tune", unit="step", file=sys.stderr)
 
-
-# ------------------------------------------------------------------------------------- report, figure, command
-
-REPORT_METRICS = ("objective", "success", "collision", "timeout", "time_to_goal", "path_length", "min_clearance",
-                  "steering_reversals", "maneuvers_without_threat", "rms_jerk", "max_lateral_deviation",
-                  "episode_return")
-
-
-def before_after(scenarios: Scenario, before: Params, after: Params, config: SimConfig, objective) -> list[dict]:
-    """Hard metrics of two parameter sets on the same scenarios: for each metric of :data:`REPORT_METRICS`
-    (``objective`` is the tuned objective's hard value) the mean and 95 % interval before and after, and the
-    paired difference after − before with its interval (:func:`jaxavoid.stats.mean_interval`; NaN and inf,
-    "did not happen" and "no obstacle", are left out, pairwise for the difference)."""
-    objective = as_objective(objective)
-    scores, metrics = hard_scores(scenarios, jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), before, after),
-                                  config, objective)
-    columns = {"objective": scores}
-    columns.update({name: np.asarray(getattr(metrics, name), dtype=float) for name in REPORT_METRICS[1:]})
-    rows = []
-    for name in REPORT_METRICS:
-        values = columns[name]
-        difference = values[1] - values[0]
-        row = {"metric": name}
-        for label, sample in (("before", values[0]), ("after", values[1]), ("difference", difference)):
-            n, mean, low, high = mean_interval(sample)
-            row.update({f"{label}_n": n, f"{label}_mean": mean, f"{label}_low": low, f"{label}_high": high})
-        rows.append(row)
-    return rows
-
-
-def format_table(rows: list[dict]) -> str:
-    """The before/after rows as aligned text."""
-    lines = [f"  {'metric':26s} {'before':>28s} {'after':>28s} {'after - before (paired)':>30s}"]
-
-    def cell(row, label):
-        mean, low, high = row[f"{label}_mean"], row[f"{label}_low"], row[f"{label}_high"]
-        return f"{mean:.4g} [{low:.4g}, {high:.4g}]"
-
-    for row in rows:
-        lines.append(f"  {row['metric']:26s} {cell(row, 'before'):>28s} {cell(row, 'after'):>28s} "
-                     f"{cell(row, 'difference'):>30s}")
-    return "\n".join(lines)
-
-
-def write_rows(rows: list[dict], path) -> None:
-    """Rows of dicts (same keys) as CSV."""
-    with open(path, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-
-
-def learning_curves(result: TuneResult, path) -> None:
-    """Training loss (relaxed, per start) and held-out hard score against the step, as a PNG (matplotlib Agg)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    frame = result.frame()
-    figure, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
-    for start, rows in frame.groupby("start"):
-        trained = rows[rows.step > 0]
-        left.plot(trained.step, trained.loss, lw=0.8, label=f"start {start}")
-        judged = rows[np.isfinite(rows.heldout)]
-        right.plot(judged.step, judged.heldout, marker="o", ms=3, label=f"start {start}")
-    right.axhline(float(result.initial_scores[0]), color="grey", ls="--", lw=0.8, label="start 0 before tuning")
-    right.plot([result.step], [result.score], "k*", ms=10, label="best")
-    left.set(xlabel="step", ylabel="relaxed loss (minibatch)", title=f"training ({result.objective.name})")
-    right.set(xlabel="step", ylabel="hard objective (held-out mean)", title="hard planner, held-out scenarios")
-    for axes in (left, right):
-        axes.grid(alpha=0.3)
-        axes.legend(fontsize=7)
-    figure.tight_layout()
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return value
-
-
-def _name_list(text: str) -> tuple[str, ...]:
-    names = tuple(part.strip() for part in text.split(",") if part.strip())
-    try:
-        return check_names(names, method="any")
-    except ValidationError as error:
-        if "needs method" in str(error) or "only read by" in str(error):  # checked against --method later
-            return names
-        raise argparse.ArgumentTypeError(str(error)) from None
-
-
-def configure_parser(parser: argparse.ArgumentParser) -> None:
-    """The options of ``jaxavoid tune`` (and of ``sweeps/tune.py``)."""
-    from jaxavoid.cli import MAX_SEED, integer_option
-
-    parser.add_argument("--out", metavar="DIR", default="tune-out",
-                        help="folder for tuned_params.json, learning_curves.png, before_after.csv and history.csv "
-                             "(default: tune-out)")
-    parser.add_argument("--train", metavar="N", type=integer_option(1), default=1024,
-                        help="training scenarios, random_road(key(S), N) (default: 1024)")
-    parser.add_argument("--validation", metavar="N", type=integer_option(1), default=1024,
-                        help="scenarios that pick the best parameters, random_road(key(S + 1), N) (default: 1024)")
-    parser.add_argument("--heldout", metavar="N", type=integer_option(2), default=1024,
-                        help="held-out scenarios of the before/after table, random_road(key(S + 2), N), used for "
-                             "nothing else (default: 1024)")
-    parser.add_argument("--steps", metavar="N", type=integer_option(1), default=30,
-                        help="optimisation steps (default: 30)")
-    parser.add_argument("--batch", metavar="N", type=integer_option(1), default=256,
-                        help="training scenarios per step, <= --train (default: 256)")
-    parser.add_argument("--objective", choices=OBJECTIVE_NAMES, default="safety",
-                        help="what to minimise: 'safety' (collisions, clearance, time, path, reversals) or 'reward' "
-                             "(minus the paper's return) (default: safety)")
-    parser.add_argument("--method", choices=("paper", "apf", "dwa"), default="paper",
-                        help="planner to tune (default: paper)")
-    parser.add_argument("--params", metavar="A,B,...", type=_name_list, default=None,
-                        help="comma-separated dotted names to tune (default for the paper's method: "
-                             f"{','.join(DEFAULT_NAMES['paper'])})")
-    parser.add_argument("--starts", metavar="N", type=integer_option(1, 64), default=1,
-                        help="parallel starts (start 0 the defaults), in [1, 64] (default: 1)")
-    parser.add_argument("--learning-rate", metavar="LR", type=_positive_float, default=0.05,
-                        help="peak Adam learning rate in raw (reparametrised) units (default: 0.05)")
-    parser.add_argument("--eval-every", metavar="N", type=integer_option(1), default=3,
-                        help="judge the hard planner on the validation scenarios every N steps (default: 3)")
-    parser.add_argument("--mode", choices=TUNED_MODES, default="relaxed",
-                        help="gradient through the relaxed rollout or straight-through (default: relaxed)")
-    parser.add_argument("--truncation", metavar="K", type=integer_option(0), default=0,
-                        help="truncated BPTT: cut the state's gradient every K steps, 0 = off (default: 0)")
-    parser.add_argument("--horizon", metavar="H", type=integer_option(1), default=SimConfig().horizon,
-                        help=f"steps per episode (default: {SimConfig().horizon})")
-    parser.add_argument("--seed", metavar="S", type=integer_option(0, MAX_SEED - 2), default=0,
-                        help="scenario keys S, S + 1, S + 2 and the minibatch order (default: 0)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-
-
-def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    """``jaxavoid tune``: train, pick by validation, report before/after on the held-out scenarios, write files."""
-    from jaxavoid.cli import prepare_out
-    from jaxavoid.model.scenarios import random_road
-
-    if args.batch > args.train:
-        parser.error(f"argument --batch: must be <= --train ({args.train}), got {args.batch}")
-    names = DEFAULT_NAMES[args.method] if args.params is None else args.params
-    try:
-        names = check_names(names, args.method)
-    except ValidationError as error:
-        parser.error(f"argument --params: {error}")
-    folder = prepare_out(parser, args.out)
-    started = time.perf_counter()
-    config = SimConfig(horizon=args.horizon, method=args.method)
-    train = random_road(jax.random.key(args.seed), args.train)
-    validation = random_road(jax.random.key(args.seed + 1), args.validation)
-    heldout = random_road(jax.random.key(args.seed + 2), args.heldout)
-    print(f"jaxavoid tune: {args.method} planner, objective {args.objective!r}, {len(names)} parameters "
-          f"({', '.join(names)}); {args.train} training roads (key {args.seed}), {args.validation} validation "
-          f"(key {args.seed + 1}), {args.heldout} held-out (key {args.seed + 2}); {args.steps} steps of "
-          f"{args.batch}, {args.starts} start(s), {args.mode} gradient, horizon {args.horizon}")
-    result = tune(train, validation, names=names, config=config, objective=args.objective, mode=args.mode,
-                  steps=args.steps, batch_size=args.batch, learning_rate=args.learning_rate,
-                  truncation=args.truncation, starts=args.starts, eval_every=args.eval_every, seed=args.seed,
-                  progress=not args.quiet)
-    before = Params()
-    rows = before_after(heldout, before, result.params, config, args.objective)
-    wall = time.perf_counter() - started
-
-    print(f"\nbest by validation: step {result.step}, start {result.start}: hard objective "
-          f"{result.score:.4f} (before: {result.initial_scores[0]:.4f})")
-    print("  parameter                  before        tuned")
-    for name in names:
-        print(f"  {name:26s} {float(before.flat()[name]):10.5g} {float(result.params.flat()[name]):12.5g}")
-    print(f"\nheld-out roads ({args.heldout}, key {args.seed + 2}), hard planner, mean [95% CI]:")
-    print(format_table(rows))
-    objective_row = rows[0]
-    significant = objective_row["difference_high"] < 0.0
-    print(f"\nobjective change after − before: {objective_row['difference_mean']:+.4f} "
-          f"[{objective_row['difference_low']:+.4f}, {objective_row['difference_high']:+.4f}] (paired, 95%): "
-          f"{'an improvement larger than its confidence interval' if significant else 'not a significant improvement'}")
-    print(f"wall time {wall:.1f} s (tuning {result.seconds:.1f} s)")
-
-    result.params.to_json(folder / "tuned_params.json")
-    write_rows(rows, folder / "before_after.csv")
-    write_rows(result.history, folder / "history.csv")
-    learning_curves(result, folder / "learning_curves.png")
-    print(f"wrote {folder / 'tuned_params.json'}, {folder / 'before_after.csv'}, {folder / 'history.csv'}, "
-          f"{folder / 'learning_curves.png'}")
-    return 0

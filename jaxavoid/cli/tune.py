@@ -1,0 +1,133 @@
+"""``jaxavoid tune`` (and ``sweeps/tune.py``): gradient-based tuning through the relaxed rollout, the best
+parameters picked by the hard planner on validation roads, a before/after table on held-out roads, and the files
+``tuned_params.json``, ``before_after.csv``, ``history.csv`` and ``learning_curves.png``."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+
+from jaxavoid.cli.options import integer_option, positive_float, prepare_out
+from jaxavoid.core.validation import MAX_SEED, ValidationError
+from jaxavoid.experiments.objectives import OBJECTIVE_NAMES
+from jaxavoid.experiments.storage import atomic_csv
+from jaxavoid.experiments.tuning import DEFAULT_NAMES, TUNED_MODES, check_names, tune
+from jaxavoid.experiments.tuning_report import before_after, format_table
+from jaxavoid.model.params import Params, SimConfig
+from jaxavoid.model.scenarios import random_road
+
+
+def add_tune_command(commands) -> None:
+    """Register ``jaxavoid tune [options]`` on the CLI's subparsers."""
+    parser = commands.add_parser(
+        "tune", help="tune parameters by gradient descent through the relaxed planner; report before/after",
+        description="Tune parameters with optax through the relaxed, differentiable rollout on random training "
+                    "roads, keep the best by the hard planner on validation roads, and report hard metrics before "
+                    "and after on held-out roads (jaxavoid.experiments.tuning).")
+    configure_parser(parser)
+    parser.set_defaults(handler=run_command, command_parser=parser)
+
+
+def _name_list(text: str) -> tuple[str, ...]:
+    names = tuple(part.strip() for part in text.split(",") if part.strip())
+    try:
+        return check_names(names, method="any")
+    except ValidationError as error:
+        if "needs method" in str(error) or "only read by" in str(error):  # checked against --method later
+            return names
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    """The options of ``jaxavoid tune`` (and of ``sweeps/tune.py``)."""
+    parser.add_argument("--out", metavar="DIR", default="tune-out",
+                        help="folder for tuned_params.json, learning_curves.png, before_after.csv and history.csv "
+                             "(default: tune-out)")
+    parser.add_argument("--train", metavar="N", type=integer_option(1), default=1024,
+                        help="training scenarios, random_road(key(S), N) (default: 1024)")
+    parser.add_argument("--validation", metavar="N", type=integer_option(1), default=1024,
+                        help="scenarios that pick the best parameters, random_road(key(S + 1), N) (default: 1024)")
+    parser.add_argument("--heldout", metavar="N", type=integer_option(2), default=1024,
+                        help="held-out scenarios of the before/after table, random_road(key(S + 2), N), used for "
+                             "nothing else (default: 1024)")
+    parser.add_argument("--steps", metavar="N", type=integer_option(1), default=30,
+                        help="optimisation steps (default: 30)")
+    parser.add_argument("--batch", metavar="N", type=integer_option(1), default=256,
+                        help="training scenarios per step, <= --train (default: 256)")
+    parser.add_argument("--objective", choices=OBJECTIVE_NAMES, default="safety",
+                        help="what to minimise: 'safety' (collisions, clearance, time, path, reversals) or 'reward' "
+                             "(minus the paper's return) (default: safety)")
+    parser.add_argument("--method", choices=("paper", "apf", "dwa"), default="paper",
+                        help="planner to tune (default: paper)")
+    parser.add_argument("--params", metavar="A,B,...", type=_name_list, default=None,
+                        help="comma-separated dotted names to tune (default for the paper's method: "
+                             f"{','.join(DEFAULT_NAMES['paper'])})")
+    parser.add_argument("--starts", metavar="N", type=integer_option(1, 64), default=1,
+                        help="parallel starts (start 0 the defaults), in [1, 64] (default: 1)")
+    parser.add_argument("--learning-rate", metavar="LR", type=positive_float, default=0.05,
+                        help="peak Adam learning rate in raw (reparametrised) units (default: 0.05)")
+    parser.add_argument("--eval-every", metavar="N", type=integer_option(1), default=3,
+                        help="judge the hard planner on the validation scenarios every N steps (default: 3)")
+    parser.add_argument("--mode", choices=TUNED_MODES, default="relaxed",
+                        help="gradient through the relaxed rollout or straight-through (default: relaxed)")
+    parser.add_argument("--truncation", metavar="K", type=integer_option(0), default=0,
+                        help="truncated BPTT: cut the state's gradient every K steps, 0 = off (default: 0)")
+    parser.add_argument("--horizon", metavar="H", type=integer_option(1), default=SimConfig().horizon,
+                        help=f"steps per episode (default: {SimConfig().horizon})")
+    parser.add_argument("--seed", metavar="S", type=integer_option(0, MAX_SEED - 2), default=0,
+                        help="scenario keys S, S + 1, S + 2 and the minibatch order (default: 0)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """``jaxavoid tune``: train, pick by validation, report before/after on the held-out scenarios, write files."""
+    from jaxavoid.viz.tuning_plots import learning_curves  # matplotlib only when the figure is drawn
+
+    if args.batch > args.train:
+        parser.error(f"argument --batch: must be <= --train ({args.train}), got {args.batch}")
+    names = DEFAULT_NAMES[args.method] if args.params is None else args.params
+    try:
+        names = check_names(names, args.method)
+    except ValidationError as error:
+        parser.error(f"argument --params: {error}")
+    folder = prepare_out(parser, args.out)
+    started = time.perf_counter()
+    config = SimConfig(horizon=args.horizon, method=args.method)
+    train = random_road(jax.random.key(args.seed), args.train)
+    validation = random_road(jax.random.key(args.seed + 1), args.validation)
+    heldout = random_road(jax.random.key(args.seed + 2), args.heldout)
+    print(f"jaxavoid tune: {args.method} planner, objective {args.objective!r}, {len(names)} parameters "
+          f"({', '.join(names)}); {args.train} training roads (key {args.seed}), {args.validation} validation "
+          f"(key {args.seed + 1}), {args.heldout} held-out (key {args.seed + 2}); {args.steps} steps of "
+          f"{args.batch}, {args.starts} start(s), {args.mode} gradient, horizon {args.horizon}")
+    result = tune(train, validation, names=names, config=config, objective=args.objective, mode=args.mode,
+                  steps=args.steps, batch_size=args.batch, learning_rate=args.learning_rate,
+                  truncation=args.truncation, starts=args.starts, eval_every=args.eval_every, seed=args.seed,
+                  progress=not args.quiet)
+    before = Params()
+    rows = before_after(heldout, before, result.params, config, args.objective)
+    wall = time.perf_counter() - started
+
+    print(f"\nbest by validation: step {result.step}, start {result.start}: hard objective "
+          f"{result.score:.4f} (before: {result.initial_scores[0]:.4f})")
+    print("  parameter                  before        tuned")
+    for name in names:
+        print(f"  {name:26s} {float(before.flat()[name]):10.5g} {float(result.params.flat()[name]):12.5g}")
+    print(f"\nheld-out roads ({args.heldout}, key {args.seed + 2}), hard planner, mean [95% CI]:")
+    print(format_table(rows))
+    objective_row = rows[0]
+    significant = objective_row["difference_high"] < 0.0
+    print(f"\nobjective change after − before: {objective_row['difference_mean']:+.4f} "
+          f"[{objective_row['difference_low']:+.4f}, {objective_row['difference_high']:+.4f}] (paired, 95%): "
+          f"{'an improvement larger than its confidence interval' if significant else 'not a significant improvement'}")
+    print(f"wall time {wall:.1f} s (tuning {result.seconds:.1f} s)")
+
+    result.params.to_json(folder / "tuned_params.json")
+    atomic_csv(rows, folder / "before_after.csv")
+    atomic_csv(result.history, folder / "history.csv")
+    learning_curves(result, folder / "learning_curves.png")
+    print(f"wrote {folder / 'tuned_params.json'}, {folder / 'before_after.csv'}, {folder / 'history.csv'}, "
+          f"{folder / 'learning_curves.png'}")
+    return 0
