@@ -6,7 +6,8 @@ import sys
 
 import pytest
 
-from jaxavoid.cli import METRIC_NAMES, main
+from jaxavoid.cli import main
+from jaxavoid.model.metrics import METRIC_NAMES
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

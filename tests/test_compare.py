@@ -1,4 +1,7 @@
-"""The comparison (``jaxavoid compare``): its tests' construction, statistics, files, and the avoiding definition."""
+"""The comparison (``jaxavoid compare``): its tests' construction, statistics, files, and the avoiding definition.
+
+Every registered planner is compared (:data:`jaxavoid.planners.METHODS`), the direct baseline included; it drives
+at the sub-target and never avoids, so the tests of avoiding behaviour run on the other planners."""
 
 import math
 
@@ -10,8 +13,15 @@ import pytest
 import jaxavoid
 from jaxavoid.cli import main
 from jaxavoid.experiments import compare
+from jaxavoid.experiments.compare_report import report
+from jaxavoid.model.metrics import METRIC_NAMES
+from jaxavoid.planners import METHODS
+from jaxavoid.viz.comparison_figures import write_comparison_figures
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+AVOIDING = tuple(method for method in METHODS if method != "direct")
+FILES = ("summary.csv", "per_scenario.parquet", "differences.csv", "response.csv", "path_tests.csv", "response.png",
+         "paths.png")
 REQUIRED_METRICS = {"success_rate", "collision_rate", "timeout_rate", "time_to_goal", "path_length", "min_clearance",
                     "min_ttc", "steering_reversals", "reaction_time", "decision_latency_ms", "mean_return"}
 # Six random roads: the same batch shape as the six response scenarios, so one compilation serves both.
@@ -27,8 +37,8 @@ def small_comparison():
 def test_summary_has_every_method_and_metric_with_intervals_around_the_mean(small_comparison):
     summary = small_comparison.summary
     assert list(summary.columns) == ["method", "metric", "mean", "ci_low", "ci_high", "n"]
-    assert set(summary["method"]) == {"paper", "apf", "dwa"}
-    for method in ("paper", "apf", "dwa"):
+    assert set(summary["method"]) == set(METHODS) == {"paper", "apf", "dwa", "direct"}
+    for method in METHODS:
         assert REQUIRED_METRICS <= set(summary.loc[summary["method"] == method, "metric"])
     defined = summary.dropna(subset=["ci_low", "ci_high"])
     assert len(defined) > 0
@@ -36,7 +46,7 @@ def test_summary_has_every_method_and_metric_with_intervals_around_the_mean(smal
     assert (defined["mean"] <= defined["ci_high"] + 1e-12).all()
     rates = summary[summary["metric"].str.endswith("_rate")]
     assert (rates["n"] == SMALL["scenarios"]).all()
-    for method in ("paper", "apf", "dwa"):  # the three outcome rates of one method add up to one
+    for method in METHODS:  # the three outcome rates of one method add up to one
         mine = rates[rates["method"] == method]
         assert mine["mean"].sum() == pytest.approx(1.0)
 
@@ -60,9 +70,9 @@ def test_summary_matches_an_independent_evaluation_of_the_same_roads(small_compa
 
 def test_per_scenario_rows_are_method_times_scenario_with_seed_index(small_comparison):
     table = small_comparison.per_scenario
-    assert len(table) == 3 * SMALL["scenarios"]
+    assert len(table) == len(METHODS) * SMALL["scenarios"]
     assert {"method", "scenario", "seed", "success", "min_clearance", "reaction_time"} <= set(table.columns)
-    for method in ("paper", "apf", "dwa"):
+    for method in METHODS:
         assert sorted(table.loc[table["method"] == method, "scenario"]) == list(range(SMALL["scenarios"]))
     assert (table["seed"] == SMALL["seed"]).all()
     assert not table.duplicated(["method", "scenario"]).any()
@@ -84,7 +94,7 @@ def test_response_pedestrians_are_timed_to_meet_the_vehicle():
 
 def test_response_threats_and_reactions(small_comparison):
     response = small_comparison.response
-    assert len(response) == 3 * 6
+    assert len(response) == len(METHODS) * 6
     pedestrians = response[response["kind"] == "pedestrian"]
     assert (pedestrians["first_threat_time"] == 0.0).all()  # on a collision course from the first step
     reacted = response.dropna(subset=["reaction_time"])
@@ -96,8 +106,8 @@ def test_response_threats_and_reactions(small_comparison):
 
 
 def test_paired_difference_verdicts_by_hand():
-    paper = {name: np.zeros(4) for name in compare.METRIC_FIELDS}
-    other = {name: np.zeros(4) for name in compare.METRIC_FIELDS}
+    paper = {name: np.zeros(4) for name in METRIC_NAMES}
+    other = {name: np.zeros(4) for name in METRIC_NAMES}
     paper["success"], other["success"] = np.ones(4, bool), np.zeros(4, bool)
     paper["collision"], other["collision"] = np.zeros(4, bool), np.array([1, 1, 0, 1], bool)
     paper["min_clearance"] = np.array([1.0, 2.0, 3.0, 4.0])
@@ -119,7 +129,7 @@ def test_paired_difference_verdicts_by_hand():
     assert rows["time_to_goal"]["n"] == 0  # only the paper succeeds: no paired episode
 
 
-@pytest.mark.parametrize("method", ["paper", "apf", "dwa"])
+@pytest.mark.parametrize("method", METHODS)
 def test_no_avoiding_command_on_an_empty_road(method):
     road = jaxavoid.from_arrays([[0.0, 0.0], [60.0, 0.0], [120.0, 8.0]], np.zeros((0, 2)), np.zeros((0, 2)),
                                 np.zeros(0), capacity=4)
@@ -130,7 +140,7 @@ def test_no_avoiding_command_on_an_empty_road(method):
     assert math.isnan(float(episode.metrics.reaction_time))
 
 
-@pytest.mark.parametrize("method", ["paper", "apf", "dwa"])
+@pytest.mark.parametrize("method", AVOIDING)
 def test_a_parked_car_ahead_makes_every_method_avoid(method):
     road = jaxavoid.paper_road((15.0,), kind="static")
     episode = jaxavoid.evaluate(road, config=jaxavoid.SimConfig(horizon=120, method=method, record=True))
@@ -139,9 +149,21 @@ def test_a_parked_car_ahead_makes_every_method_avoid(method):
     assert math.isfinite(float(episode.metrics.reaction_time[0]))
 
 
+def test_the_direct_baseline_never_avoids_the_parked_car():
+    road = jaxavoid.paper_road((15.0,), kind="static")
+    episode = jaxavoid.evaluate(road, config=jaxavoid.SimConfig(horizon=120, method="direct", record=True))
+    assert not np.asarray(episode.trajectory.avoiding).any()
+    assert float(episode.metrics.first_threat_time[0]) == 0.0  # the threat is there, the reaction is not
+    assert math.isnan(float(episode.metrics.reaction_time[0]))
+    assert bool(episode.metrics.collision[0])
+
+
 def test_write_comparison_writes_every_file(small_comparison, tmp_path):
-    written = compare.write_comparison(small_comparison, tmp_path / "out")
-    for name in ("summary.csv", "per_scenario.parquet", "response.png", "paths.png", "differences.csv"):
+    tables = compare.write_comparison(small_comparison, tmp_path / "out")
+    figures = write_comparison_figures(small_comparison, tmp_path / "out")
+    assert list(tables) == list(FILES[:5]) and list(figures) == list(FILES[5:])
+    written = tables | figures
+    for name in FILES:
         assert written[name].exists(), name
     summary = pd.read_csv(written["summary.csv"])
     assert list(summary.columns) == ["method", "metric", "mean", "ci_low", "ci_high", "n"]
@@ -153,6 +175,14 @@ def test_write_comparison_writes_every_file(small_comparison, tmp_path):
     assert not list((tmp_path / "out").glob(".*.tmp"))  # atomic writes leave no temporary behind
 
 
+def test_report_has_a_column_and_differences_for_every_method(small_comparison):
+    text = report(small_comparison)
+    header = next(line for line in text.splitlines() if line.startswith("metric"))
+    assert header.split()[1:] == list(METHODS)
+    assert set(small_comparison.differences["reference"]) == set(METHODS) - {"paper"}
+    assert set(small_comparison.path_tests["method"]) == set(METHODS)
+
+
 def test_compare_command_prints_the_tables_and_writes_the_files(tmp_path, capsys):
     status = main(["compare", "--out", str(tmp_path), "--scenarios", "6", "--seed", "3", "--horizon", "60",
                    "--latency-calls", "3", "--latency-batch", "6", "--no-progress"])
@@ -161,10 +191,12 @@ def test_compare_command_prints_the_tables_and_writes_the_files(tmp_path, capsys
     for text in ("Random roads: 6 scenarios", "Paired differences", "Response tests", "Path tests", "success_rate",
                  "decision_latency_ms"):
         assert text in out, text
-    for name in ("summary.csv", "per_scenario.parquet", "response.png", "paths.png"):
+    for name in FILES:
         assert (tmp_path / name).exists(), name
+        assert f"wrote {tmp_path / name}" in out, name
     summary = pd.read_csv(tmp_path / "summary.csv")
-    assert set(summary["method"]) == {"paper", "apf", "dwa"}
+    assert set(summary["method"]) == set(METHODS)
+    assert set(pd.read_csv(tmp_path / "response.csv")["method"]) == set(METHODS)
 
 
 @pytest.mark.parametrize("argv, option", [(["--scenarios", "0"], "--scenarios"), (["--seed", "x"], "--seed"),

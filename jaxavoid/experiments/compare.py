@@ -1,8 +1,9 @@
-"""The paper's comparison (§2), measured: its method against two reference planners, with confidence intervals.
+"""The paper's comparison (§2), measured: its method against reference planners, with confidence intervals.
 
 The paper compares its method ("Verification-0") with two unnamed reference methods on a 150 m road with
-v_max = 15 m/s, from three hand-picked cases. :func:`compare` runs the same tests for ``paper``, ``apf`` and
-``dwa`` (:data:`jaxavoid.model.params.METHODS`), all in the same closed loop, vehicle model, obstacles and metrics:
+v_max = 15 m/s, from three hand-picked cases. :func:`compare` runs the same tests for every registered planner
+(:data:`jaxavoid.planners.METHODS`: ``paper``, ``apf``, ``dwa`` and ``direct``, the lower baseline that drives at
+the sub-target and ignores the obstacles), all in the same closed loop, vehicle model, obstacles and metrics:
 
 1. **Response** (the paper's §2.2, Figure 3). The paper's road (:func:`jaxavoid.model.scenarios.paper_road`), the
    vehicle starting at 10 m/s, one obstacle that appears at t = 0 at 30, 20 and 10 m ahead: a pedestrian who
@@ -40,10 +41,10 @@ Conventions of the summary (``summary.csv``: ``method, metric, mean, ci_low, ci_
 - ``mean_return``: the episode return Σ r_t (eq 12); the rest are the :class:`jaxavoid.sim.loop.Metrics` fields.
 """
 
+
 from __future__ import annotations
 
 import dataclasses
-import io
 import math
 import os
 import platform
@@ -57,14 +58,14 @@ from tqdm.auto import tqdm
 
 from jaxavoid.core.validation import ValidationError, check_int
 from jaxavoid.core.version import __version__
-from jaxavoid.experiments.stats import format_interval, format_number, mean_interval, timed_calls
-from jaxavoid.experiments.storage import atomic_parquet, atomic_write
+from jaxavoid.experiments.stats import host_metrics, mean_interval, timed_calls
+from jaxavoid.experiments.storage import atomic_csv, atomic_parquet
 from jaxavoid.model.params import Params, SimConfig, validate_params
 from jaxavoid.model.scenarios import Scenario, concatenate_scenarios, paper_road, random_road
 from jaxavoid.planners import METHODS
-from jaxavoid.sim.loop import Episode, Metrics, decide, evaluate, shard_scenarios
+from jaxavoid.sim.loop import Episode, decide, evaluate, shard_scenarios
 
-COMPARED_METHODS = METHODS  # ("paper", "apf", "dwa")
+COMPARED_METHODS = METHODS  # ("paper", "apf", "dwa", "direct")
 RESPONSE_KINDS = ("pedestrian", "vehicle")
 RESPONSE_DISTANCES = (30.0, 20.0, 10.0)  # m, the paper's §2.2
 RESPONSE_START_SPEED = 10.0  # m/s
@@ -75,8 +76,6 @@ DEFAULT_SCENARIOS = 4096
 DEFAULT_LATENCY_CALLS = 200
 DEFAULT_LATENCY_BATCH = 4096
 DEFAULT_LATENCY_REPEATS = 10
-
-METRIC_FIELDS = tuple(field.name for field in dataclasses.fields(Metrics))
 
 # summary metric -> (Metrics field, +1 if higher is better / -1 if lower is better, restricted to successes)
 SUMMARY_METRICS: dict[str, tuple[str, int, bool]] = {
@@ -96,14 +95,7 @@ SUMMARY_METRICS: dict[str, tuple[str, int, bool]] = {
     "share_eq1": ("share_eq1", +1, False),
     "share_eq2": ("share_eq2", +1, False),
 }
-LATENCY_METRICS = ("decision_latency_ms", "decision_latency_amortised_ms")
 SUMMARY_COLUMNS = ("method", "metric", "mean", "ci_low", "ci_high", "n")
-METRIC_UNITS = {
-    "time_to_goal": "s", "path_length": "m", "min_clearance": "m", "min_ttc": "s", "reaction_time": "s",
-    "rms_jerk": "m/s^3", "max_lateral_deviation": "m", "decision_latency_ms": "ms",
-    "decision_latency_amortised_ms": "ms",
-}
-
 
 
 def _decide_each(scenarios: Scenario, params: Params, config: SimConfig):
@@ -191,10 +183,6 @@ def _outcome(metrics: dict[str, np.ndarray], row: int) -> str:
     return "goal" if metrics["success"][row] else ("collision" if metrics["collision"][row] else "timeout")
 
 
-def _host(metrics: Metrics) -> dict[str, np.ndarray]:
-    return {name: np.asarray(getattr(metrics, name)) for name in METRIC_FIELDS}
-
-
 def _summary_values(metrics: dict[str, np.ndarray], metric: str) -> np.ndarray:
     field, _, successes_only = SUMMARY_METRICS[metric]
     values = metrics[field].astype(float)
@@ -278,7 +266,7 @@ def compare(scenarios: int = DEFAULT_SCENARIOS, seed: int = 0, *, params: Params
         scenarios: number of random roads S for the statistics. seed: their PRNG seed.
         params: the parameter set of every method (each reads its own groups); default ``Params()``.
         horizon: steps per episode (default ``SimConfig().horizon``, 400 × 0.05 s).
-        methods: which of ``paper``, ``apf``, ``dwa`` (``paper`` included).
+        methods: which of :data:`COMPARED_METHODS` (``paper`` included).
         latency_calls: single-vehicle decisions timed per response scenario (median reported; ≥ 100 advised).
         latency_batch, latency_repeats: the batch of the amortised latency (the first ``latency_batch`` random
             roads, repeated cyclically when S is smaller) and the number of batched calls timed.
@@ -299,93 +287,22 @@ def compare(scenarios: int = DEFAULT_SCENARIOS, seed: int = 0, *, params: Params
     paths = path_test_scenarios(capacity)
     latency_roads = roads[np.arange(latency_batch) % scenarios]
     timings["scenarios"] = time.perf_counter() - start
-
-    stages = [(method, stage) for method in methods for stage in ("random roads", "response", "paths", "latency")]
-    random_metrics: dict[str, dict[str, np.ndarray]] = {}
-    response_metrics: dict[str, dict[str, np.ndarray]] = {}
-    path_metrics: dict[str, dict[str, np.ndarray]] = {}
-    path_episodes: dict[str, Episode] = {}
-    latency_samples: dict[str, np.ndarray] = {}
-    amortised_samples: dict[str, np.ndarray] = {}
-    with tqdm(total=len(stages), desc="jaxavoid compare", unit="stage", disable=not progress,
-              dynamic_ncols=True) as bar:
-        for method, stage in stages:
-            bar.set_postfix_str(f"{method}: {stage}")
-            config = base.replace(method=method)
-            start = time.perf_counter()
-            if stage == "random roads":
-                random_metrics[method] = _host(jax.block_until_ready(evaluate(roads, params, config)).metrics)
-            elif stage == "response":
-                response_metrics[method] = _host(evaluate(response, params, config).metrics)
-            elif stage == "paths":
-                episode = evaluate(paths, params, config.replace(record=True))
-                path_episodes[method] = jax.device_get(episode)
-                path_metrics[method] = _host(episode.metrics)
-            else:
-                latency_samples[method] = np.stack([decision_latency(response[i], params, config, latency_calls)
-                                                    for i in range(response.count)])
-                amortised_samples[method] = amortised_latency(latency_roads, params, config, latency_repeats)
-            timings[f"{method}: {stage}"] = time.perf_counter() - start
-            bar.update(1)
-
-    summary = []
-    for method in methods:
-        metrics = random_metrics[method]
-        for metric in SUMMARY_METRICS:
-            n, mean, low, high = mean_interval(_summary_values(metrics, metric))
-            summary.append({"method": method, "metric": metric, "mean": mean, "ci_low": low, "ci_high": high,
-                            "n": n})
-        for metric, samples in (("decision_latency_ms", latency_samples[method]),
-                                ("decision_latency_amortised_ms", amortised_samples[method])):
-            n, mean, low, high = mean_interval(1e3 * samples)
-            summary.append({"method": method, "metric": metric, "mean": mean, "ci_low": low, "ci_high": high,
-                            "n": n})
-
+    measured = _measure(methods, base, params, roads, response, paths, latency_roads, latency_calls,
+                        latency_repeats, progress, timings)
     differences = [row for method in methods if method != "paper"
-                   for row in paired_differences(random_metrics, method)]
-
+                   for row in paired_differences(measured.random, method)]
     per_scenario = pd.concat([
-        pd.DataFrame({"method": method, "scenario": np.arange(scenarios), "seed": seed,
-                      **random_metrics[method]})
+        pd.DataFrame({"method": method, "scenario": np.arange(scenarios), "seed": seed, **measured.random[method]})
         for method in methods], ignore_index=True)
-
-    response_rows = []
-    for method in methods:
-        metrics = response_metrics[method]
-        for row, (kind, distance) in enumerate(labels):
-            response_rows.append({
-                "method": method, "kind": kind, "distance": distance, "outcome": _outcome(metrics, row),
-                "first_threat_time": float(metrics["first_threat_time"][row]),
-                "reaction_time": float(metrics["reaction_time"][row]),
-                "min_clearance": float(metrics["min_clearance"][row]),
-                "time_to_goal": float(metrics["time_to_goal"][row]),
-                "decision_latency_ms": 1e3 * float(np.median(latency_samples[method][row])),
-                "decision_latency_amortised_ms": 1e3 * float(np.median(amortised_samples[method])),
-            })
-
-    path_rows = []
-    for index, path_seed in enumerate(PATH_TEST_SEEDS):
-        for method in methods:
-            metrics = path_metrics[method]
-            path_rows.append({
-                "seed": path_seed, "method": method, "outcome": _outcome(metrics, index),
-                "path_length": float(metrics["path_length"][index]),
-                "time_to_goal": float(metrics["time_to_goal"][index]),
-                "min_clearance": float(metrics["min_clearance"][index]),
-                "steering_reversals": int(metrics["steering_reversals"][index]),
-                "maneuvers_without_threat": int(metrics["maneuvers_without_threat"][index]),
-                "max_lateral_deviation": float(metrics["max_lateral_deviation"][index]),
-            })
-
     return Comparison(
-        summary=pd.DataFrame(summary, columns=list(SUMMARY_COLUMNS)),
+        summary=pd.DataFrame(_summary_rows(methods, measured), columns=list(SUMMARY_COLUMNS)),
         differences=pd.DataFrame(differences),
         per_scenario=per_scenario,
-        response=pd.DataFrame(response_rows),
-        path_tests=pd.DataFrame(path_rows),
+        response=pd.DataFrame(_response_rows(methods, labels, measured)),
+        path_tests=pd.DataFrame(_path_rows(methods, measured)),
         path_scenarios=paths,
-        path_episodes=path_episodes,
-        latency_samples=latency_samples,
+        path_episodes=measured.path_episodes,
+        latency_samples=measured.latency,
         machine=machine_description(),
         timings=timings,
         settings={"scenarios": scenarios, "seed": seed, "horizon": horizon, "dt": base.dt, "methods": methods,
@@ -394,129 +311,118 @@ def compare(scenarios: int = DEFAULT_SCENARIOS, seed: int = 0, *, params: Params
     )
 
 
-def write_comparison(comparison: Comparison, out: str | os.PathLike) -> dict[str, FilePath]:
-    """Write ``summary.csv``, ``per_scenario.parquet``, ``differences.csv``, ``response.csv``, ``path_tests.csv``,
-    ``response.png`` and ``paths.png`` into ``out`` (created if missing); returns the paths by name."""
-    from jaxavoid.viz import plotting  # matplotlib only when figures are drawn
+@dataclasses.dataclass
+class _Measured:
+    """Per method: host metrics of the random roads, the response tests and the path tests, the recorded path
+    episodes, the single-vehicle latencies (K, calls) and the amortised ones (repeats,), in seconds."""
 
+    random: dict[str, dict[str, np.ndarray]] = dataclasses.field(default_factory=dict)
+    response: dict[str, dict[str, np.ndarray]] = dataclasses.field(default_factory=dict)
+    paths: dict[str, dict[str, np.ndarray]] = dataclasses.field(default_factory=dict)
+    path_episodes: dict[str, Episode] = dataclasses.field(default_factory=dict)
+    latency: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    amortised: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+
+
+def _measure(methods, base: SimConfig, params: Params, roads: Scenario, response: Scenario, paths: Scenario,
+             latency_roads: Scenario, latency_calls: int, latency_repeats: int, progress: bool,
+             timings: dict[str, float]) -> _Measured:
+    """Every stage (random roads, response tests, path tests, latency) of every method, behind a progress bar,
+    each stage's wall seconds stored in ``timings``."""
+    measured = _Measured()
+
+    def random_roads(method, config):
+        measured.random[method] = host_metrics(jax.block_until_ready(evaluate(roads, params, config)).metrics)
+
+    def response_tests(method, config):
+        measured.response[method] = host_metrics(evaluate(response, params, config).metrics)
+
+    def path_tests(method, config):
+        episode = evaluate(paths, params, config.replace(record=True))
+        measured.path_episodes[method] = jax.device_get(episode)
+        measured.paths[method] = host_metrics(episode.metrics)
+
+    def latencies(method, config):
+        measured.latency[method] = np.stack([decision_latency(response[i], params, config, latency_calls)
+                                             for i in range(response.count)])
+        measured.amortised[method] = amortised_latency(latency_roads, params, config, latency_repeats)
+
+    runs = {"random roads": random_roads, "response": response_tests, "paths": path_tests, "latency": latencies}
+    stages = [(method, stage) for method in methods for stage in runs]
+    with tqdm(total=len(stages), desc="jaxavoid compare", unit="stage", disable=not progress,
+              dynamic_ncols=True) as bar:
+        for method, stage in stages:
+            bar.set_postfix_str(f"{method}: {stage}")
+            config = base.replace(method=method)
+            start = time.perf_counter()
+            runs[stage](method, config)
+            timings[f"{method}: {stage}"] = time.perf_counter() - start
+            bar.update(1)
+    return measured
+
+
+def _summary_rows(methods, measured: _Measured) -> list[dict[str, object]]:
+    """One row per method × summary metric, then the two latencies in ms."""
+    rows = []
+    for method in methods:
+        samples = [(metric, _summary_values(measured.random[method], metric)) for metric in SUMMARY_METRICS]
+        samples += [("decision_latency_ms", 1e3 * measured.latency[method]),
+                    ("decision_latency_amortised_ms", 1e3 * measured.amortised[method])]
+        for metric, values in samples:
+            n, mean, low, high = mean_interval(values)
+            rows.append({"method": method, "metric": metric, "mean": mean, "ci_low": low, "ci_high": high, "n": n})
+    return rows
+
+
+def _response_rows(methods, labels, measured: _Measured) -> list[dict[str, object]]:
+    """One row per method × response scenario (kind, distance)."""
+    rows = []
+    for method in methods:
+        metrics = measured.response[method]
+        for row, (kind, distance) in enumerate(labels):
+            rows.append({
+                "method": method, "kind": kind, "distance": distance, "outcome": _outcome(metrics, row),
+                "first_threat_time": float(metrics["first_threat_time"][row]),
+                "reaction_time": float(metrics["reaction_time"][row]),
+                "min_clearance": float(metrics["min_clearance"][row]),
+                "time_to_goal": float(metrics["time_to_goal"][row]),
+                "decision_latency_ms": 1e3 * float(np.median(measured.latency[method][row])),
+                "decision_latency_amortised_ms": 1e3 * float(np.median(measured.amortised[method])),
+            })
+    return rows
+
+
+def _path_rows(methods, measured: _Measured) -> list[dict[str, object]]:
+    """One row per path-test seed × method."""
+    rows = []
+    for index, path_seed in enumerate(PATH_TEST_SEEDS):
+        for method in methods:
+            metrics = measured.paths[method]
+            rows.append({
+                "seed": path_seed, "method": method, "outcome": _outcome(metrics, index),
+                "path_length": float(metrics["path_length"][index]),
+                "time_to_goal": float(metrics["time_to_goal"][index]),
+                "min_clearance": float(metrics["min_clearance"][index]),
+                "steering_reversals": int(metrics["steering_reversals"][index]),
+                "maneuvers_without_threat": int(metrics["maneuvers_without_threat"][index]),
+                "max_lateral_deviation": float(metrics["max_lateral_deviation"][index]),
+            })
+    return rows
+
+
+TABLE_FILES = ("summary.csv", "per_scenario.parquet", "differences.csv", "response.csv", "path_tests.csv")
+
+
+def write_comparison(comparison: Comparison, out: str | os.PathLike) -> dict[str, FilePath]:
+    """Write the tables ``summary.csv``, ``per_scenario.parquet``, ``differences.csv``, ``response.csv`` and
+    ``path_tests.csv`` into ``out`` (created if missing), atomically; returns the paths by name. The figures
+    ``response.png`` and ``paths.png`` are :func:`jaxavoid.viz.comparison_figures.write_comparison_figures`."""
     folder = FilePath(out)
     folder.mkdir(parents=True, exist_ok=True)
-    paths = {name: folder / name for name in ("summary.csv", "per_scenario.parquet", "differences.csv",
-                                              "response.csv", "path_tests.csv", "response.png", "paths.png")}
-    atomic_write(paths["summary.csv"], comparison.summary.to_csv(index=False))
+    paths = {name: folder / name for name in TABLE_FILES}
+    atomic_csv(comparison.summary, paths["summary.csv"])
     atomic_parquet(comparison.per_scenario, paths["per_scenario.parquet"])
-    atomic_write(paths["differences.csv"], comparison.differences.to_csv(index=False))
-    atomic_write(paths["response.csv"], comparison.response.to_csv(index=False))
-    atomic_write(paths["path_tests.csv"], comparison.path_tests.to_csv(index=False))
-    figures = {
-        "response.png": plotting.response_figure(comparison.response, comparison.latency_samples),
-        "paths.png": plotting.paths_figure(comparison.path_scenarios, comparison.path_episodes,
-                                           [f"seed {seed}" for seed in PATH_TEST_SEEDS]),
-    }
-    for name, figure in figures.items():
-        buffer = io.BytesIO()
-        figure.savefig(buffer, format="png", dpi=plotting.DEMO_DPI)
-        atomic_write(paths[name], buffer.getvalue())
+    atomic_csv(comparison.differences, paths["differences.csv"])
+    atomic_csv(comparison.response, paths["response.csv"])
+    atomic_csv(comparison.path_tests, paths["path_tests.csv"])
     return paths
-
-
-# ----------------------------------------------------------------------------------------------------- printing
-
-
-def _decimals_for(metric: str) -> int:
-    if metric.endswith("_rate"):
-        return 1
-    if metric.startswith("decision_latency"):
-        return 4
-    return 2
-
-
-def _cell(row, metric: str) -> str:
-    scale = 100.0 if metric.endswith("_rate") else 1.0
-    unit = "%" if metric.endswith("_rate") else ""
-    decimals = _decimals_for(metric)
-    mean = f"{format_number(row['mean'] * scale, decimals)}{unit}"
-    interval = format_interval(row["ci_low"], row["ci_high"], decimals, scale)
-    return mean if interval == "n/a" else f"{mean} {interval}"
-
-
-def summary_table(comparison: Comparison) -> str:
-    """The summary as aligned text: one line per metric, one column per method (mean [95 % CI])."""
-    summary = comparison.summary
-    methods = list(dict.fromkeys(summary["method"]))
-    metrics = list(dict.fromkeys(summary["metric"]))
-    cells = {(r["method"], r["metric"]): _cell(r, r["metric"]) for _, r in summary.iterrows()}
-    width = max(len(text) for text in cells.values()) + 2
-    name_width = max(len(m) for m in metrics) + 9
-    lines = [f"{'metric':<{name_width}}" + "".join(f"{m:>{width}}" for m in methods)]
-    for metric in metrics:
-        unit = METRIC_UNITS.get(metric, "")
-        label = f"{metric} ({unit})" if unit else metric
-        lines.append(f"{label:<{name_width}}" + "".join(f"{cells[(m, metric)]:>{width}}" for m in methods))
-    return "\n".join(lines)
-
-
-def differences_table(comparison: Comparison) -> str:
-    """Paired differences paper − reference, with their intervals and verdicts."""
-    lines = [f"{'paper minus':<12}{'metric':<26}{'difference':>12}  {'95% CI':<22}{'n':>6}  verdict"]
-    for _, row in comparison.differences.iterrows():
-        scale = 100.0 if row["metric"].endswith("_rate") else 1.0
-        decimals = _decimals_for(row["metric"])
-        difference = format_number(row["difference"] * scale, decimals)
-        interval = format_interval(row["ci_low"], row["ci_high"], decimals, scale)
-        lines.append(f"{row['reference']:<12}{row['metric']:<26}{difference:>12}  "
-                     f"{interval:<22}{row['n']:>6}  {row['verdict']}")
-    lines.append("(rates in percentage points; time_to_goal and path_length over roads both methods finish)")
-    return "\n".join(lines)
-
-
-def response_table(comparison: Comparison) -> str:
-    """The response tests: one line per method × kind × distance."""
-    lines = [f"{'method':<7}{'obstacle':<12}{'ahead':>6}  {'outcome':<10}{'threat at':>10}{'reaction':>10}"
-             f"{'latency (median)':>18}{'per vehicle @batch':>20}"]
-    for _, row in comparison.response.iterrows():
-        threat = "-" if not math.isfinite(row["first_threat_time"]) else f"{row['first_threat_time']:.2f} s"
-        reaction = "-" if not math.isfinite(row["reaction_time"]) else f"{row['reaction_time']:.2f} s"
-        lines.append(f"{row['method']:<7}{row['kind']:<12}{row['distance']:>4.0f} m  {row['outcome']:<10}"
-                     f"{threat:>10}{reaction:>10}{row['decision_latency_ms']:>15.4f} ms"
-                     f"{row['decision_latency_amortised_ms']:>17.6f} ms")
-    return "\n".join(lines)
-
-
-def path_table(comparison: Comparison) -> str:
-    """The path tests: one line per seed × method."""
-    lines = [f"{'seed':<6}{'method':<8}{'outcome':<11}{'path':>9}{'time':>9}{'clearance':>11}{'reversals':>11}"
-             f"{'manoeuvres w/o threat':>23}"]
-    for _, row in comparison.path_tests.iterrows():
-        time_text = "-" if not math.isfinite(row["time_to_goal"]) else f"{row['time_to_goal']:.2f} s"
-        clearance = "-" if not math.isfinite(row["min_clearance"]) else f"{row['min_clearance']:.2f} m"
-        lines.append(f"{row['seed']:<6}{row['method']:<8}{row['outcome']:<11}{row['path_length']:>7.1f} m"
-                     f"{time_text:>9}{clearance:>11}{row['steering_reversals']:>11}"
-                     f"{row['maneuvers_without_threat']:>23}")
-    return "\n".join(lines)
-
-
-def report(comparison: Comparison) -> str:
-    """Everything :func:`compare` measured, as the text ``jaxavoid compare`` prints."""
-    machine, settings = comparison.machine, comparison.settings
-    horizon, dt = settings["horizon"], settings["dt"]
-    sections = [
-        f"Machine: {machine['cpu']}, {machine['cores']} cores, {machine['system']}; Python {machine['python']}, "
-        f"JAX {machine['jax']} on {machine['platform']} ({machine['devices']} devices), jaxavoid {machine['jaxavoid']}",
-        "",
-        f"Random roads: {settings['scenarios']} scenarios (random_road seed {settings['seed']}), horizon {horizon} "
-        f"steps ({horizon * dt:g} s); mean [95% CI, normal approximation]",
-        summary_table(comparison),
-        "",
-        "Paired differences on the same roads (significant where the interval excludes 0)",
-        differences_table(comparison),
-        "",
-        f"Response tests (the paper's road, vehicle at 10 m/s): reaction time in simulated seconds (step "
-        f"{dt:g} s); decision latency under jit, median of {settings['latency_calls']} calls, and per vehicle in a "
-        f"batch of {settings['latency_batch']}",
-        response_table(comparison),
-        "",
-        f"Path tests (straight 150 m road, {PATH_TEST_OBSTACLES} random obstacles per seed)",
-        path_table(comparison),
-    ]
-    return "\n".join(sections)

@@ -1,8 +1,8 @@
 """Figures of recorded episodes: roads, vehicle and obstacle tracks, the sub-target and the chosen directions.
 
-Figures are drawn on the Agg canvas (``matplotlib.figure.Figure`` with ``FigureCanvasAgg``), without pyplot: no
-window opens, nothing is registered globally, and the caller's pyplot backend (a notebook's, say) is left alone.
-Nothing here calls ``plt.show``; save with ``fig.savefig`` or let a notebook display the returned figure.
+Figures are drawn on the Agg canvas of :mod:`jaxavoid.viz.canvas`, without pyplot: no window opens, and the
+caller's pyplot backend (a notebook's, say) is left alone. Nothing here calls ``plt.show``; save with
+:func:`jaxavoid.viz.canvas.save` or let a notebook display the returned figure.
 
 Both functions take a batched :class:`~jaxavoid.model.scenarios.Scenario` (leading axis S) and the
 :class:`~jaxavoid.rollout.Episode` that :func:`~jaxavoid.rollout.evaluate` returned for it under
@@ -13,20 +13,20 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from pathlib import Path as FilePath
 
 import numpy as np
 from matplotlib.axes import Axes
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
 from jaxavoid.model.scenarios import LANE_WIDTH
+from jaxavoid.planners import PLANNERS
+from jaxavoid.viz.canvas import DPI, new_figure, save
 
 ARROW_EVERY = 10  # steps between two drawn direction arrows (and sub-target marks)
 ARROW_LENGTH = 3.0  # m
 PANEL_WIDTH = 14.0  # in, width of one panel of demo_figure
-DEMO_DPI = 120
+DEMO_DPI = DPI
 
 _STYLE = {
     "road": {"color": "0.35", "lw": 0.9},
@@ -212,12 +212,6 @@ def _legend_entries(axes: Sequence[Axes]):
     return [entries[label] for label in labels], labels
 
 
-def _new_figure(width: float, height: float) -> Figure:
-    figure = Figure(figsize=(width, height), layout="constrained")
-    FigureCanvasAgg(figure)
-    return figure
-
-
 def plot_trajectories(scenarios, episode, *, indices=None, ax=None, title=None) -> list[Axes]:
     """Draw recorded episodes: road, vehicle track, obstacles and their tracks, sub-target and chosen directions.
 
@@ -263,7 +257,7 @@ def plot_trajectories(scenarios, episode, *, indices=None, ax=None, title=None) 
     if own_figure:
         limits = [data.limits([i]) for i in chosen]
         heights = [(PANEL_WIDTH - 0.6) * (y1 - y0) / (x1 - x0) + 0.65 for (x0, x1), (y0, y1) in limits]
-        figure = _new_figure(PANEL_WIDTH, sum(heights) + 0.7)
+        figure = new_figure(PANEL_WIDTH, sum(heights) + 0.7)
         axes = list(figure.subplots(len(chosen), 1, squeeze=False, gridspec_kw={"height_ratios": heights})[:, 0])
     elif isinstance(ax, Axes):
         axes = [ax] * len(chosen)
@@ -337,7 +331,7 @@ def demo_figure(paper_scenarios, paper_episode, random_scenarios, random_episode
                for i, index in enumerate(random_indices)]
     limits = [data.limits([i]) for data, i, _ in panels]
     heights = [(PANEL_WIDTH - 0.6) * (y1 - y0) / (x1 - x0) + 0.75 for (x0, x1), (y0, y1) in limits]
-    figure = _new_figure(PANEL_WIDTH, sum(heights) + 1.0)
+    figure = new_figure(PANEL_WIDTH, sum(heights) + 1.0)
     axes = figure.subplots(len(panels), 1, squeeze=False, gridspec_kw={"height_ratios": heights})[:, 0]
     for axis, (data, i, text) in zip(axes, panels, strict=True):
         scenarios, episode = (paper_scenarios, paper_episode) if data is paper else (random_scenarios, random_episode)
@@ -346,16 +340,13 @@ def demo_figure(paper_scenarios, paper_episode, random_scenarios, random_episode
     figure.legend(handles, labels, loc="outside upper center", ncol=min(6, len(labels)), fontsize=9, frameon=False,
                   title="jaxavoid demo: obstacle avoidance with a moving sub-target (default parameters)",
                   title_fontsize=12)
-    path = str(path)
-    FilePath(path).parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=DEMO_DPI)
-    return path
+    return str(save(figure, path, DEMO_DPI))
 
 
 # ---------------------------------------------------------------------------------------------- the comparison
 
-METHOD_COLORS = {"paper": "tab:blue", "apf": "tab:purple", "dwa": "tab:olive"}
-METHOD_LABELS = {"paper": "paper (free sectors)", "apf": "APF", "dwa": "DWA"}
+METHOD_COLORS = {"paper": "tab:blue", "apf": "tab:purple", "dwa": "tab:olive", "direct": "tab:gray"}
+METHOD_LABELS = {name: planner.description for name, planner in PLANNERS.items()}
 _END_MARKERS = {"goal": "*", "collision": "X", "timeout": "s"}
 
 
@@ -382,7 +373,7 @@ def paths_figure(scenarios, episodes: dict, titles: Sequence[str] | None = None)
         limits.append(((min(x[0] for x, _ in each), max(x[1] for x, _ in each)),
                        (min(y[0] for _, y in each), max(y[1] for _, y in each))))
     heights = [(PANEL_WIDTH - 0.6) * (y1 - y0) / (x1 - x0) + 0.9 for (x0, x1), (y0, y1) in limits]
-    figure = _new_figure(PANEL_WIDTH, sum(heights) + 1.0)
+    figure = new_figure(PANEL_WIDTH, sum(heights) + 1.0)
     axes = figure.subplots(first.count, 1, squeeze=False, gridspec_kw={"height_ratios": heights})[:, 0]
     for i, ax in enumerate(axes):
         _draw_road(ax, first.points[i])
@@ -430,7 +421,7 @@ def response_figure(response, latency_samples: dict | None = None) -> Figure:
     methods = list(dict.fromkeys(response["method"]))
     kinds = list(dict.fromkeys(response["kind"]))
     distances = list(dict.fromkeys(response["distance"]))
-    figure = _new_figure(12.0, 7.5)
+    figure = new_figure(12.0, 7.5)
     axes = figure.subplots(2, max(2, len(kinds)), squeeze=False)
     width = 0.8 / len(methods)
     positions = np.arange(len(distances))
