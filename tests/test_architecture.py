@@ -152,6 +152,19 @@ def import_graph(source: Path = SOURCE) -> tuple[dict[str, set[str]], dict[str, 
     return graph, everything
 
 
+def misplaced_imports(everything: dict[str, list[tuple[str, int]]], library: str, layer: str) -> list[str]:
+    """"module:line" of every import of ``library`` (or a submodule of it) outside ``layer``."""
+    return [f"{module}:{line}" for module, found in sorted(everything.items())
+            for target, line in found if target.split(".")[0] == library and layer_of(module) != layer]
+
+
+def loaded_heavy_modules(statement: str) -> list[str]:
+    """The modules of :data:`HEAVY` that a fresh interpreter has loaded after running ``statement``."""
+    code = f"import sys; {statement}; print(','.join(m for m in {HEAVY!r} if m in sys.modules))"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    return [name for name in result.stdout.strip().split(",") if name]
+
+
 def long_functions(text: str, limit: int = MAX_FUNCTION_LINES) -> list[tuple[str, int, int]]:
     """(name, first line, length) of every function or method longer than ``limit`` lines (def to last line)."""
     return [(node.name, node.lineno, node.end_lineno - node.lineno + 1) for node in ast.walk(ast.parse(text))
@@ -200,6 +213,18 @@ def test_cycle_finder_finds_every_cycle_and_nothing_else():
     assert find_cycles({"x": {"y"}, "y": {"z"}, "z": set()}) == []
 
 
+def test_misplaced_import_finder_names_module_and_line():
+    everything = {"jaxavoid.experiments.tuning": [("argparse", 3), ("numpy", 4)],
+                  "jaxavoid.cli.tune": [("argparse", 1)], "jaxavoid.viz.plotting": [("matplotlib.figure", 5)],
+                  "jaxavoid.experiments.compare": [("matplotlib.pyplot", 9)]}
+    assert misplaced_imports(everything, "argparse", "cli") == ["jaxavoid.experiments.tuning:3"]
+    assert misplaced_imports(everything, "matplotlib", "viz") == ["jaxavoid.experiments.compare:9"]
+
+
+def test_heavy_module_check_sees_a_heavy_import():
+    assert "tqdm" in loaded_heavy_modules("import tqdm")
+
+
 def test_long_function_finder_measures_def_to_last_line():
     body = "\n".join(f"    x{i} = {i}" for i in range(80))
     text = f"def short():\n    pass\n\n\ndef long():\n{body}\n    return 0\n"
@@ -231,15 +256,13 @@ def test_no_import_cycles(graph):
 @pytest.mark.parametrize(("library", "layer"), [("argparse", "cli"), ("matplotlib", "viz")])
 def test_library_is_imported_only_in_its_layer(graph, library, layer):
     _, everything = graph
-    offenders = [f"{module}:{line}" for module, found in sorted(everything.items())
-                 for target, line in found if target.split(".")[0] == library and layer_of(module) != layer]
+    offenders = misplaced_imports(everything, library, layer)
     assert not offenders, f"{library} imported outside jaxavoid/{layer}/: {offenders}"
 
 
 def test_import_jaxavoid_loads_no_heavy_dependency():
-    code = f"import sys, jaxavoid; print(','.join(m for m in {HEAVY!r} if m in sys.modules))"
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
-    assert result.stdout.strip() == "", f"import jaxavoid loaded {result.stdout.strip()}"
+    loaded = loaded_heavy_modules("import jaxavoid")
+    assert not loaded, f"import jaxavoid loaded {loaded}"
 
 
 def test_functions_and_modules_are_short():
