@@ -380,16 +380,21 @@ def test_step_obstacles():
     assert bool(moved.valid[0])
 
 
-def test_predict_positions():
+def test_sensed_predicted_offsets():
+    """Eq 10 as the planners see it: offsets of the obstacles at their positions predicted for the time to reach."""
     obs = make_obstacles([(20.0, 0.0, 0.0, 2.0, 1.0), (10.0, 0.0, -1.0, 0.0, 1.0), (1.0, 0.0, 5.0, 0.0, 1.0)])
     # row 0: gap 20 − 1 − 1 = 18, τ = 18/5 = 3.6 → capped at 3 s: (20, 0 + 3·2)
     # row 1: gap 10 − 2 = 8, τ = 8/5 = 1.6: (10 − 1.6, 0)
     # row 2: overlapping (gap max(1 − 2, 0) = 0): τ = 0, unmoved
-    predicted = obstacles.predict_positions(obs, origin(), jnp.float32(5.0), 1.0, 1.0, 3.0)
-    close(predicted, [[20.0, 6.0], [8.4, 0.0], [1.0, 0.0]])
+    ex, ey, sensed = obstacles.sensed_predicted_offsets(origin(), jnp.float32(5.0), obs, 1.0, 30.0, 1.0, 3.0)
+    close(jnp.stack([ex, ey], axis=-1), [[20.0, 6.0], [8.4, 0.0], [1.0, 0.0]])
+    assert np.asarray(sensed).tolist() == [True, True, True]
     # at standstill the speed floor v_min = 1 gives row 1 τ = 8 → 3 s: (10 − 3, 0)
-    predicted = obstacles.predict_positions(obs, origin(), jnp.float32(0.0), 1.0, 1.0, 3.0)
-    close(predicted[1], [7.0, 0.0])
+    ex, _, _ = obstacles.sensed_predicted_offsets(origin(), jnp.float32(0.0), obs, 1.0, 30.0, 1.0, 3.0)
+    close(ex[1], 7.0)
+    # a sensing range of 15 m (surface distance) leaves row 0 (19 m) out
+    _, _, sensed = obstacles.sensed_predicted_offsets(origin(), jnp.float32(5.0), obs, 1.0, 15.0, 1.0, 3.0)
+    assert np.asarray(sensed).tolist() == [False, True, True]
 
 
 def test_time_to_collision():

@@ -85,11 +85,6 @@ def arctan2(y, x):
     return jnp.arctan2(y, x)
 
 
-def arcsin_unit(ratio):
-    """asin(r) for r in [0, 1), as atan2(r, √(1 − r²)) so that it shares the fast kernel."""
-    return arctan2(ratio, jnp.sqrt(jnp.maximum(1.0 - ratio * ratio, 0.0)))
-
-
 def safe_sqrt(value):
     """√value for value ≥ 0, with value 0 and gradient 0 (instead of inf) below 1e-18."""
     positive = value > 1e-18

@@ -78,5 +78,6 @@ METRIC_UNITS = {
     "steering_reversals": "count", "maneuvers_without_threat": "count", "first_threat_time": "s",
     "reaction_time": "s", "rms_jerk": "m/s^3", "max_lateral_deviation": "m", "share_eq1": "fraction",
     "share_eq2": "fraction", "decision_latency_ms": "ms", "decision_latency_amortised_ms": "ms",
+    "min_edge_clearance": "m", "time_off_road": "s",
 }
 DIMENSIONLESS_UNITS = frozenset({"steps", "count", "fraction"})

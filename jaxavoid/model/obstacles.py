@@ -61,14 +61,6 @@ def sensed_predicted_offsets(position, speed, obstacles: Obstacles, vehicle_radi
     return dx + tau * obstacles.velocity[:, 0], dy + tau * obstacles.velocity[:, 1], sensed
 
 
-def predict_positions(obstacles: Obstacles, vehicle_position, vehicle_speed, vehicle_radius, min_speed, horizon):
-    """Where each obstacle will be when the vehicle reaches it, by eq 10: q_i + τ_i·u_i with τ_i from
-    :func:`time_to_reach`. Returns (N, 2)."""
-    distance = safe_hypot(*_offsets(obstacles, vehicle_position))
-    tau = time_to_reach(distance, obstacles.radius, vehicle_radius, vehicle_speed, min_speed, horizon)
-    return obstacles.position + tau[:, None] * obstacles.velocity
-
-
 def _offsets(obstacles: Obstacles, point):
     """x and y components of q_i − p, (N,) each: separate components vectorise better than (N, 2) rows."""
     return obstacles.position[:, 0] - point[0], obstacles.position[:, 1] - point[1]

@@ -89,12 +89,6 @@ def concatenate_scenarios(batches) -> Scenario:
     return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *list(batches))
 
 
-def scenario_batch_size(scenario: Scenario) -> int | None:
-    """S for a batch, None for one scenario (judged by the rank of ``subtarget_s``)."""
-    rank = np.ndim(scenario.subtarget_s)
-    return None if rank == 0 else int(np.shape(scenario.subtarget_s)[0])
-
-
 def validate_scenario(scenario: Scenario, config: SimConfig, *, batched: bool) -> int:
     """Refuse wrong shapes, NaN/inf, negative radii or speeds, and degenerate paths; returns S (1 if unbatched)."""
     if not isinstance(scenario, Scenario):
