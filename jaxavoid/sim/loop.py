@@ -242,9 +242,11 @@ def rollout_unchecked(scenario: Scenario, params: Params, config: SimConfig, bac
     ``backprop`` (:class:`Backprop`) shapes the backward pass of a relaxed or straight-through rollout; None (the
     default) leaves the scan as it is, the form every evaluation uses. Forward values are the same either way.
     """
+    truncation = 0 if backprop is None else backprop.truncation
+
     def body(carry, index):
-        if backprop is not None and backprop.truncation:
-            carry = _cut_state_gradient(carry, (index % backprop.truncation == 0) & (index > 0))
+        if truncation:
+            carry = _cut_state_gradient(carry, (index % truncation == 0) & (index > 0))
         carry, record = step(carry, scenario, params, config)
         if backprop is not None and not backprop.hard_statistics:
             carry = dataclasses.replace(carry, stats=jax.lax.stop_gradient(carry.stats),
@@ -255,7 +257,8 @@ def rollout_unchecked(scenario: Scenario, params: Params, config: SimConfig, bac
 
     if backprop is not None and backprop.checkpoint:
         body = jax.checkpoint(body)
-    carry, records = jax.lax.scan(body, initial_carry(scenario, config), jnp.arange(config.horizon))
+    steps = jnp.arange(config.horizon) if truncation else None  # the step index only where truncation needs it
+    carry, records = jax.lax.scan(body, initial_carry(scenario, config), steps, length=config.horizon)
     return Episode(metrics=finalize(carry, config), trajectory=records, soft=carry.soft)
 
 
