@@ -98,8 +98,14 @@ SUMMARY_METRICS: dict[str, tuple[str, int, bool]] = {
 SUMMARY_COLUMNS = ("method", "metric", "mean", "ci_low", "ci_high", "n")
 
 
+def _command(scenario: Scenario, params: Params, config: SimConfig):
+    """What a running controller takes from a decision: the command and its memory, without the diagnostics
+    (returning those costs an output buffer each per call, more than the paper's decision itself)."""
+    return dataclasses.replace(decide(scenario, params, config), diagnostics=None)
+
+
 def _decide_each(scenarios: Scenario, params: Params, config: SimConfig):
-    return jax.vmap(decide, in_axes=(0, None, None))(scenarios, params, config)
+    return jax.vmap(_command, in_axes=(0, None, None))(scenarios, params, config)
 
 
 _decide_batch = jax.jit(_decide_each, static_argnames="config")
@@ -166,7 +172,7 @@ def decision_latency(scenario: Scenario, params: Params, config: SimConfig, call
     path = scenario.path
 
     def controller(vehicle, obstacles, subtarget_s):
-        return decide(Scenario(path, obstacles, vehicle, subtarget_s), params, config)
+        return _command(Scenario(path, obstacles, vehicle, subtarget_s), params, config)
 
     return timed_calls(jax.jit(controller), (scenario.vehicle, scenario.obstacles, scenario.subtarget_s), calls).runs
 
