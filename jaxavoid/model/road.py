@@ -40,12 +40,6 @@ class RoadEdges:
     valid: Any
 
 
-def no_edges(capacity: int = 1, dtype=jnp.float32) -> RoadEdges:
-    """An open area: ``capacity`` invalid segments per side."""
-    return RoadEdges(start=jnp.zeros((2, capacity, 2), dtype), end=jnp.zeros((2, capacity, 2), dtype),
-                     valid=jnp.zeros((2, capacity), bool))
-
-
 def edges_from_polylines(left, right, capacity: int, dtype) -> RoadEdges:
     """Host: edges from the left and right boundary polylines, (M_l, 2) and (M_r, 2) points in the driving
     direction (None: that side has no edge), padded to ``capacity`` segments per side."""
@@ -98,15 +92,19 @@ def segment_offsets(edges: RoadEdges, point):
     return -ox, -oy, ux * py - uy * px
 
 
+def first_nearest(distance):
+    """One-hot mask (same shape) of the smallest entry along the last axis, the first one among exact ties: for
+    each side, its nearest segment."""
+    nearest = distance == jnp.min(distance, axis=-1, keepdims=True)
+    return nearest & (jnp.cumsum(nearest, axis=-1) == 1)
+
+
 def signed_edge_distance(edges: RoadEdges, point):
     """e(p) (module docstring): positive on the road, negative beyond an edge, +inf without edges. Scalar."""
     qx, qy, cross = segment_offsets(edges, point)
     distance = jnp.where(edges.valid, safe_hypot(qx, qy), jnp.inf)  # (2, K)
     nearest = jnp.min(distance, axis=-1, keepdims=True)
-    # the cross product of the nearest segment (the first one among exact ties)
-    first = jnp.cumsum(distance == nearest, axis=-1) == 1
-    chosen = (distance == nearest) & first
-    side_cross = jnp.sum(jnp.where(chosen, cross, 0.0), axis=-1)
+    side_cross = jnp.sum(jnp.where(first_nearest(distance), cross, 0.0), axis=-1)
     sign = jnp.asarray(SIDE_SIGN, side_cross.dtype)
     inside = sign * side_cross >= 0.0
     per_side = jnp.where(inside, nearest[:, 0], -nearest[:, 0])

@@ -62,7 +62,7 @@ import jax.numpy as jnp
 from jaxavoid.core.geometry import angle_difference, offset_from_segment, safe_atan2, safe_hypot, wrap_angle
 from jaxavoid.model.obstacles import Obstacles, sensed_predicted_offsets
 from jaxavoid.model.params import Params, SimConfig
-from jaxavoid.model.road import clip_to_disc, edge_lookahead
+from jaxavoid.model.road import clip_to_disc, edge_lookahead, first_nearest
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction
 
 # ρ_floor (m): surface distances below it use the floor's repulsion, so the force stays finite on contact.
@@ -131,8 +131,7 @@ def edge_repulsion(position, speed, edges, params: Params):
     x0, y0, x1, y1, active = clip_to_disc(edges, position, edge_lookahead(speed, params))
     gx, gy = offset_from_segment(-x0, -y0, x1 - x0, y1 - y0)  # p − q, the vehicle relative to the nearest point
     distance = jnp.where(active, safe_hypot(gx, gy), jnp.inf)
-    chosen = distance == jnp.min(distance, axis=-1, keepdims=True)
-    chosen = chosen & (jnp.cumsum(chosen, axis=-1) == 1) & active
+    chosen = first_nearest(distance) & active
     px, py = jnp.sum(jnp.where(chosen, gx, 0.0), axis=-1), jnp.sum(jnp.where(chosen, gy, 0.0), axis=-1)
     nx, ny, norm = _unit(px, py, 0.0, 0.0)
     floored = jnp.maximum(norm - params.vehicle.radius, DISTANCE_FLOOR)

@@ -62,7 +62,7 @@ from jaxavoid.core.geometry import (
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.model.obstacles import Obstacles, sensed_predicted_offsets
 from jaxavoid.model.params import Params, SimConfig
-from jaxavoid.model.road import RoadEdges, clip_to_disc, edge_lookahead
+from jaxavoid.model.road import RoadEdges, clip_to_disc, edge_lookahead, first_nearest
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction, product, soft_argmin
 
 
@@ -198,9 +198,7 @@ def edge_rows(position, heading, speed, edges: RoadEdges, params: Params):
     high = jnp.where(inside, 0.5 * jnp.pi, jnp.maximum(high0, high1))
     centre, half = nearest_bearing + 0.5 * (low + high), 0.5 * (high - low)
     masked = jnp.where(active, nearest_distance, jnp.inf)
-    chosen = (masked == jnp.min(masked, axis=-1, keepdims=True)) & (jnp.cumsum(
-        masked == jnp.min(masked, axis=-1, keepdims=True), axis=-1) == 1)
-    reference = jnp.sum(jnp.where(chosen & active, nearest_bearing, 0.0), axis=-1, keepdims=True)
+    reference = jnp.sum(jnp.where(first_nearest(masked) & active, nearest_bearing, 0.0), axis=-1, keepdims=True)
     relative = wrap_angle(centre - reference)
     side_low = reference[:, 0] + jnp.min(jnp.where(active, relative - half, jnp.inf), axis=-1)
     side_high = reference[:, 0] + jnp.max(jnp.where(active, relative + half, -jnp.inf), axis=-1)
