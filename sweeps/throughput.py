@@ -48,6 +48,22 @@ def scenarios_for(batch: int, obstacles: int, seed: int = 0):
                                 capacity=obstacles)
 
 
+def road_cost(batch: int, methods, repeats: int) -> list[dict[str, float]]:
+    """Vehicle-steps per second of each method on the same ``batch`` random roads (8 obstacles) without and with
+    the carriageway's edges, measured back to back in this process, and their ratio."""
+    rows = []
+    for method in methods:
+        config = jaxavoid.SimConfig(horizon=HORIZON, method=method)
+        rates = {}
+        for road in (False, True):
+            scenarios = jaxavoid.random_road(jax.random.key(0), batch, num_obstacles=(4, 8), capacity=8, road=road)
+            _, run_s = time_evaluate(scenarios, jaxavoid.Params(), config, repeats)
+            rates[road] = batch * HORIZON / run_s
+        rows.append({"method": method, "batch": batch, "without_edges": rates[False], "with_edges": rates[True],
+                     "with_over_without": rates[True] / rates[False]})
+    return rows
+
+
 def time_evaluate(scenarios, params, config, repeats: int):
     """(compile seconds, median run seconds): the first call compiles and runs, later calls only run."""
     timing = timed_calls(jaxavoid.evaluate, (scenarios, params, config), repeats)
@@ -227,6 +243,12 @@ def main(argv=None) -> int:
 
     headline = next(r for r in rows if r["method"] == "paper" and r["obstacles"] == 8
                     and r["batch"] == (1024 if args.quick else 4096))
+    road_batch = 1024 if args.quick else 4096
+    road_rows = road_cost(road_batch, ["paper"] if args.quick else methods, args.repeats)
+    print(f"road edges, batch {road_batch}, 8 obstacles (same roads, back to back):")
+    for row in road_rows:
+        print(f"  {row['method']:>6}: {row['without_edges']:.3g} without, {row['with_edges']:.3g} with edges "
+              f"vehicle-steps/s: {100 * (1 - row['with_over_without']):.0f} % cost")
     decision_us = single_decision_us()
     print(f"single decision (1 vehicle, 8 obstacles, jit): {decision_us:.1f} us (median of 200)")
     gradient_batch = 256 if args.quick else 1024
@@ -249,7 +271,7 @@ def main(argv=None) -> int:
         "numpy_reference_vehicle_steps_per_s": ref_rate, "ratio": ratio, "compile_s": headline["compile_s"],
         "single_decision_us": decision_us, "peak_rss_mb": memory, "peak_rss_batch": memory_batch,
         "value_and_grad_over_forward": over_relaxed, "value_and_grad_over_hard_forward": over_hard,
-        "reference_agreement": f"{agree}/{count}",
+        "reference_agreement": f"{agree}/{count}", "road": road_rows,
         "devices": len(jax.devices()), "cpu_count": os.cpu_count(), "rows": rows,
     }
     if args.json:

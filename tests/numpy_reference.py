@@ -107,7 +107,9 @@ DEFAULT_PARAMS = {
         "prediction_horizon": 3.0,  # s
         "side_bias": 1e-3,
         "edge_margin": 0.25,  # m, R = r_v + edge_margin for the road edges' blocked intervals
-        "edge_lookahead": 10.0,  # m, Lh = min(v^2 / (2 a_max) + edge_lookahead, sensing_range)
+        "edge_preview": 1.0,  # s, Lh = min(v * edge_preview + edge_lookahead, sensing_range)
+        "edge_lookahead": 2.0,  # m
+        "stop_buffer": 2.0,  # m, closed road ahead: v_ref <= sqrt(2 a_max max(D - r_v - stop_buffer, 0))
     },
     "reward": {
         "r_goal": 15.0,
@@ -351,17 +353,71 @@ def _side_interval(p, cos_h, sin_h, a, b, ok, lh, big_r):
 def _edge_intervals(p, theta, v, a, b, ok, prm):
     """Spec "Road edges", free sectors: both sides' (low, high, active), params already merged."""
     lh = min(
-        v * v / (2.0 * prm["vehicle"]["max_accel"]) + prm["planner"]["edge_lookahead"], prm["planner"]["sensing_range"]
+        v * prm["planner"]["edge_preview"] + prm["planner"]["edge_lookahead"], prm["planner"]["sensing_range"]
     )
     big_r = prm["vehicle"]["radius"] + prm["planner"]["edge_margin"]
     cos_h, sin_h = math.cos(theta), math.sin(theta)
     return [_side_interval(p, cos_h, sin_h, a[s], b[s], ok[s], lh, big_r) for s in (0, 1)]
 
 
+def _nearest_per_side(p, a, b, ok):
+    """For each side: index of its nearest valid segment (first on ties) and its signed distance, or (None, inf)."""
+    _, _, dist, cross = _segment_geometry(p, a, b)
+    out = []
+    for side in range(2):
+        if not np.any(ok[side]):
+            out.append((None, math.inf))
+            continue
+        k = int(np.argmin(np.where(ok[side], dist[side], np.inf)))
+        sign = 1.0 if _SIGMA[side] * cross[side, k] >= 0.0 else -1.0
+        out.append((k, sign * float(dist[side, k])))
+    return out
+
+
+def _road_direction(p, a, b, ok, fallback):
+    """Spec "Road edges": the no-candidate direction, the atan2 of the sum of the unit directions of each side's
+    nearest valid segment; ``fallback`` (phi_prev) when that sum is (numerically) zero."""
+    total = np.zeros(2)
+    for side, (k, _) in enumerate(_nearest_per_side(p, a, b, ok)):
+        if k is not None:
+            seg = b[side, k] - a[side, k]
+            total += seg / max(float(np.hypot(*seg)), 1e-9)
+    if total @ total <= 1e-12:
+        return float(fallback)
+    return float(math.atan2(total[1], total[0]))
+
+
+def _closed_road_speed(p, theta, v, q, u, r, valid, a, b, ok, prm):
+    """Spec "Road edges": the speed cap before a closed road (+inf when open)."""
+    veh, pl = prm["vehicle"], prm["planner"]
+    r_v = veh["radius"]
+    nearest = math.inf
+    for i in range(len(r)):
+        if not valid[i]:
+            continue
+        e = q[i] - p
+        d_now = float(np.hypot(*e))
+        if d_now - r[i] > pl["sensing_range"]:
+            continue
+        tau = min(max(d_now - r[i] - r_v, 0.0) / max(v, prm["tracking"]["min_steer_speed"]), pl["prediction_horizon"])
+        predicted = q[i] + tau * u[i]
+        offset = predicted - p
+        if offset[0] * math.cos(theta) + offset[1] * math.sin(theta) <= 0.0:
+            continue  # not ahead
+        grown = r[i] + pl["safety_margin"]
+        corridor = 2.0 * r_v + pl["edge_margin"]
+        rooms = [dist - grown for _, dist in _nearest_per_side(predicted, a, b, ok)]
+        if all(room < corridor for room in rooms):
+            nearest = min(nearest, float(np.hypot(*offset)) - grown)
+    if not math.isfinite(nearest):
+        return math.inf
+    return math.sqrt(2.0 * veh["max_accel"] * max(nearest - r_v - pl["stop_buffer"], 0.0))
+
+
 def edge_intervals(p, theta, v, edge_start, edge_end, edge_valid, prm=None):
     """Each road side's blocked interval for the free-sector planner (spec "Road edges", free sectors 1-3).
 
-    With R = r_v + edge_margin and Lh = min(v^2 / (2 max_accel) + edge_lookahead, sensing_range): every valid
+    With R = r_v + edge_margin and Lh = min(v * edge_preview + edge_lookahead, sensing_range): every valid
     segment is clipped to the disc |x - p| <= Lh (1); a clipped segment within R of p blocks
     [beta_n - pi/2, beta_n + pi/2], otherwise the angles its end points subtend, widened by their gamma_e (2); a
     side's interval spans its active segments' intervals around the bearing of its nearest one (3).
@@ -731,11 +787,15 @@ def simulate(
         edge_rows = _edge_intervals(p, theta, v, *edges, prm) if has_road else None  # spec "Road edges"
         plan = _planner(p, theta, v, q, u, r, ok, phi_d, phi_prev, prm, candidates, edge_rows)
         phi_s, has = plan["direction"], plan["has_candidate"]
+        if edge_rows is not None and not has:  # spec "Road edges": brake along the road
+            phi_s = _road_direction(p, *edges, phi_prev)
 
         # 3. tracking law (eq 6-7)
         dphi = float(wrap(phi_s - theta))
         omega_ref = trk["k"] * dphi + phi_d_dot
         v_ref = min(max(trk["speed_gain"] * rho * math.cos(dphi), 0.0), veh["max_speed"]) if has else 0.0
+        if edge_rows is not None:
+            v_ref = min(v_ref, _closed_road_speed(p, theta, v, q, u, r, ok, *edges, prm))
 
         # 4. low-level mapping
         a_cmd = trk["accel_gain"] * (v_ref - v)

@@ -23,7 +23,8 @@ AVOIDING = tuple(method for method in METHODS if method != "direct")
 FILES = ("summary.csv", "per_scenario.parquet", "differences.csv", "response.csv", "path_tests.csv", "response.png",
          "paths.png")
 REQUIRED_METRICS = {"success_rate", "collision_rate", "timeout_rate", "time_to_goal", "path_length", "min_clearance",
-                    "min_ttc", "steering_reversals", "reaction_time", "decision_latency_ms", "mean_return"}
+                    "min_ttc", "steering_reversals", "reaction_time", "decision_latency_ms", "mean_return",
+                    "off_road_rate", "min_edge_clearance", "success_rate_eq13"}
 # Six random roads: the same batch shape as the six response scenarios, so one compilation serves both.
 SMALL = {"scenarios": 6, "seed": 3, "horizon": 60, "latency_calls": 3, "latency_batch": 6, "latency_repeats": 2,
          "progress": False}
@@ -46,7 +47,7 @@ def test_summary_has_every_method_and_metric_with_intervals_around_the_mean(smal
     assert (defined["mean"] <= defined["ci_high"] + 1e-12).all()
     rates = summary[summary["metric"].str.endswith("_rate")]
     assert (rates["n"] == SMALL["scenarios"]).all()
-    for method in METHODS:  # the three outcome rates of one method add up to one
+    for method in METHODS:  # the four outcome rates of one method add up to one
         mine = rates[rates["method"] == method]
         assert mine["mean"].sum() == pytest.approx(1.0)
 
@@ -66,6 +67,19 @@ def test_summary_matches_an_independent_evaluation_of_the_same_roads(small_compa
     assert summary.loc[("dwa", "path_length"), "n"] == success.sum()
     if success.any():
         assert summary.loc[("dwa", "path_length"), "mean"] == pytest.approx(lengths.mean(), rel=1e-6)
+
+
+def test_success_by_eq13_alone_is_a_second_evaluation_without_the_finish_line(small_comparison):
+    roads = jaxavoid.random_road(jax.random.key(SMALL["seed"]), SMALL["scenarios"])
+    params = jaxavoid.Params().replace(**{"reward.finish_half_width": 0.0})
+    config = jaxavoid.SimConfig(horizon=SMALL["horizon"], method="direct")
+    success = np.asarray(jaxavoid.evaluate(roads, params, config).metrics.success)
+    summary = small_comparison.summary.set_index(["method", "metric"])
+    assert summary.loc[("direct", "success_rate_eq13"), "mean"] == pytest.approx(success.mean())
+    assert summary.loc[("direct", "success_rate_eq13"), "mean"] <= summary.loc[("direct", "success_rate"), "mean"]
+    # no road edges on these roads: nothing leaves a road, and no edge clearance is defined
+    assert (summary.xs("off_road_rate", level="metric")["mean"] == 0.0).all()
+    assert (summary.xs("min_edge_clearance", level="metric")["n"] == 0).all()
 
 
 def test_per_scenario_rows_are_method_times_scenario_with_seed_index(small_comparison):

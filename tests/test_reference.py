@@ -216,8 +216,8 @@ def test_signed_edge_distance_nearest_segment_of_a_chain():
 
 @pytest.mark.parametrize(("speed", "lookahead", "heading", "lh"), [
     (0.0, 30.0, 0.0, 30.0),  # Lh = 0 + 30
-    (8.0, 10.0, 0.0, 18.0),  # Lh = 8^2 / (2 * 4) + 10
-    (14.0, 10.0, 0.0, 30.0),  # 34.5 clipped to the sensing range
+    (8.0, 10.0, 0.0, 18.0),  # Lh = 8 m/s * 1 s + 10
+    (14.0, 20.0, 0.0, 30.0),  # 34 clipped to the sensing range
     (0.0, 30.0, 0.3, 30.0),  # the vehicle frame turns with the heading ...
     (0.0, 30.0, 0.3 + 4 * math.pi, 30.0),  # ... an unwrapped one too
 ])
@@ -275,13 +275,15 @@ def test_edge_interval_of_a_split_segment_is_the_whole_segments():
 
 def test_edge_interval_inactive_and_point_segments():
     # out of the look-ahead (Lh = 10 at v = 0), or invalid: no interval
-    far = numpy_reference.edge_intervals(np.zeros(2), 0.0, 0.0, *_straight_road(left_y=10.5, right_y=-10.5))
+    prm = {"planner": {"edge_lookahead": 10.0}}
+    far = numpy_reference.edge_intervals(np.zeros(2), 0.0, 0.0, *_straight_road(left_y=10.5, right_y=-10.5), prm)
     assert [side[2] for side in far] == [False, False]
     # a zero-length segment 8 m ahead (within Lh): a point, blocking +-asin(R / 8) around its bearing
     start = np.array([[[8.0, 0.0]], [[100.0, 0.0]]])
     end = start.copy()
     valid = np.array([[True], [True]])
-    (low, high, active), (_, _, far_point) = numpy_reference.edge_intervals(np.zeros(2), 0.0, 0.0, start, end, valid)
+    (low, high, active), (_, _, far_point) = numpy_reference.edge_intervals(np.zeros(2), 0.0, 0.0, start, end, valid,
+                                                                          prm)
     assert active and not far_point
     assert abs(low + math.asin(R_EDGE / 8.0)) < 1e-12 and abs(high - math.asin(R_EDGE / 8.0)) < 1e-12
 
@@ -372,8 +374,8 @@ def test_leaving_the_road_terminate_and_record():
 # Road edges: the JAX loop against the reference (skipped while jaxavoid's scenarios carry no edges)
 # ----------------------------------------------------------------------------------------------------------------
 # A deliberately weak edge setting, so that some vehicles do leave the road: no margin (R = r_v) and a look-ahead
-# of the braking distance v^2 / (2 a_max) only.
-WEAK_EDGES = {"planner.edge_margin": 0.0, "planner.edge_lookahead": 0.0}
+# of 0.2 s of driving only.
+WEAK_EDGES = {"planner.edge_margin": 0.0, "planner.edge_lookahead": 0.0, "planner.edge_preview": 0.2}
 
 
 def _road_scenarios(seed, count):

@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 import jaxavoid as ja
-from jaxavoid.model.road import clip_to_disc, edges_from_polylines, signed_edge_distance
+from jaxavoid.model.road import (
+    clip_to_disc,
+    edges_from_polylines,
+    passage_stop_distance,
+    road_heading,
+    signed_edge_distance,
+)
 from jaxavoid.planners.free_sectors import edge_rows
 
 STRAIGHT = np.array([[0.0, 0.0], [150.0, 0.0]])
@@ -105,6 +111,45 @@ def test_a_blocked_carriageway_makes_the_car_brake_not_leave():
     metrics = episode.metrics
     assert bool(metrics.timeout[0]) and not bool(metrics.off_road[0] | metrics.collision[0])
     assert float(episode.trajectory.vehicle.speed[0, -1]) < 0.1
+
+
+def test_road_heading_follows_the_nearest_segments():
+    """Both sides along +x: heading 0. A left edge turned by 0.4 rad beside a straight right edge: the mean of the
+    two unit directions, 0.2 rad. No valid segment: the fallback."""
+    assert float(road_heading(_edges(), jnp.asarray([50.0, 0.0]), 1.0)) == pytest.approx(0.0, abs=1e-6)
+    turned = ja.from_arrays(STRAIGHT, left_edge=[[0.0, 5.25], [100.0 * math.cos(0.4), 5.25 + 100.0 * math.sin(0.4)]],
+                            right_edge=RIGHT).edges
+    assert float(road_heading(turned, jnp.asarray([1.0, 0.0]), 1.0)) == pytest.approx(0.2, abs=1e-6)
+    empty = _edges()
+    empty = type(empty)(start=empty.start, end=empty.end, valid=jnp.zeros_like(empty.valid))
+    assert float(road_heading(empty, jnp.asarray([1.0, 0.0]), 1.0)) == pytest.approx(1.0)
+
+
+def test_a_closed_road_is_found_obstacle_by_obstacle():
+    """Edges at +5.25 and −1.75, corridor 2.25 m (a 1 m disc twice plus 0.25 m), obstacles grown to r + 1 m.
+    At (20, 0), r = 1: 3.25 m of room on the left, open. At (20, 2), r = 1.1: 1.15 m on the left and 1.65 m on the
+    right, closed, 20.1 − 2.1 m ahead. Not sensed: open."""
+    position = jnp.zeros(2)
+    x, y = jnp.asarray([20.0, 20.0]), jnp.asarray([0.0, 2.0])
+    grown = jnp.asarray([2.0, 2.1])
+    both = jnp.asarray([True, True])
+    distance = passage_stop_distance(_edges(), position, x, y, grown, both, 2.25)
+    assert float(distance) == pytest.approx(math.hypot(20.0, 2.0) - 2.1, rel=1e-6)
+    assert float(passage_stop_distance(_edges(), position, x[:1], y[:1], grown[:1], both[:1], 2.25)) == math.inf
+    assert float(passage_stop_distance(_edges(), position, x, y, grown, jnp.asarray([True, False]), 2.25)) == math.inf
+
+
+def test_a_closed_road_is_braked_for_in_time():
+    """One parked car that closes the road (1.15 m and 1.65 m of room beside its grown disc) 30 m ahead of a car at
+    12 m/s, whose braking distance is 24 m: the speed limit √(2·a_max·(D − r_v − stop_buffer)) makes it stop
+    before the car, without a collision."""
+    scenario = ja.from_arrays(STRAIGHT, [[31.0, 2.0]], [[0.0, 0.0]], [1.1], start_speed=12.0, left_edge=LEFT,
+                              right_edge=RIGHT, capacity=1)
+    config = ja.SimConfig(horizon=300, obstacle_capacity=1, record=True)
+    episode = ja.evaluate(ja.stack_scenarios([scenario]), ja.Params(), config)
+    assert not bool(episode.metrics.collision[0]) and not bool(episode.metrics.off_road[0])
+    assert float(episode.trajectory.vehicle.speed[0, -1]) < 0.1
+    assert float(episode.metrics.min_clearance[0]) > 0.5
 
 
 def test_rigid_motion_moves_the_trajectory_with_the_road():

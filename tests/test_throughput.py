@@ -31,6 +31,9 @@ def test_quick_run_reports_every_headline_figure_and_agrees_with_numpy():
     assert summary["ratio"] == pytest.approx(summary["vehicle_steps_per_s"]
                                              / summary["numpy_reference_vehicle_steps_per_s"])
     assert {row["method"] for row in summary["rows"]} == {"paper", "apf", "dwa"}
+    (road,) = summary["road"]  # --quick: the paper's method with and without road edges
+    assert road["method"] == "paper" and road["with_edges"] > 0 and road["without_edges"] > 0
+    assert road["with_over_without"] == pytest.approx(road["with_edges"] / road["without_edges"])
 
 
 # A hand-made module: %a comes from free_gaps (frame 2, whose parent is analyse_sectors), %b from a frame outside

@@ -30,6 +30,8 @@ def add_compare_command(commands) -> None:
                         help="timed single-vehicle decisions per response scenario, >= 1 (default: 200)")
     parser.add_argument("--latency-batch", metavar="B", type=integer_option(1), default=4096,
                         help="vehicles of the amortised-latency batch, >= 1 (default: 4096)")
+    parser.add_argument("--road", action="store_true",
+                        help="random roads with their carriageway's edges (leaving the road is an outcome)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(handler=run_compare, command_parser=parser)
 
@@ -43,7 +45,7 @@ def run_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     try:
         comparison = compare.compare(args.scenarios, args.seed, horizon=args.horizon,
                                      latency_calls=args.latency_calls, latency_batch=args.latency_batch,
-                                     progress=not args.no_progress)
+                                     progress=not args.no_progress, road=args.road)
     except ValidationError as error:
         return refuse(parser, error)
     written = compare.write_comparison(comparison, folder) | write_comparison_figures(comparison, folder)

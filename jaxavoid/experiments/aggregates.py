@@ -22,6 +22,7 @@ from jaxavoid.model.metrics import METRIC_NAMES, OUTCOMES
 
 # Output names accepted for analysis → the aggregate column they denote.
 OUTPUTS = {"success_rate": "success_rate", "collision_rate": "collision_rate", "timeout_rate": "timeout_rate",
+           "off_road_rate": "off_road_rate",
            "mean_return": "episode_return_mean",
            **{name: f"{name}_mean" for name in METRIC_NAMES if name not in OUTCOMES}}
 DEFAULT_OUTPUTS = ("success_rate", "collision_rate", "mean_return", "path_length", "min_clearance", "time_to_goal")

@@ -31,7 +31,10 @@ the sub-target and ignores the obstacles), all in the same closed loop, vehicle 
 
 Conventions of the summary (``summary.csv``: ``method, metric, mean, ci_low, ci_high, n``):
 
-- ``success_rate``, ``collision_rate``, ``timeout_rate``: the share of episodes (n = all).
+- ``success_rate``, ``collision_rate``, ``off_road_rate``, ``timeout_rate``: the share of episodes (n = all).
+- ``success_rate_eq13``: the success rate of a second evaluation of the same roads with
+  ``reward.finish_half_width = 0``, eq 13's goal test alone (no finish line).
+- ``min_edge_clearance``: per episode, m, over the episodes with road edges (finite; negative: over an edge).
 - ``time_to_goal`` and ``path_length``: over successful episodes only (a collision cuts a path short).
 - ``min_clearance``, ``min_ttc``: per episode, over the episodes with an obstacle on a closing course (finite).
 - ``reaction_time``: over the episodes with a threat and a reaction.
@@ -82,6 +85,9 @@ SUMMARY_METRICS: dict[str, tuple[str, int, bool]] = {
     "success_rate": ("success", +1, False),
     "collision_rate": ("collision", -1, False),
     "timeout_rate": ("timeout", -1, False),
+    "off_road_rate": ("off_road", -1, False),
+    "min_edge_clearance": ("min_edge_clearance", +1, False),
+    "success_rate_eq13": ("success_eq13", +1, False),
     "time_to_goal": ("time_to_goal", -1, True),
     "path_length": ("path_length", -1, True),
     "min_clearance": ("min_clearance", +1, False),
@@ -186,7 +192,9 @@ def amortised_latency(scenarios: Scenario, params: Params, config: SimConfig, re
 
 
 def _outcome(metrics: dict[str, np.ndarray], row: int) -> str:
-    return "goal" if metrics["success"][row] else ("collision" if metrics["collision"][row] else "timeout")
+    if metrics["success"][row] or metrics["collision"][row]:
+        return "goal" if metrics["success"][row] else "collision"
+    return "off road" if metrics["off_road"][row] else "timeout"
 
 
 def _summary_values(metrics: dict[str, np.ndarray], metric: str) -> np.ndarray:
@@ -265,7 +273,7 @@ def _validate(scenarios, seed, horizon, latency_calls, latency_batch, latency_re
 def compare(scenarios: int = DEFAULT_SCENARIOS, seed: int = 0, *, params: Params | None = None,
             horizon: int | None = None, methods=COMPARED_METHODS, latency_calls: int = DEFAULT_LATENCY_CALLS,
             latency_batch: int = DEFAULT_LATENCY_BATCH, latency_repeats: int = DEFAULT_LATENCY_REPEATS,
-            progress: bool = True) -> Comparison:
+            progress: bool = True, road: bool = False) -> Comparison:
     """Run the comparison (see the module docstring) and return a :class:`Comparison`.
 
     Args:
@@ -277,18 +285,21 @@ def compare(scenarios: int = DEFAULT_SCENARIOS, seed: int = 0, *, params: Params
         latency_batch, latency_repeats: the batch of the amortised latency (the first ``latency_batch`` random
             roads, repeated cyclically when S is smaller) and the number of batched calls timed.
         progress: show a progress bar (tqdm, on stderr).
+        road: give the random roads their carriageway's edges (``random_road(..., road=True)``).
     """
     params = Params() if params is None else params
     horizon = SimConfig().horizon if horizon is None else horizon
     methods = tuple(methods)
     _validate(scenarios, seed, horizon, latency_calls, latency_batch, latency_repeats, methods)
+    if not isinstance(road, bool):
+        raise ValidationError(f"road must be True or False, got {road!r}")
     validate_params(params)
     base = SimConfig(horizon=horizon)
     capacity = base.obstacle_capacity
 
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    roads = jax.block_until_ready(random_road(jax.random.key(seed), scenarios, capacity=capacity))
+    roads = jax.block_until_ready(random_road(jax.random.key(seed), scenarios, capacity=capacity, road=road))
     response, labels = response_scenarios(capacity)
     paths = path_test_scenarios(capacity)
     latency_roads = roads[np.arange(latency_batch) % scenarios]
@@ -313,7 +324,7 @@ def compare(scenarios: int = DEFAULT_SCENARIOS, seed: int = 0, *, params: Params
         timings=timings,
         settings={"scenarios": scenarios, "seed": seed, "horizon": horizon, "dt": base.dt, "methods": methods,
                   "latency_calls": latency_calls, "latency_batch": latency_batch,
-                  "latency_repeats": latency_repeats},
+                  "latency_repeats": latency_repeats, "road": road},
     )
 
 
@@ -337,8 +348,12 @@ def _measure(methods, base: SimConfig, params: Params, roads: Scenario, response
     each stage's wall seconds stored in ``timings``."""
     measured = _Measured()
 
+    eq13 = params.replace(**{"reward.finish_half_width": 0.0})
+
     def random_roads(method, config):
-        measured.random[method] = host_metrics(jax.block_until_ready(evaluate(roads, params, config)).metrics)
+        metrics = host_metrics(jax.block_until_ready(evaluate(roads, params, config)).metrics)
+        metrics["success_eq13"] = np.asarray(host_metrics(evaluate(roads, eq13, config).metrics)["success"])
+        measured.random[method] = metrics
 
     def response_tests(method, config):
         measured.response[method] = host_metrics(evaluate(response, params, config).metrics)

@@ -11,7 +11,7 @@ from jaxavoid.model.metrics import DIMENSIONLESS_UNITS, METRIC_UNITS
 
 
 def _decimals_for(metric: str) -> int:
-    if metric.endswith("_rate"):
+    if "_rate" in metric:
         return 1
     if metric.startswith("decision_latency"):
         return 4
@@ -19,8 +19,8 @@ def _decimals_for(metric: str) -> int:
 
 
 def _cell(row, metric: str) -> str:
-    scale = 100.0 if metric.endswith("_rate") else 1.0
-    unit = "%" if metric.endswith("_rate") else ""
+    scale = 100.0 if "_rate" in metric else 1.0
+    unit = "%" if "_rate" in metric else ""
     decimals = _decimals_for(metric)
     mean = f"{format_number(row['mean'] * scale, decimals)}{unit}"
     interval = format_interval(row["ci_low"], row["ci_high"], decimals, scale)
@@ -48,7 +48,7 @@ def differences_table(comparison: Comparison) -> str:
     """Paired differences paper − reference, with their intervals and verdicts."""
     lines = [f"{'paper minus':<12}{'metric':<26}{'difference':>12}  {'95% CI':<22}{'n':>6}  verdict"]
     for _, row in comparison.differences.iterrows():
-        scale = 100.0 if row["metric"].endswith("_rate") else 1.0
+        scale = 100.0 if "_rate" in row["metric"] else 1.0
         decimals = _decimals_for(row["metric"])
         difference = format_number(row["difference"] * scale, decimals)
         interval = format_interval(row["ci_low"], row["ci_high"], decimals, scale)

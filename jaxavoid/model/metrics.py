@@ -68,7 +68,7 @@ class Metrics:
 
 
 METRIC_NAMES = tuple(field.name for field in dataclasses.fields(Metrics))
-OUTCOMES = ("success", "collision", "timeout")
+OUTCOMES = ("success", "collision", "off_road", "timeout")
 
 # Units of the metrics (fields without one are booleans, returns and rewards), and of the metrics that the comparison
 # derives from the decision timings. Dimensionless units ("steps", "count", "fraction") are listed too; a table that

@@ -92,8 +92,10 @@ class PlannerParams:
     prediction_horizon: Any = _param(3.0, NON_NEGATIVE, "s", "cap of the time-to-reach used for prediction")
     side_bias: Any = _param(1e-3, ANY, "1/rad", "tie-break: cost −= side_bias·(candidate angle from heading)")
     edge_margin: Any = _param(0.25, NON_NEGATIVE, "m", "road edges are widened by the vehicle radius plus this")
-    edge_lookahead: Any = _param(10.0, NON_NEGATIVE, "m",
-                                 "edges block directions within v²/(2·a_max) + this (capped by the sensing range)")
+    stop_buffer: Any = _param(2.0, NON_NEGATIVE, "m", "a closed road ahead: stop this far before the obstacle")
+    edge_preview: Any = _param(1.0, NON_NEGATIVE, "s", "edges block directions within v·this + edge_lookahead")
+    edge_lookahead: Any = _param(2.0, NON_NEGATIVE, "m",
+                                 "edges block directions within v·edge_preview + this (capped by the sensing range)")
 
 
 @pytree_dataclass

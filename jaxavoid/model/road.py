@@ -15,10 +15,11 @@ from __future__ import annotations
 
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxavoid.core.geometry import offset_from_segment, safe_hypot
+from jaxavoid.core.geometry import offset_from_segment, safe_atan2, safe_hypot
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.model.params import Params
 
@@ -128,7 +129,9 @@ def clip_to_disc(edges: RoadEdges, position, radius):
     safe_a = jnp.where(long_enough, a, 1.0)
     discriminant = half_b * half_b - a * c
     crosses = long_enough & (discriminant >= 0.0)
-    root = jnp.sqrt(jnp.where(crosses, discriminant, 0.0))
+    # A segment tangent to the disc (discriminant 0) clips to one point; √'s infinite slope there would give NaN.
+    positive = crosses & (discriminant > 0.0)
+    root = jnp.where(positive, jnp.sqrt(jnp.where(positive, discriminant, 1.0)), 0.0)
     low = jnp.where(long_enough, jnp.maximum((-half_b - root) / safe_a, 0.0), 0.0)
     high = jnp.where(long_enough, jnp.minimum((-half_b + root) / safe_a, 1.0), 0.0)
     active = edges.valid & jnp.where(long_enough, crosses & (low <= high), c <= 0.0)
@@ -136,6 +139,47 @@ def clip_to_disc(edges: RoadEdges, position, radius):
 
 
 def edge_lookahead(speed, params: Params):
-    """L(v) = min(v²/(2·a_max) + ``edge_lookahead``, sensing range): the braking distance plus a margin, m."""
-    return jnp.minimum(speed * speed / (2.0 * params.vehicle.max_accel) + params.planner.edge_lookahead,
-                       params.planner.sensing_range)
+    """L(v) = min(v·``edge_preview`` + ``edge_lookahead``, sensing range), m: how far along a ray the edges are
+    looked for. A preview time, not the braking distance: the planner decides again at every step and turns back
+    long before it would have to stop (the braking case follows the road, :func:`road_heading`)."""
+    planner = params.planner
+    return jnp.minimum(speed * planner.edge_preview + planner.edge_lookahead, planner.sensing_range)
+
+
+def road_heading(edges: RoadEdges, position, fallback):
+    """The road's direction at ``position``, world angle: the mean of the unit directions of each side's nearest
+    segment (sides with no valid segment left out), ``fallback`` where no side has one. What a car that brakes
+    for want of a legal direction steers along, so that braking never drives it off the road."""
+    qx, qy, _ = segment_offsets(edges, position)
+    nearest = first_nearest(jnp.where(edges.valid, safe_hypot(qx, qy), jnp.inf)) & edges.valid  # (2, K)
+    ux = edges.end[..., 0] - edges.start[..., 0]
+    uy = edges.end[..., 1] - edges.start[..., 1]
+    length = jnp.maximum(safe_hypot(ux, uy), 1e-9)
+    x = jnp.sum(jnp.where(nearest, ux / length, 0.0))
+    y = jnp.sum(jnp.where(nearest, uy / length, 0.0))
+    return safe_atan2(y, x, fallback=fallback)
+
+
+def side_distances(edges: RoadEdges, point):
+    """Distance from ``point`` to each side's nearest valid segment, positive on the road's side: (2,) (left,
+    right), +inf for a side without a valid segment."""
+    qx, qy, cross = segment_offsets(edges, point)
+    distance = jnp.where(edges.valid, safe_hypot(qx, qy), jnp.inf)
+    nearest = first_nearest(distance)
+    side_cross = jnp.sum(jnp.where(nearest, cross, 0.0), axis=-1)
+    inside = jnp.asarray(SIDE_SIGN, side_cross.dtype) * side_cross >= 0.0
+    closest = jnp.min(distance, axis=-1)
+    return jnp.where(inside, closest, -closest)
+
+
+def passage_stop_distance(edges: RoadEdges, position, offset_x, offset_y, enlarged, sensed, corridor):
+    """How far ahead the road is closed, m (+inf when it is open): the smallest surface distance ‖q̂_i − p‖ − R_i
+    over the sensed obstacles ahead whose enlarged disc (radius R_i, centre p + offset) leaves, on both sides,
+    less than ``corridor`` (the width the vehicle needs: its diameter plus the edge margin) between it and the
+    edge. Obstacles are judged one at a time; two that close the road only together are not seen as closing it.
+    All obstacle arguments are (N,)."""
+    points = jnp.stack([position[0] + offset_x, position[1] + offset_y], axis=-1)
+    room = jax.vmap(lambda point: side_distances(edges, point))(points) - enlarged[:, None]  # (N, 2)
+    closed = sensed & jnp.all(room < corridor, axis=-1)
+    distance = safe_hypot(offset_x, offset_y) - enlarged
+    return jnp.min(jnp.where(closed, distance, jnp.inf))

@@ -113,14 +113,18 @@ class Planner:
     relaxed: DecisionFunction | None = None
 
 
-def follow_direction(situation: Situation, direction, has_candidate, params: Params, *, speed_weight=None) -> Control:
+def follow_direction(situation: Situation, direction, has_candidate, params: Params, *, speed_weight=None,
+                     speed_limit=None) -> Control:
     """The tracking law toward ``direction`` (eq 6–7: V_ref = 0 without a candidate), V_ref times ``speed_weight``
-    when given (the relaxed planners' soft "has a candidate"), the low-level mapping to (a, ω) and eq 9's bounds."""
+    when given (the relaxed planners' soft "has a candidate") and at most ``speed_limit`` when given, the low-level
+    mapping to (a, ω) and eq 9's bounds."""
     vehicle, tracking, state = params.vehicle, params.tracking, situation.state
     v_ref, omega_ref = tracking_law(direction, state.heading, situation.rho, situation.target_rate, has_candidate,
                                     tracking, vehicle.max_speed)
     if speed_weight is not None:
         v_ref = v_ref * speed_weight
+    if speed_limit is not None:
+        v_ref = jnp.minimum(v_ref, speed_limit)
     return clip_control(low_level_control(state, v_ref, omega_ref, vehicle, tracking), vehicle)
 
 

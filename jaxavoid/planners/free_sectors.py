@@ -62,7 +62,14 @@ from jaxavoid.core.geometry import (
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.model.obstacles import Obstacles, sensed_predicted_offsets
 from jaxavoid.model.params import Params, SimConfig
-from jaxavoid.model.road import RoadEdges, clip_to_disc, edge_lookahead, first_nearest
+from jaxavoid.model.road import (
+    RoadEdges,
+    clip_to_disc,
+    edge_lookahead,
+    first_nearest,
+    passage_stop_distance,
+    road_heading,
+)
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction, product, soft_argmin
 
 
@@ -158,6 +165,26 @@ def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Pa
         start=jnp.where(active, start, half_fov), end=jnp.where(active, end, half_fov), active=active,
         wrap_left_end=jnp.maximum(wrap_left_end, -half_fov), wrap_right_start=jnp.minimum(wrap_right_start, half_fov),
     )
+
+
+def passage_speed_limit(position, heading, speed, obstacles: Obstacles, params: Params, edges):
+    """The speed from which the vehicle can still stop before a closed road, m/s (+inf when the road ahead is
+    open or there are no edges): √(2·a_max·max(D − r_v − ``stop_buffer``, 0)), D the distance of the nearest
+    obstacle ahead that leaves no corridor for the vehicle beside it (:func:`~jaxavoid.model.road.
+    passage_stop_distance`, obstacles as the sector analysis sees them). Without it a closed passage is found only
+    when its free sector vanishes, nearer than the braking distance."""
+    if edges is None:
+        return None
+    planner, vehicle = params.planner, params.vehicle
+    ex, ey, sensed = sensed_predicted_offsets(position, speed, obstacles, vehicle.radius, planner.sensing_range,
+                                              params.tracking.min_steer_speed, planner.prediction_horizon)
+    ahead = jnp.cos(heading) * ex + jnp.sin(heading) * ey > 0.0
+    enlarged = obstacles.radius + planner.safety_margin
+    corridor = 2.0 * vehicle.radius + planner.edge_margin
+    distance = passage_stop_distance(edges, position, ex, ey, enlarged, sensed & ahead, corridor)
+    room = jnp.minimum(distance - vehicle.radius - planner.stop_buffer, 1e6)
+    positive = room > 1e-9  # √ has an infinite slope at 0: its gradient would be NaN there
+    return jnp.where(positive, jnp.sqrt(2.0 * vehicle.max_accel * jnp.where(positive, room, 1.0)), 0.0)
 
 
 def edge_rows(position, heading, speed, edges: RoadEdges, params: Params):
@@ -295,7 +322,9 @@ def analyse_sectors(position, heading, speed, obstacles: Obstacles, target_direc
     # with side_bias = 0) the leftmost angle wins.
     best = functools.reduce(jnp.maximum, [jnp.max(jnp.where(cost == lowest, angle, -jnp.inf))
                                           for (angle, _), cost in zip(groups, costs, strict=True)])
-    direction = jnp.where(has_candidate, wrap_angle(heading + best), previous_direction)
+    # Without a candidate the car brakes; on a road it steers along the road meanwhile, never off it.
+    fallback = previous_direction if edges is None else road_heading(edges, position, previous_direction)
+    direction = jnp.where(has_candidate, wrap_angle(heading + best), fallback)
     return SectorAnalysis(
         gap_right=right, gap_left=left, free=free, narrow=narrow, wide=wide, selected=selected,
         candidate_angle=jnp.concatenate([jnp.atleast_1d(angle) for angle, _ in groups]),
@@ -372,8 +401,9 @@ def soft_sector_choice(position, heading, speed, obstacles: Obstacles, target_di
     cost = candidate_cost(angle, target, previous, planner)
     probability = soft_argmin(cost, weight, relax.cost_temperature)
     has_weight = 1.0 - product(1.0 - weight)
-    mean_x = has_weight * jnp.sum(probability * jnp.cos(angle)) + (1.0 - has_weight) * jnp.cos(previous)
-    mean_y = has_weight * jnp.sum(probability * jnp.sin(angle)) + (1.0 - has_weight) * jnp.sin(previous)
+    fallback = previous if edges is None else wrap_angle(road_heading(edges, position, previous_direction) - heading)
+    mean_x = has_weight * jnp.sum(probability * jnp.cos(angle)) + (1.0 - has_weight) * jnp.cos(fallback)
+    mean_y = has_weight * jnp.sum(probability * jnp.sin(angle)) + (1.0 - has_weight) * jnp.sin(fallback)
     relative = safe_atan2(mean_y, mean_x, fallback=previous)
     return SoftChoice(direction=wrap_angle(heading + relative), has_weight=has_weight, candidate_angle=angle,
                       candidate_weight=weight, probability=probability)
@@ -389,7 +419,9 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
                               situation.target_direction, situation.previous_direction, params,
                               candidates=config.candidates, edges=context.edges)
     deviates = angle_difference(sectors.direction, situation.target_direction) > config.avoid_tolerance
-    control = follow_direction(situation, sectors.direction, sectors.has_candidate, params)
+    limit = passage_speed_limit(state.position, state.heading, state.speed, situation.obstacles, params,
+                                context.edges)
+    control = follow_direction(situation, sectors.direction, sectors.has_candidate, params, speed_limit=limit)
     return Decision(control=control, direction=sectors.direction, has_candidate=sectors.has_candidate,
                     deviates=deviates, diagnostics=sectors)
 
@@ -401,7 +433,10 @@ def relaxed_decision(situation: Situation, own, params: Params, context: Context
     soft = soft_sector_choice(state.position, state.heading, state.speed, situation.obstacles,
                               situation.target_direction, situation.previous_direction, params,
                               candidates=config.candidates, edges=context.edges)
-    control = follow_direction(situation, soft.direction, True, params, speed_weight=soft.has_weight)
+    limit = passage_speed_limit(state.position, state.heading, state.speed, situation.obstacles, params,
+                                context.edges)
+    control = follow_direction(situation, soft.direction, True, params, speed_weight=soft.has_weight,
+                               speed_limit=limit)
     deviates = angle_difference(soft.direction, situation.target_direction) > config.avoid_tolerance
     return Decision(control=control, direction=soft.direction, has_candidate=soft.has_weight > 0.5,
                     deviates=deviates, diagnostics=soft)

@@ -22,6 +22,7 @@ from matplotlib.patches import Circle
 from jaxavoid.model.scenarios import LANE_WIDTH
 from jaxavoid.planners import PLANNERS
 from jaxavoid.viz.canvas import DPI, new_figure, save
+from jaxavoid.viz.road_lines import edge_polylines, vertex_normals
 
 ARROW_EVERY = 10  # steps between two drawn direction arrows (and sub-target marks)
 ARROW_LENGTH = 3.0  # m
@@ -43,6 +44,7 @@ _ROAD_FILL = "0.94"
 _OUTCOMES = {
     "goal": ("end: goal reached", {"marker": "*", "color": "tab:green", "ms": 13, "mec": "black", "mew": 0.6}),
     "collision": ("end: collision", {"marker": "X", "color": "tab:red", "ms": 11, "mec": "black", "mew": 0.6}),
+    "off road": ("end: off the road", {"marker": "v", "color": "tab:orange", "ms": 10, "mec": "black", "mew": 0.6}),
     "timeout": ("end: timeout", {"marker": "s", "color": "0.2", "ms": 8, "mec": "black", "mew": 0.6}),
 }
 
@@ -76,10 +78,20 @@ class _Recorded:
         self.collision = np.asarray(metrics.collision, dtype=bool)
         self.time_to_goal = np.asarray(metrics.time_to_goal, dtype=float)
         self.min_clearance = np.asarray(metrics.min_clearance, dtype=float)
+        self.off_road = np.asarray(metrics.off_road, dtype=bool) & ~self.success & ~self.collision
+        edges = scenarios.edges
+        self.edges = None if edges is None else [edge_polylines(*(np.asarray(x)[i] for x in (
+            edges.start, edges.end, edges.valid))) for i in range(count)]
         self.count = count
 
     def outcome(self, i: int) -> str:
-        return "goal" if self.success[i] else ("collision" if self.collision[i] else "timeout")
+        if self.success[i] or self.collision[i]:
+            return "goal" if self.success[i] else "collision"
+        return "off road" if self.off_road[i] else "timeout"
+
+    def road(self, i: int):
+        """Scenario i's (left, right) edge polylines, or None for an open area."""
+        return None if self.edges is None else self.edges[i]
 
     def outcome_text(self, i: int) -> str:
         steps = int(self.steps[i])
@@ -87,6 +99,8 @@ class _Recorded:
             text = f"goal reached in {self.time_to_goal[i]:.2f} s"
         elif self.collision[i]:
             text = f"COLLISION at step {steps}"
+        elif self.off_road[i]:
+            text = f"OFF THE ROAD at step {steps}"
         else:
             text = f"timeout after {steps} steps"
         if math.isfinite(self.min_clearance[i]):
@@ -102,7 +116,7 @@ class _Recorded:
         xs, ys = [], []
         for i in indices:
             points = self.points[i]
-            edges = [points + side * LANE_WIDTH * _vertex_normals(points) for side in (-1.0, 1.0)]
+            edges = self.road(i) or [points + side * LANE_WIDTH * vertex_normals(points) for side in (-1.0, 1.0)]
             vehicle = self.vehicle_positions(i)
             valid = self.valid[i]
             centres, radii = self.obstacle_start[i, valid], self.radius[i, valid]
@@ -110,21 +124,6 @@ class _Recorded:
             ys += [edge[:, 1] for edge in edges] + [vehicle[:, 1], centres[:, 1] - radii, centres[:, 1] + radii]
         x, y = np.concatenate(xs), np.concatenate(ys)
         return (float(x.min()) - 4.0, float(x.max()) + 4.0), (float(y.min()) - 1.5, float(y.max()) + 1.5)
-
-
-def _vertex_normals(points: np.ndarray) -> np.ndarray:
-    """(M, 2) unit left normals at the vertices of an (M, 2) polyline (mean of the adjacent segments' tangents)."""
-    segment = np.diff(points, axis=0)
-    length = np.linalg.norm(segment, axis=1, keepdims=True)
-    tangent = np.divide(segment, length, out=np.zeros_like(segment), where=length > 0)
-    nonzero = np.flatnonzero(length[:, 0] > 0)
-    if nonzero.size:  # zero-length (padding) segments take the nearest earlier non-zero tangent, else the first
-        index = np.maximum.accumulate(np.where(length[:, 0] > 0, np.arange(len(segment)), -1))
-        tangent = tangent[np.where(index >= 0, index, nonzero[0])]
-    vertex = np.concatenate([tangent[:1], tangent[:-1] + tangent[1:], tangent[-1:]])
-    norm = np.linalg.norm(vertex, axis=1, keepdims=True)
-    vertex = np.where(norm > 1e-9, vertex / np.where(norm > 1e-9, norm, 1.0), np.concatenate([tangent, tangent[-1:]]))
-    return np.stack([-vertex[:, 1], vertex[:, 0]], axis=-1)
 
 
 def _label(ax: Axes, key: str, text: str) -> str:
@@ -136,12 +135,19 @@ def _label(ax: Axes, key: str, text: str) -> str:
     return text
 
 
-def _draw_road(ax: Axes, points: np.ndarray) -> None:
-    normal = _vertex_normals(points)
-    left, right = points + LANE_WIDTH * normal, points - LANE_WIDTH * normal
+def _draw_road(ax: Axes, points: np.ndarray, road=None) -> None:
+    """The carriageway between the scenario's own edges, or, for an open area, the band of ± LANE_WIDTH around the
+    path that the scenario builders place traffic in."""
+    if road is None:
+        normal = vertex_normals(points)
+        left, right = points + LANE_WIDTH * normal, points - LANE_WIDTH * normal
+        label = f"no road edges: path ± {LANE_WIDTH:g} m"
+    else:
+        left, right = road
+        label = "road (the scenario's edges)"
     ax.fill(np.concatenate([left[:, 0], right[::-1, 0]]), np.concatenate([left[:, 1], right[::-1, 1]]),
             facecolor=_ROAD_FILL, edgecolor=_STYLE["road"]["color"], lw=_STYLE["road"]["lw"], zorder=0,
-            label=_label(ax, "road", f"road (path ± {LANE_WIDTH:g} m)"))
+            label=_label(ax, "road", label))
     ax.plot(points[:, 0], points[:, 1], zorder=1, label=_label(ax, "path", "global path"), **_STYLE["path"])
     ax.plot(*points[-1], ls="none", zorder=6, label=_label(ax, "goal", "goal (end of the path)"), **_STYLE["goal"])
 
@@ -163,7 +169,7 @@ def _draw_obstacles(ax: Axes, data: _Recorded, i: int, steps: int) -> None:
 
 def _draw_scenario(ax: Axes, data: _Recorded, i: int) -> None:
     steps = int(data.steps[i])
-    _draw_road(ax, data.points[i])
+    _draw_road(ax, data.points[i], data.road(i))
 
     _draw_obstacles(ax, data, i, steps)
 
@@ -347,7 +353,7 @@ def demo_figure(paper_scenarios, paper_episode, random_scenarios, random_episode
 
 METHOD_COLORS = {"paper": "tab:blue", "apf": "tab:purple", "dwa": "tab:olive", "direct": "tab:gray"}
 METHOD_LABELS = {name: planner.description for name, planner in PLANNERS.items()}
-_END_MARKERS = {"goal": "*", "collision": "X", "timeout": "s"}
+_END_MARKERS = {"goal": "*", "collision": "X", "off road": "v", "timeout": "s"}
 
 
 def paths_figure(scenarios, episodes: dict, titles: Sequence[str] | None = None) -> Figure:
@@ -376,7 +382,7 @@ def paths_figure(scenarios, episodes: dict, titles: Sequence[str] | None = None)
     figure = new_figure(PANEL_WIDTH, sum(heights) + 1.0)
     axes = figure.subplots(first.count, 1, squeeze=False, gridspec_kw={"height_ratios": heights})[:, 0]
     for i, ax in enumerate(axes):
-        _draw_road(ax, first.points[i])
+        _draw_road(ax, first.points[i], first.road(i))
         longest = max(recorded.values(), key=lambda data: int(data.steps[i]))
         _draw_obstacles(ax, longest, i, int(longest.steps[i]))
         summary = []
