@@ -214,9 +214,12 @@ def _verdict(difference: float, low: float, high: float, better: int, reference:
 def paired_differences(random_metrics: dict[str, dict[str, np.ndarray]], reference: str,
                        baseline: str = "paper") -> list[dict[str, object]]:
     """Rows of baseline − reference per summary metric, paired by scenario over the roads where both are defined,
-    with the 95 % interval of the mean difference and a verdict."""
+    with the 95 % interval of the mean difference and a verdict. Metrics whose field a method's table lacks (such
+    as ``success_eq13`` in tables built from :data:`~jaxavoid.model.metrics.METRIC_NAMES` alone) are left out."""
     rows = []
-    for metric, (_, better, _) in SUMMARY_METRICS.items():
+    for metric, (field, better, _) in SUMMARY_METRICS.items():
+        if field not in random_metrics[baseline] or field not in random_metrics[reference]:
+            continue
         ours = _summary_values(random_metrics[baseline], metric)
         theirs = _summary_values(random_metrics[reference], metric)
         both = np.isfinite(ours) & np.isfinite(theirs)
