@@ -374,18 +374,45 @@ def _nearest_per_side(p, a, b, ok):
     return out
 
 
+def _target_reachable(t, p, theta, v, obstacle_rows, road, prm):
+    """Spec "Road edges", free sectors 7: the sub-target direction t (vehicle frame) is free when it lies in the
+    view and in no sensed obstacle row (after step 4, with its +-2 pi copies) nor in a side's row computed with the
+    look-ahead min(Lh, rho)."""
+    pl = prm["planner"]
+    if abs(t) > pl["fov"] / 2.0:
+        return False
+    a, b, ok, rho = road
+    lh = min(v * pl["edge_preview"] + pl["edge_lookahead"], pl["sensing_range"], rho)
+    big_r = prm["vehicle"]["radius"] + pl["edge_margin"]
+    cos_h, sin_h = math.cos(theta), math.sin(theta)
+    lows, highs, sensed = (list(x) for x in obstacle_rows)
+    for side in range(2):
+        low, high, active = _side_interval(p, cos_h, sin_h, a[side], b[side], ok[side], lh, big_r)
+        lows.append(low)
+        highs.append(high)
+        sensed.append(active)
+    for low, high, on in zip(lows, highs, sensed, strict=True):
+        if on and any(low <= angle <= high for angle in (t, t + _TWO_PI, t - _TWO_PI)):
+            return False
+    return True
+
+
 def _road_direction(p, a, b, ok, fallback):
-    """Spec "Road edges": the no-candidate direction, the atan2 of the sum of the unit directions of each side's
-    nearest valid segment; ``fallback`` (phi_prev) when that sum is (numerically) zero."""
+    """Spec "Road edges": the no-candidate direction, the atan2 of the sum over sides of the mean unit direction
+    (b - a)/|b - a| of the side's valid segments within 1e-6 m of its smallest distance; ``fallback`` (phi_prev)
+    when that sum is (numerically) zero."""
+    _, _, dist, _ = _segment_geometry(p, a, b)
     total = np.zeros(2)
-    for side, (k, _) in enumerate(_nearest_per_side(p, a, b, ok)):
-        if k is not None:
-            seg = b[side, k] - a[side, k]
-            total += seg / max(float(np.hypot(*seg)), 1e-9)
+    for side in range(2):
+        if not np.any(ok[side]):
+            continue
+        d = np.where(ok[side], dist[side], np.inf)
+        near = ok[side] & (d <= d.min() + 1e-6)
+        seg = b[side, near] - a[side, near]
+        total += np.mean(seg / np.maximum(np.hypot(seg[:, 0], seg[:, 1]), 1e-9)[:, None], axis=0)
     if total @ total <= 1e-12:
         return float(fallback)
     return float(math.atan2(total[1], total[0]))
-
 
 def _closed_road_speed(p, theta, v, q, u, r, valid, a, b, ok, prm):
     """Spec "Road edges": the speed cap before a closed road (+inf when open)."""
@@ -440,8 +467,9 @@ def edge_intervals(p, theta, v, edge_start, edge_end, edge_valid, prm=None):
 # ----------------------------------------------------------------------------------------------
 # spec step 2: the planner
 # ----------------------------------------------------------------------------------------------
-def _planner(p, theta, v, q, u, r, valid, phi_t, phi_prev, prm, candidates, edge_rows=None):
-    """Spec step 2; ``edge_rows`` (the road sides' (low, high, active), spec "Road edges") are extra rows."""
+def _planner(p, theta, v, q, u, r, valid, phi_t, phi_prev, prm, candidates, edge_rows=None, road=None):
+    """Spec step 2; ``edge_rows`` (the road sides' (low, high, active), spec "Road edges") are extra rows; ``road``
+    = (a, b, ok, rho) gives the obstacle rows' closing to the edges and the sub-target reach test of that section."""
     veh, pl = prm["vehicle"], prm["planner"]
     if candidates not in ("nearest", "all"):
         raise ValueError(f"candidates must be 'nearest' or 'all', not {candidates!r}")
@@ -461,6 +489,16 @@ def _planner(p, theta, v, q, u, r, valid, phi_t, phi_prev, prm, candidates, edge
         beta = np.where(d > 1e-9, wrap(np.arctan2(eh[:, 1], eh[:, 0]) - theta), 0.0)
         gamma = np.where(big_r < d, np.arcsin(np.where(big_r < d, big_r / d, 0.0)), math.pi / 2)
         lo, hi = beta - gamma, beta + gamma
+        w_half = pl["fov"] / 2.0
+        if road is not None:  # spec "Road edges", free sectors 6: no corridor beside an obstacle closes that side
+            corridor = 2.0 * r_v + pl["edge_margin"]
+            for i in range(len(r)):
+                sides = _nearest_per_side(p + eh[i], *road[:3])
+                if sides[0][1] - (r[i] + pl["safety_margin"]) < corridor:
+                    hi[i] = max(hi[i], w_half)
+                if sides[1][1] - (r[i] + pl["safety_margin"]) < corridor:
+                    lo[i] = min(lo[i], -w_half)
+        obstacle_rows = (lo.copy(), hi.copy(), sensed.copy())
         if edge_rows is not None:
             # Road edges: each side is one more row, centre (low + high)/2, half width (high - low)/2,
             # sensed when the side has an active segment; it then goes through 2.b-2.c like an obstacle.
@@ -497,6 +535,8 @@ def _planner(p, theta, v, q, u, r, valid, phi_t, phi_prev, prm, candidates, edge
     # 2.f sub-target direction in the vehicle frame
     t = float(wrap(phi_t - theta))
     target_free = bool(np.any(free & (a <= t) & (t <= b)))
+    if road is not None and road[3] is not None and not target_free:
+        target_free = _target_reachable(t, p, theta, v, obstacle_rows, road, prm)
     # 2.g selection
     if candidates == "all":
         selected = free.copy()
@@ -572,9 +612,10 @@ def free_sectors(
     p = np.asarray(position, dtype=np.float64).reshape(2)
     prm = _merge_params(params)
     edges = _edges(edge_start, edge_end, edge_valid)
-    edge_rows = None
+    edge_rows = road = None
     if edges is not None and np.any(edges[2]):
         edge_rows = _edge_intervals(p, float(heading), float(speed), *edges, prm)
+        road = (*edges, None)  # no sub-target distance here: no reach test (spec "Road edges", free sectors 7)
     return _planner(
         p,
         float(heading),
@@ -588,6 +629,7 @@ def free_sectors(
         prm,
         candidates,
         edge_rows,
+        road,
     )
 
 
@@ -785,7 +827,8 @@ def simulate(
 
         # 2. planner at the obstacles' current positions
         edge_rows = _edge_intervals(p, theta, v, *edges, prm) if has_road else None  # spec "Road edges"
-        plan = _planner(p, theta, v, q, u, r, ok, phi_d, phi_prev, prm, candidates, edge_rows)
+        road = (*edges, rho) if has_road else None
+        plan = _planner(p, theta, v, q, u, r, ok, phi_d, phi_prev, prm, candidates, edge_rows, road)
         phi_s, has = plan["direction"], plan["has_candidate"]
         if edge_rows is not None and not has:  # spec "Road edges": brake along the road
             phi_s = _road_direction(p, *edges, phi_prev)

@@ -147,18 +147,20 @@ def edge_lookahead(speed, params: Params):
 
 
 def road_heading(edges: RoadEdges, position, fallback):
-    """The road's direction at ``position``, world angle: the mean of the unit directions of each side's nearest
-    segment (sides with no valid segment left out), ``fallback`` where no side has one. What a car that brakes
-    for want of a legal direction steers along, so that braking never drives it off the road."""
+    """The road's direction at ``position``, world angle: the sum over both sides of the mean unit direction of
+    that side's nearest valid segments (those within 1 µm of its nearest distance: outside a corner both segments
+    meet at the vertex, and rounding must not pick one), ``fallback`` where no side has one. What a car that
+    brakes for want of a legal direction steers along, so that braking never drives it off the road."""
     qx, qy, _ = segment_offsets(edges, position)
-    nearest = first_nearest(jnp.where(edges.valid, safe_hypot(qx, qy), jnp.inf)) & edges.valid  # (2, K)
+    distance = jnp.where(edges.valid, safe_hypot(qx, qy), jnp.inf)
+    nearest = edges.valid & (distance <= jnp.min(distance, axis=-1, keepdims=True) + 1e-6)  # (2, K)
+    count = jnp.maximum(jnp.sum(nearest, axis=-1, keepdims=True), 1)
     ux = edges.end[..., 0] - edges.start[..., 0]
     uy = edges.end[..., 1] - edges.start[..., 1]
     length = jnp.maximum(safe_hypot(ux, uy), 1e-9)
-    x = jnp.sum(jnp.where(nearest, ux / length, 0.0))
-    y = jnp.sum(jnp.where(nearest, uy / length, 0.0))
+    x = jnp.sum(jnp.where(nearest, ux / length, 0.0) / count)
+    y = jnp.sum(jnp.where(nearest, uy / length, 0.0) / count)
     return safe_atan2(y, x, fallback=fallback)
-
 
 def side_distances(edges: RoadEdges, point):
     """Distance from ``point`` to each side's nearest valid segment, positive on the road's side: (2,) (left,

@@ -69,6 +69,7 @@ from jaxavoid.model.road import (
     first_nearest,
     passage_stop_distance,
     road_heading,
+    side_distances,
 )
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction, product, soft_argmin
 
@@ -124,16 +125,15 @@ class SectorAnalysis:
     has_candidate: Any
 
 
-def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Params, edges=None
-                      ) -> BlockedIntervals:
-    """Step 1 for one vehicle at ``position`` (2,) with world ``heading`` and ``speed``.
+def obstacle_intervals(position, heading, speed, obstacles: Obstacles, params: Params, edges=None):
+    """Step 1's obstacle rows for one vehicle at ``position`` (2,) with world ``heading`` and ``speed``:
+    (low, high, sensed), each (N,), vehicle frame, not yet clipped to the view.
 
     Obstacle i is sensed when valid and ‖q_i − p‖ − r_i ≤ sensing range. It is seen at q_i + τ_i·u_i with
     τ_i = min(max(‖q_i − p‖ − r_i − r_v, 0) / max(v, v_min), prediction horizon) (eq 10), at centre angle β_i and
     distance d_i in the vehicle frame, and blocks [β_i − γ_i, β_i + γ_i], γ_i = asin(R_i/d_i) (π/2 when d_i ≤ R_i,
-    the vehicle inside the enlarged disc). The part of an interval past +π re-enters at −π: inside a view of
-    half-width W ≤ π the union of those overhangs is exactly [−W, max_i(β_i + γ_i) − 2π], and symmetrically
-    [min_i(β_i − γ_i) + 2π, W], the same blocked set as a copy of every interval shifted by ∓2π.
+    the vehicle inside the enlarged disc). On a road (``edges``) an interval is widened to the view's edge on a
+    side where the obstacle leaves no corridor to the road's edge (:func:`close_to_edges`).
 
     Components are handled separately (x and y, no (…, 2) reductions) and the centre angle comes from rotating
     the offset into the vehicle frame, so no angle needs wrapping: both matter for speed on the CPU.
@@ -150,12 +150,25 @@ def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Pa
     outside = enlarged * enlarged < squared
     tangent_length = jnp.sqrt(jnp.where(outside, squared - enlarged * enlarged, 1.0))
     half_width = jnp.where(outside, arctan2(enlarged, tangent_length), 0.5 * jnp.pi)
-    if edges is not None:  # each road side is one more row (``edge_rows``)
-        edge_centre, edge_half, edge_sensed = edge_rows(position, heading, speed, edges, params)
-        centre = jnp.concatenate([centre, edge_centre])
-        half_width = jnp.concatenate([half_width, edge_half])
-        sensed = jnp.concatenate([sensed, edge_sensed])
     low, high = centre - half_width, centre + half_width
+    if edges is not None:
+        low, high = close_to_edges(position, ex, ey, obstacles.radius, low, high, edges, params)
+    return low, high, sensed
+
+
+def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Params, edges=None
+                      ) -> BlockedIntervals:
+    """Step 1 for one vehicle: the obstacle rows (:func:`obstacle_intervals`) and, on a road, one row per road
+    side (:func:`edge_rows`), clipped to the view. The part of an interval past +π re-enters at −π: inside a view
+    of half-width W ≤ π the union of those overhangs is exactly [−W, max_i(β_i + γ_i) − 2π], and symmetrically
+    [min_i(β_i − γ_i) + 2π, W], the same blocked set as a copy of every interval shifted by ∓2π."""
+    planner = params.planner
+    low, high, sensed = obstacle_intervals(position, heading, speed, obstacles, params, edges)
+    if edges is not None:
+        edge_centre, edge_half, edge_sensed = edge_rows(position, heading, speed, edges, params)
+        low = jnp.concatenate([low, edge_centre - edge_half])
+        high = jnp.concatenate([high, edge_centre + edge_half])
+        sensed = jnp.concatenate([sensed, edge_sensed])
     half_fov = 0.5 * planner.fov
     start, end = jnp.maximum(low, -half_fov), jnp.minimum(high, half_fov)
     active = sensed & (start < end)
@@ -187,7 +200,22 @@ def passage_speed_limit(position, heading, speed, obstacles: Obstacles, params: 
     return jnp.where(positive, jnp.sqrt(2.0 * vehicle.max_accel * jnp.where(positive, room, 1.0)), 0.0)
 
 
-def edge_rows(position, heading, speed, edges: RoadEdges, params: Params):
+def close_to_edges(position, offset_x, offset_y, radius, low, high, edges: RoadEdges, params: Params):
+    """Obstacle intervals [low, high] (N,) widened to the view's edge on each side where the obstacle, grown by the
+    safety margin, leaves less than the vehicle's corridor 2·r_v + ``edge_margin`` to the road's edge: nothing
+    passes there, however free the directions between the obstacle and the edge look within the edges'
+    look-ahead. (The road's left is the vehicle's left while it drives along the road.)"""
+    planner = params.planner
+    points = jnp.stack([position[0] + offset_x, position[1] + offset_y], axis=-1)
+    room = jax.vmap(lambda point: side_distances(edges, point))(points) - (radius + planner.safety_margin)[:, None]
+    corridor = 2.0 * params.vehicle.radius + planner.edge_margin
+    half_fov = 0.5 * planner.fov
+    high = jnp.where(room[:, 0] < corridor, jnp.maximum(high, half_fov), high)
+    low = jnp.where(room[:, 1] < corridor, jnp.minimum(low, -half_fov), low)
+    return low, high
+
+
+def edge_rows(position, heading, speed, edges: RoadEdges, params: Params, lookahead=None):
     """The road's blocked directions as one row per side (``tests/closed_loop_spec.md``, "Road edges"):
     (centre, half_width, sensed), each (2,), vehicle frame.
 
@@ -200,7 +228,8 @@ def edge_rows(position, heading, speed, edges: RoadEdges, params: Params):
     to the bearing of the side's nearest point so that it does not wrap.
     """
     reach = params.vehicle.radius + params.planner.edge_margin
-    x0, y0, x1, y1, active = clip_to_disc(edges, position, edge_lookahead(speed, params))
+    lookahead = edge_lookahead(speed, params) if lookahead is None else lookahead
+    x0, y0, x1, y1, active = clip_to_disc(edges, position, lookahead)
     cos_h, sin_h = jnp.cos(heading), jnp.sin(heading)
 
     def frame(x, y):
@@ -232,6 +261,25 @@ def edge_rows(position, heading, speed, edges: RoadEdges, params: Params):
     sensed = jnp.any(active, axis=-1)
     side_low, side_high = jnp.where(sensed, side_low, 0.0), jnp.where(sensed, side_high, 0.0)
     return 0.5 * (side_low + side_high), 0.5 * (side_high - side_low), sensed
+
+
+def target_reachable(position, heading, speed, obstacles: Obstacles, target, target_distance, params: Params,
+                     edges):
+    """Whether the ray toward the sub-target (vehicle-frame angle ``target``) is clear as far as the sub-target: no
+    sensed obstacle interval of step 1 holds it, and neither road side within min(L(v), ρ) does. The gap search
+    looks for the edges up to L(v) in every direction, so the ray toward a sub-target nearer than L(v) is judged
+    beyond it: after an avoidance on a straight road, the way back to the lane meets the far edge past the
+    sub-target and is refused, and the car stays in the oncoming lane. The relaxed planner has no
+    counterpart: its sub-target weight comes from the gaps alone."""
+    low, high, sensed = obstacle_intervals(position, heading, speed, obstacles, params, edges)
+    lookahead = jnp.minimum(edge_lookahead(speed, params), target_distance)
+    centre, half, edge_sensed = edge_rows(position, heading, speed, edges, params, lookahead)
+    low = jnp.concatenate([low, centre - half])
+    high = jnp.concatenate([high, centre + half])
+    sensed = jnp.concatenate([sensed, edge_sensed])
+    covered = functools.reduce(jnp.logical_or, [(low <= angle) & (angle <= high)
+                                                for angle in (target, target + TWO_PI, target - TWO_PI)])
+    return ~jnp.any(sensed & covered) & (jnp.abs(target) <= 0.5 * params.planner.fov)
 
 
 def free_gaps(blocked: BlockedIntervals, half_fov, *, unroll: bool = True):
@@ -286,7 +334,8 @@ def candidate_cost(angle, target, previous, planner):
 
 
 def analyse_sectors(position, heading, speed, obstacles: Obstacles, target_direction, previous_direction,
-                    params: Params, *, candidates: str = "nearest", edges=None) -> SectorAnalysis:
+                    params: Params, *, candidates: str = "nearest", edges=None, target_distance=None
+                    ) -> SectorAnalysis:
     """Steps 1–4 for one vehicle. Directions ``target_direction`` (φ_T) and ``previous_direction`` (φ_{s−1})
     are world angles; see the module docstring for the rules."""
     planner = params.planner
@@ -298,6 +347,9 @@ def analyse_sectors(position, heading, speed, obstacles: Obstacles, target_direc
 
     target = wrap_angle(target_direction - heading)
     target_free = jnp.any(free & (right <= target) & (target <= left))
+    if edges is not None and target_distance is not None:
+        target_free = target_free | target_reachable(position, heading, speed, obstacles, target, target_distance,
+                                                     params, edges)
     if candidates == "all":
         selected = free
     elif candidates == "nearest":
@@ -417,7 +469,7 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
     state = situation.state
     sectors = analyse_sectors(state.position, state.heading, state.speed, situation.obstacles,
                               situation.target_direction, situation.previous_direction, params,
-                              candidates=config.candidates, edges=context.edges)
+                              candidates=config.candidates, edges=context.edges, target_distance=situation.rho)
     deviates = angle_difference(sectors.direction, situation.target_direction) > config.avoid_tolerance
     limit = passage_speed_limit(state.position, state.heading, state.speed, situation.obstacles, params,
                                 context.edges)
