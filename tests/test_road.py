@@ -11,6 +11,7 @@ import pytest
 import jaxavoid as ja
 from jaxavoid.model.road import (
     clip_to_disc,
+    closed_by_parked,
     edges_from_polylines,
     passage_stop_distance,
     road_heading,
@@ -150,6 +151,20 @@ def test_a_closed_road_is_braked_for_in_time():
     assert not bool(episode.metrics.collision[0]) and not bool(episode.metrics.off_road[0])
     assert float(episode.trajectory.vehicle.speed[0, -1]) < 0.1
     assert float(episode.metrics.min_clearance[0]) > 0.5
+
+
+def test_parked_cars_close_the_road_only_as_a_chain_without_a_gap():
+    """Edges at +5.25 and −1.75, a 1 m vehicle disc (it needs 2 m): one car of r = 1 at y = 1 leaves 3.25 m on the
+    left and 1.75 m on the right, open. A second at (20, 4.2) leaves the left 0.05 m, and between the two
+    3.2 − 2 = 1.2 m: closed. Moved to (40, 4.2), the gap between them is 20 m: open. Moving: not counted."""
+    def closed(points, static=(True, True)):
+        points = jnp.asarray(points)
+        return bool(closed_by_parked(_edges(), points, jnp.ones(len(points)), jnp.asarray(static[:len(points)]), 1.0))
+
+    assert not closed([[20.0, 1.0]])
+    assert closed([[20.0, 1.0], [20.0, 4.2]])
+    assert not closed([[20.0, 1.0], [40.0, 4.2]])
+    assert not closed([[20.0, 1.0], [20.0, 4.2]], static=(True, False))
 
 
 def test_rigid_motion_moves_the_trajectory_with_the_road():

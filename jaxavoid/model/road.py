@@ -185,3 +185,21 @@ def passage_stop_distance(edges: RoadEdges, position, offset_x, offset_y, enlarg
     closed = sensed & jnp.all(room < corridor, axis=-1)
     distance = safe_hypot(offset_x, offset_y) - enlarged
     return jnp.min(jnp.where(closed, distance, jnp.inf))
+
+
+def closed_by_parked(edges: RoadEdges, position, radius, static, vehicle_radius):
+    """Whether obstacles at rest close the road to the vehicle's disc: true when a chain of them joins the two
+    edges with no gap of 2·r_v (the vehicle's width) anywhere along it: between the first and the left edge,
+    between neighbours of the chain, and between the last and the right edge. Exact for discs at rest (the
+    vehicle's centre must pass between the discs grown by r_v, which then touch each other and both edges); moving
+    obstacles are left out. ``position`` (N, 2), ``radius`` (N,), ``static`` (N,) bool (valid and at rest).
+    Traceable; scalar bool."""
+    width = 2.0 * vehicle_radius
+    rooms = jax.vmap(lambda point: side_distances(edges, point))(position) - radius[:, None]  # (N, 2)
+    left, right = static & (rooms[:, 0] < width), static & (rooms[:, 1] < width)
+    apart = safe_hypot(position[:, None, 0] - position[None, :, 0], position[:, None, 1] - position[None, :, 1])
+    linked = static[:, None] & static[None, :] & (apart - radius[:, None] - radius[None, :] < width)
+    reach = left
+    for _ in range(position.shape[0]):  # N rounds of spreading reach every member of a chain of N discs
+        reach = reach | jnp.any(linked & reach[:, None], axis=0)
+    return jnp.any(reach & right)

@@ -1,0 +1,64 @@
+"""Outcomes of every planner on random roads with their carriageway's edges, and how many roads parked cars close.
+
+    python sweeps/road_outcomes.py [--scenarios 4096] [--methods paper,apf,dwa,direct]
+
+Prints, per method, the success / collision / off-road / timeout rates on ``random_road(key(0), S, road=True)``
+with default parameters, then the number of roads on which obstacles at rest leave no gap of the vehicle's width
+(:func:`jaxavoid.model.road.closed_by_parked`; moving obstacles are not counted), and each method's outcomes on
+the other roads. The closed roads stay in the first table's rates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxavoid
+from jaxavoid.model.road import closed_by_parked
+
+
+def closed_roads(scenarios, vehicle_radius: float) -> np.ndarray:
+    """(S,) bool: the roads that parked (valid, zero-velocity) obstacles close to the vehicle's disc."""
+    obstacles = scenarios.obstacles
+    static = obstacles.valid & (jnp.hypot(obstacles.velocity[..., 0], obstacles.velocity[..., 1]) == 0.0)
+    return np.asarray(jax.vmap(closed_by_parked, in_axes=(0, 0, 0, 0, None))(
+        scenarios.edges, obstacles.position, obstacles.radius, static, vehicle_radius))
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenarios", type=int, default=4096, help="random roads (default 4096)")
+    parser.add_argument("--methods", default="paper,apf,dwa,direct", help="comma-separated planners")
+    args = parser.parse_args(argv)
+    if args.scenarios < 1:
+        parser.error(f"--scenarios must be >= 1, got {args.scenarios}")
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    unknown = sorted(set(methods) - set(jaxavoid.planners.METHODS))
+    if unknown or not methods:
+        parser.error(f"--methods must list known planners {list(jaxavoid.planners.METHODS)}, got {args.methods!r}")
+    roads = jaxavoid.random_road(jax.random.key(0), args.scenarios, road=True)
+    closed = closed_roads(roads, float(jaxavoid.Params().vehicle.radius))
+    print(f"random_road(key(0), {args.scenarios}, road=True), default parameters; rates in %")
+    print(f"roads closed by parked cars to the vehicle's disc: {int(closed.sum())} of {args.scenarios} "
+          f"({100 * closed.mean():.1f} %)")
+    print(f"{'method':>7} {'roads':>6} {'success':>8} {'collision':>10} {'off-road':>9} {'timeout':>8}")
+    for method in methods:
+        start = time.perf_counter()
+        metrics = jaxavoid.evaluate(roads, jaxavoid.Params(), jaxavoid.SimConfig(method=method)).metrics
+        outcomes = [np.asarray(getattr(metrics, name)) for name in ("success", "collision", "off_road", "timeout")]
+        for label, rows in (("all", np.ones_like(closed)), ("open", ~closed)):
+            if rows.any():
+                rates = " ".join(f"{100 * outcome[rows].mean():>{w}.1f}"
+                                 for outcome, w in zip(outcomes, (8, 10, 9, 8), strict=True))
+                print(f"{method:>7} {label:>6} {rates}", flush=True)
+        print(f"{'':>7} ({time.perf_counter() - start:.0f} s)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
