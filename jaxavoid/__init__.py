@@ -17,7 +17,8 @@ Layers, each importing only the ones before it (``tests/test_architecture.py`` c
 - ``cli``: the command line (the only layer that imports argparse).
 
 ``import jaxavoid`` loads the layers up to ``sim`` (JAX and NumPy only); ``experiments``, ``viz`` and their heavy
-dependencies (pandas, pyarrow, optax, SALib, tqdm, matplotlib) load when first used.
+dependencies (pandas, pyarrow, optax, SALib, tqdm, matplotlib) load when first used, and so does
+``jaxavoid.commonroad`` (CommonRoad scenarios in, solutions out; commonroad-io from the ``commonroad`` extra).
 """
 
 from __future__ import annotations
@@ -68,6 +69,7 @@ _LAZY_MODULES = {
     "objectives": "jaxavoid.experiments.objectives", "samplers": "jaxavoid.experiments.samplers",
     "sensitivity": "jaxavoid.experiments.sensitivity", "sweep": "jaxavoid.experiments.sweep",
     "tuning": "jaxavoid.experiments.tuning", "viz": "jaxavoid.viz",
+    "commonroad": "jaxavoid.recorded.commonroad",  # needs the extra: pip install 'jaxavoid[commonroad]'
 }
 _LAZY_FUNCTIONS = {
     "load_results": ("jaxavoid.experiments.sweep_storage", "load_results"),
@@ -95,8 +97,8 @@ def __dir__():
 __all__ = [
     "Control", "Episode", "Metrics", "Obstacles", "Params", "Path", "PlannerParams", "RelaxationParams",
     "RewardParams", "Scenario", "SimConfig", "TrackingParams", "Trajectory", "ValidationError", "VehicleParams",
-    "VehicleState", "compare", "concatenate_scenarios", "configure_cpu", "dynamics", "evaluate", "from_arrays",
-    "geometry", "gradcheck", "load_results", "loop", "make_path", "objectives", "obstacles", "paper_road",
-    "parameter_names", "path", "random_road", "relaxed", "reward", "rollout", "run_sweep", "samplers",
+    "VehicleState", "commonroad", "compare", "concatenate_scenarios", "configure_cpu", "dynamics", "evaluate",
+    "from_arrays", "geometry", "gradcheck", "load_results", "loop", "make_path", "objectives", "obstacles",
+    "paper_road", "parameter_names", "path", "random_road", "relaxed", "reward", "rollout", "run_sweep", "samplers",
     "scenarios", "sectors", "sensitivity", "stack_params", "stack_scenarios", "tune", "tuning",
 ]

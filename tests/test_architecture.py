@@ -26,7 +26,7 @@ SOURCE = Path(__file__).resolve().parent.parent / PACKAGE
 LAYERS = ("core", "model", "recorded", "suites", "planners", "sim", "rl", "experiments", "viz", "cli")
 ROOT = "root"  # the root package and its entry points: above every layer
 ROOT_MODULES = frozenset({PACKAGE, f"{PACKAGE}.__main__"})
-HEAVY = ("pandas", "pyarrow", "optax", "SALib", "tqdm", "matplotlib")
+HEAVY = ("pandas", "pyarrow", "optax", "SALib", "tqdm", "matplotlib", "commonroad")
 MAX_FUNCTION_LINES = 80
 MAX_MODULE_LINES = 500
 
@@ -253,7 +253,8 @@ def test_no_import_cycles(graph):
     assert not cycles, "import cycles: " + "; ".join(" <-> ".join(cycle) for cycle in cycles)
 
 
-@pytest.mark.parametrize(("library", "layer"), [("argparse", "cli"), ("matplotlib", "viz")])
+@pytest.mark.parametrize(("library", "layer"),
+                         [("argparse", "cli"), ("matplotlib", "viz"), ("commonroad", "recorded")])
 def test_library_is_imported_only_in_its_layer(graph, library, layer):
     _, everything = graph
     offenders = misplaced_imports(everything, library, layer)

@@ -38,6 +38,8 @@ class Metrics:
         off_road: bool, the vehicle's disc crossed a road edge (the episode's end with ``"terminate"``).
         min_edge_clearance: m, smallest signed edge distance minus r_v (negative: over the edge; +inf without edges).
         time_off_road: s, active time with the disc over an edge.
+        collision_obstacle: int, the obstacle row (disc) of the collision, the one overlapping most at the first
+            colliding step; −1 without a collision. ``Scenario.obstacle_ids`` maps it to the source file's id.
     """
 
     success: Any
@@ -65,6 +67,7 @@ class Metrics:
     off_road: Any
     min_edge_clearance: Any
     time_off_road: Any
+    collision_obstacle: Any
 
 
 METRIC_NAMES = tuple(field.name for field in dataclasses.fields(Metrics))

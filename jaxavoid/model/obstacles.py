@@ -4,12 +4,17 @@
 
 stored as a velocity vector (v_obs cos φ_obs, v_obs sin φ_obs). Invalid rows are padding: every function here
 masks them out, so adding padding or permuting rows never changes a result.
+
+Recorded traffic is *replayed* instead (:class:`Recording`, :func:`replay_at`): the discs' positions, velocities
+and validity per simulation step, resampled on the host. A planner still sees only the current rows and predicts
+them at constant velocity (eq 10); :func:`nearest_obstacles` hands it the K nearest ones in crowded scenes.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 
 from jaxavoid.core.geometry import safe_hypot
@@ -28,6 +33,50 @@ class Obstacles:
     @property
     def capacity(self) -> int:
         return self.radius.shape[-1]
+
+
+@pytree_dataclass
+class Recording:
+    """Replayed obstacle discs, resampled to the simulation step Δt (T recorded steps, N disc rows).
+
+    Attributes:
+        position: (T, N, 2) disc centres at t_n = n·Δt, m.
+        velocity: (T, N, 2) the recorded velocity of each disc's obstacle at t_n, m/s: what a planner predicts with.
+        valid: (T, N) bool, the disc's obstacle is recorded at t_n (road users appear and disappear; padding rows
+            are never valid).
+        persistent: (N,) bool, rows that stay at their last row after the recording ends (static obstacles);
+            every other row is invalid from step T on.
+    """
+
+    position: Any
+    velocity: Any
+    valid: Any
+    persistent: Any
+
+    @property
+    def steps(self) -> int:
+        """T, the recorded steps."""
+        return self.valid.shape[-2]
+
+
+def replay_at(recording: Recording, radius, index) -> Obstacles:
+    """The recorded discs at step ``index`` (an int32 scalar, may exceed T − 1): row min(index, T − 1), valid
+    only while the recording lasts (persistent rows always, where valid at the last row). ``radius`` (N,)."""
+    last = recording.steps - 1
+    row = jnp.minimum(index, last)
+    valid = recording.valid[row] & ((index <= last) | recording.persistent)
+    return Obstacles(recording.position[row], recording.velocity[row], radius, valid)
+
+
+def nearest_obstacles(obstacles: Obstacles, position, count: int) -> Obstacles:
+    """The ``count`` (static K < N) valid rows nearest to ``position`` by surface distance ‖q_i − p‖ − r_i,
+    picked with ``lax.top_k``: what a planner looks at in a crowded scene, so that its cost grows with K, not N.
+    Fewer valid rows than K leave invalid rows (padding) in the result. (K, ...) rows."""
+    surface = safe_hypot(*_offsets(obstacles, position)) - obstacles.radius
+    score = jnp.where(obstacles.valid, -surface, -jnp.inf)
+    _, rows = jax.lax.top_k(score, count)
+    return Obstacles(obstacles.position[rows], obstacles.velocity[rows], obstacles.radius[rows],
+                     obstacles.valid[rows])
 
 
 def step_obstacles(obstacles: Obstacles, dt) -> Obstacles:

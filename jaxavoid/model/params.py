@@ -344,6 +344,10 @@ class SimConfig:
         road_departure: ``"terminate"`` (the vehicle's disc crossing a road edge ends the episode: ``off_road`` is a
             fourth outcome beside success, collision and timeout) or ``"record"`` (the car drives on; ``off_road`` is
             a flag beside the three outcomes).
+        planner_obstacles: K, the most obstacle rows a planner looks at: in a scene with N > K rows (recorded
+            traffic) it sees the K valid rows nearest to the vehicle (:func:`jaxavoid.model.obstacles.
+            nearest_obstacles`), so that its cost grows with K, not N; scenes with N ≤ K are planned on every row,
+            as before. Collisions, clearances and the threat event always use every row.
     """
 
     dt: float = 0.05
@@ -358,6 +362,7 @@ class SimConfig:
     dwa_prediction_steps: int = 10
     planner_mode: str = "hard"
     road_departure: str = "terminate"
+    planner_obstacles: int = 16
 
     def __post_init__(self):
         check_float("config.dt", self.dt, POSITIVE, unit="s")
@@ -377,6 +382,7 @@ class SimConfig:
         check_int("config.dwa_prediction_steps", self.dwa_prediction_steps, 1)
         check_choice("config.planner_mode", self.planner_mode, PLANNER_MODES)
         check_choice("config.road_departure", self.road_departure, ROAD_DEPARTURES)
+        check_int("config.planner_obstacles", self.planner_obstacles, 1)
 
     def replace(self, **changes) -> SimConfig:
         return dataclasses.replace(self, **changes)

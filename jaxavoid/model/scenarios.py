@@ -36,7 +36,7 @@ from jaxavoid.core.validation import (
     host_array,
 )
 from jaxavoid.model.dynamics import VehicleState
-from jaxavoid.model.obstacles import Obstacles
+from jaxavoid.model.obstacles import Obstacles, Recording
 from jaxavoid.model.params import SimConfig
 from jaxavoid.model.path import Path, make_path, point_at
 from jaxavoid.model.road import RoadEdges, edges_from_polylines, offset_edges
@@ -58,6 +58,11 @@ class Scenario:
         subtarget_s: initial arc length s_0 of the sub-target, m.
         edges: the road's :class:`~jaxavoid.model.road.RoadEdges`, (2, K, 2) segments per side; None for an open
             area (no road: nothing is off the road, and the planners see no edges).
+        recording: recorded obstacles to replay (:class:`~jaxavoid.model.obstacles.Recording`, (T, N, ...) rows);
+            None (synthetic scenes): the obstacles move at constant velocity (eq 10). With a recording,
+            ``obstacles`` holds its first row.
+        obstacle_ids: (N,) int32, the id (in the source file) of the obstacle each row covers, −1 for padding;
+            None for synthetic scenes.
     """
 
     path: Path
@@ -65,6 +70,8 @@ class Scenario:
     vehicle: VehicleState
     subtarget_s: Any
     edges: RoadEdges | None = None
+    recording: Recording | None = None
+    obstacle_ids: Any = None
 
     def __getitem__(self, index) -> Scenario:
         """Select scenarios of a batch (an int gives one unbatched scenario)."""
@@ -137,6 +144,11 @@ def validate_scenario(scenario: Scenario, config: SimConfig, *, batched: bool) -
         raise ValidationError(f"obstacles.valid must be boolean, got dtype {valid.dtype}")
     if scenario.edges is not None:
         _validate_edges(scenario.edges, lead)
+    if scenario.recording is not None:
+        _validate_recording(scenario.recording, lead, capacity)
+    if scenario.obstacle_ids is not None and np.shape(scenario.obstacle_ids) != lead + (capacity,):
+        raise ValidationError(f"obstacle_ids must have shape {_shape_text(lead + (capacity,))}, "
+                              f"got {np.shape(scenario.obstacle_ids)}")
     length = host_array("path.arc_length", scenario.path.arc_length)
     if length is not None and np.any(length[..., -1] <= 0.0):
         raise ValidationError("path.points must hold at least 2 distinct points (path length > 0 m)")
@@ -160,6 +172,27 @@ def _validate_edges(edges: RoadEdges, lead: tuple) -> None:
     valid = host_array("edges.valid", edges.valid, dtype=None)
     if valid is not None and valid.dtype != np.bool_:
         raise ValidationError(f"edges.valid must be boolean, got dtype {valid.dtype}")
+
+
+def _validate_recording(recording: Recording, lead: tuple, capacity: int) -> None:
+    if not isinstance(recording, Recording):
+        raise ValidationError(f"recording must be a jaxavoid Recording or None, got {type(recording).__name__}")
+    shape = np.shape(recording.valid)
+    if len(shape) != len(lead) + 2 or shape[-1] != capacity or shape[-2] < 1:
+        raise ValidationError(f"recording.valid must have shape {_shape_text(lead + ('T', capacity))} with T >= 1, "
+                              f"got {shape} (config.obstacle_capacity is {capacity})")
+    steps = shape[-2]
+    for name, value, expected in (("recording.position", recording.position, lead + (steps, capacity, 2)),
+                                  ("recording.velocity", recording.velocity, lead + (steps, capacity, 2)),
+                                  ("recording.persistent", recording.persistent, lead + (capacity,))):
+        if np.shape(value) != expected:
+            raise ValidationError(f"{name} must have shape {_shape_text(expected)}, got {np.shape(value)}")
+    check_values("recording.position", recording.position, ANY, unit="m")
+    check_values("recording.velocity", recording.velocity, ANY, unit="m/s")
+    for name, value in (("recording.valid", recording.valid), ("recording.persistent", recording.persistent)):
+        array = host_array(name, value, dtype=None)
+        if array is not None and array.dtype != np.bool_:
+            raise ValidationError(f"{name} must be boolean, got dtype {array.dtype}")
 
 
 def _road_offsets(lane_width: float, lanes: tuple[int, int]) -> tuple[float, float]:

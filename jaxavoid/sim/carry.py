@@ -73,6 +73,7 @@ class Statistics:
     off_road: Any
     min_edge_clearance: Any
     off_road_steps: Any
+    collision_obstacle: Any
 
 
 @pytree_dataclass
@@ -92,7 +93,8 @@ class StepObservation:
     Attributes:
         time: t_n, the step's start.  reached, collided: this step's goal and collision tests.  off_road: the
         vehicle's disc is over a road edge after the step.  edge_clearance: signed edge distance minus r_v.
-        travelled: ‖p_{n+1} − p_n‖.  clearance: the minimum surface distance after the step.  ttc: the minimum
+        travelled: ‖p_{n+1} − p_n‖.  clearance: the minimum surface distance after the step (over the row
+        ``nearest_row``, int32).  ttc: the minimum
         time-to-collision after the step.  threat: the method-independent threat event.  avoiding: the command
         brakes or deviates.  steer_side: −1, 0 or +1 outside the reversal deadband.  accel_lon, accel_lat: the
         applied acceleration and the lateral one.  lateral_deviation: the distance from the path.
@@ -106,6 +108,7 @@ class StepObservation:
     edge_clearance: Any
     travelled: Any
     clearance: Any
+    nearest_row: Any
     ttc: Any
     threat: Any
     avoiding: Any
@@ -133,7 +136,7 @@ def initial_carry(scenario: Scenario, config: SimConfig | None = None) -> Carry:
         jerk_squared_sum=zero, jerk_count=count, prev_accel_lon=zero, prev_accel_lat=zero,
         max_lateral_deviation=zero, episode_return=zero, reward_goal=zero, reward_collision=zero, reward_time=zero,
         reward_distance=zero, reward_angle=zero, eq1_count=count, eq2_count=count, off_road=false,
-        min_edge_clearance=inf, off_road_steps=count)
+        min_edge_clearance=inf, off_road_steps=count, collision_obstacle=jnp.full((), -1, jnp.int32))
     soft = None if config is None or config.planner_mode == "hard" else initial_soft_stats(scenario)
     return Carry(state=state, stats=stats, soft=soft)
 
@@ -184,6 +187,8 @@ def update_statistics(stats: Statistics, seen: StepObservation, step, dt, termin
         eq1_count=stats.eq1_count + seen.eq1, eq2_count=stats.eq2_count + seen.eq2, off_road=off_road,
         min_edge_clearance=jnp.minimum(stats.min_edge_clearance, seen.edge_clearance),
         off_road_steps=stats.off_road_steps + seen.off_road,
+        # Statistics freeze once the episode is done, so the collision's step keeps its row.
+        collision_obstacle=jnp.where(seen.collided, seen.nearest_row, -1).astype(jnp.int32),
     )
 
 
@@ -207,5 +212,6 @@ def finalize(carry: Carry, config: SimConfig | None = None) -> Metrics:
         share_eq1=stats.eq1_count / per_step, share_eq2=stats.eq2_count / per_step, off_road=stats.off_road,
         min_edge_clearance=stats.min_edge_clearance,
         time_off_road=stats.off_road_steps.astype(per_step.dtype) * config.dt,
+        collision_obstacle=stats.collision_obstacle,
     )
 

@@ -6,8 +6,10 @@ One step (Δt = ``config.dt``), from the state at t_n = n·Δt:
    (eq 6).
 2. planner: the :class:`~jaxavoid.planners.base.Decision` of ``config.method`` (:data:`jaxavoid.planners.PLANNERS`)
    in ``config.planner_mode``, from the :class:`~jaxavoid.planners.base.Situation` (φ_T = φ_d, φ_{s−1} the
-   previous choice): the direction φ_s and the clipped control (a, ω).
-3. bicycle step (eq 8, 9, 11); obstacles step (eq 10); s ← s + Δt·ṡ.
+   previous choice): the direction φ_s and the clipped control (a, ω). With more than
+   ``config.planner_obstacles`` = K rows the situation holds the K nearest valid ones.
+3. bicycle step (eq 8, 9, 11); obstacles step: eq 10, or with ``scenario.recording`` the recorded row of step
+   n + 1 (:func:`~jaxavoid.model.obstacles.replay_at`); s ← s + Δt·ṡ.
 4. clearance after the step, edge clearance (the road, :mod:`jaxavoid.model.road`), reward (eq 12–17),
    termination: the goal reached, a collision (clearance < 0), or (``road_departure="terminate"``) the vehicle's
    disc over a road edge.
@@ -36,7 +38,15 @@ from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.core.validation import ValidationError, check_int
 from jaxavoid.model.dynamics import Control, VehicleState, bicycle_step, lateral_acceleration
 from jaxavoid.model.metrics import Metrics
-from jaxavoid.model.obstacles import Obstacles, clearances, on_collision_course, step_obstacles, time_to_collision
+from jaxavoid.model.obstacles import (
+    Obstacles,
+    clearances,
+    nearest_obstacles,
+    on_collision_course,
+    replay_at,
+    step_obstacles,
+    time_to_collision,
+)
 from jaxavoid.model.params import Params, SimConfig, param_batch_size, validate_params
 from jaxavoid.model.path import bearing, bearing_rate, control_objectives, distance_to_path, point_at, subtarget_speed
 from jaxavoid.model.reward import step_reward
@@ -125,6 +135,22 @@ def situation_of(path, subtarget_s, state: VehicleState, obstacles: Obstacles, p
     return situation, s_dot
 
 
+def planner_view(obstacles: Obstacles, position, config: SimConfig) -> Obstacles:
+    """The rows a planner sees: all N when N ≤ ``config.planner_obstacles`` = K (synthetic scenes, unchanged),
+    else the K nearest valid ones (``lax.top_k``)."""
+    if obstacles.capacity <= config.planner_obstacles:
+        return obstacles
+    return nearest_obstacles(obstacles, position, config.planner_obstacles)
+
+
+def obstacles_at(scenario: Scenario, position, index) -> Obstacles:
+    """The obstacles at step ``index``: the recorded row when the scenario has a recording, else the constant
+    velocity ones at ``position`` (N, 2)."""
+    if scenario.recording is None:
+        return Obstacles(position, scenario.obstacles.velocity, scenario.obstacles.radius, scenario.obstacles.valid)
+    return replay_at(scenario.recording, scenario.obstacles.radius, index)
+
+
 def plan(situation: Situation, context: Context, params: Params, config: SimConfig) -> Decision:
     """One decision of ``config.method`` in ``config.planner_mode`` for one vehicle."""
     return planner_decision(get_planner(config.method), situation, params, context, config)
@@ -134,17 +160,20 @@ def decide(scenario: Scenario, params: Params, config: SimConfig) -> Decision:
     """The first decision of the closed loop, at the scenario's initial state, with φ_{s−1} the initial heading.
     The unit the decision latency times (traceable; jit it, and vmap it for a batch)."""
     state = scenario.vehicle
-    situation, _ = situation_of(scenario.path, scenario.subtarget_s, state, scenario.obstacles, state.heading, params)
+    seen = planner_view(scenario.obstacles, state.position, config)
+    situation, _ = situation_of(scenario.path, scenario.subtarget_s, state, seen, state.heading, params)
     return plan(situation, context_of(scenario), params, config)
 
 
-def _observe(situation: Situation, decision: Decision, new_state: VehicleState, new_obstacles: Obstacles,
-             scenario: Scenario, step, params: Params, config: SimConfig):
-    """The step's observation for the statistics, and its reward terms and clearance."""
+def _observe(situation: Situation, decision: Decision, obstacles: Obstacles, new_state: VehicleState,
+             new_obstacles: Obstacles, scenario: Scenario, step, params: Params, config: SimConfig):
+    """The step's observation for the statistics, and its reward terms and clearance; ``obstacles`` every row
+    at the step's start (the threat event is judged on all of them, not on the planner's view)."""
     vehicle, tracking, planner = params.vehicle, params.tracking, params.planner
     state, path = situation.state, scenario.path
     position, new_position = state.position, new_state.position
-    clearance = jnp.min(clearances(new_obstacles, new_position, vehicle.radius))
+    each = clearances(new_obstacles, new_position, vehicle.radius)
+    clearance = jnp.min(each)
     if scenario.edges is None:
         edge_clearance, off_road = jnp.full_like(clearance, jnp.inf), None
     else:
@@ -152,7 +181,7 @@ def _observe(situation: Situation, decision: Decision, new_state: VehicleState, 
         off_road = edge_clearance < 0.0
     reward = step_reward(position, new_position, state.heading, new_state.heading, path.goal, clearance,
                          params.reward, goal_direction=path.goal_direction, off_road=off_road)
-    threat = on_collision_course(situation.obstacles, position, situation.target_direction,
+    threat = on_collision_course(obstacles, position, situation.target_direction,
                                  jnp.maximum(state.speed, tracking.min_steer_speed), vehicle.radius,
                                  planner.sensing_range)
     steer_side = jnp.where(new_state.steer > config.reversal_deadband, 1,
@@ -163,6 +192,7 @@ def _observe(situation: Situation, decision: Decision, new_state: VehicleState, 
         time=step.astype(situation.rho.dtype) * config.dt, reached=reward.reached, collided=clearance < 0.0,
         off_road=jnp.zeros((), bool) if off_road is None else off_road, edge_clearance=edge_clearance,
         travelled=safe_norm(new_position - position), clearance=clearance,
+        nearest_row=jnp.argmin(each).astype(jnp.int32),
         ttc=jnp.min(time_to_collision(new_obstacles, new_position, velocity, vehicle.radius)), threat=threat,
         avoiding=~decision.has_candidate | decision.deviates, steer_side=steer_side,
         accel_lon=decision.control.accel, accel_lat=lateral_acceleration(new_state, vehicle),
@@ -173,14 +203,18 @@ def step(carry: Carry, scenario: Scenario, params: Params, config: SimConfig):
     """One closed-loop step (module docstring) of one scenario; returns the new carry and this step's record
     (a :class:`Trajectory` row when ``config.record``, else None)."""
     state = carry.state
-    obstacles = Obstacles(state.obstacle_position, scenario.obstacles.velocity, scenario.obstacles.radius,
-                          scenario.obstacles.valid)
-    situation, s_dot = situation_of(scenario.path, state.subtarget_s, state.vehicle, obstacles,
+    obstacles = obstacles_at(scenario, state.obstacle_position, state.step)
+    situation, s_dot = situation_of(scenario.path, state.subtarget_s, state.vehicle,
+                                    planner_view(obstacles, state.vehicle.position, config),
                                     state.previous_direction, params)
     decision = plan(situation, context_of(scenario), params, config)
     new_vehicle = bicycle_step(state.vehicle, decision.control, params.vehicle, config.dt)
-    new_obstacles = step_obstacles(obstacles, config.dt)
-    seen = _observe(situation, decision, new_vehicle, new_obstacles, scenario, state.step, params, config)
+    if scenario.recording is None:
+        new_obstacles = step_obstacles(obstacles, config.dt)
+    else:
+        new_obstacles = obstacles_at(scenario, None, state.step + 1)
+    seen = _observe(situation, decision, obstacles, new_vehicle, new_obstacles, scenario, state.step, params,
+                    config)
     updated = Carry(
         state=LoopState(vehicle=new_vehicle, obstacle_position=new_obstacles.position,
                         subtarget_s=state.subtarget_s + config.dt * s_dot, previous_direction=decision.direction,
