@@ -1,15 +1,17 @@
 """``jaxavoid compare``: the paper's comparison (:mod:`jaxavoid.experiments.compare`), printed, with its tables
-and figures written to one folder."""
+and figures written to one folder; with ``--commonroad PATH...`` every method on recorded CommonRoad scenarios
+instead (:mod:`jaxavoid.experiments.recorded_compare`), and ``--solutions DIR`` their CommonRoad solution files."""
 
 from __future__ import annotations
 
 import argparse
 import time
 
-from jaxavoid.cli.options import add_random_road_options, integer_option, prepare_out, refuse
+from jaxavoid.cli.options import add_random_road_options, integer_option, positive_float, prepare_out, refuse
 from jaxavoid.core.validation import ValidationError
 from jaxavoid.experiments import compare
 from jaxavoid.experiments.compare_report import report
+from jaxavoid.model.params import SimConfig
 from jaxavoid.planners import PLANNERS
 
 
@@ -31,6 +33,17 @@ def add_compare_command(commands) -> None:
     parser.add_argument("--latency-batch", metavar="B", type=integer_option(1), default=4096,
                         help="vehicles of the amortised-latency batch, >= 1 (default: 4096)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    recorded = parser.add_argument_group("recorded traffic (needs pip install 'jaxavoid[commonroad]')")
+    recorded.add_argument("--commonroad", metavar="PATH", nargs="+",
+                          help="CommonRoad XML files or folders of them: run every method on each (one batch) "
+                               "instead of the synthetic comparison; writes DIR/per_scenario.parquet and "
+                               "DIR/recorded_<id>.png")
+    recorded.add_argument("--solutions", metavar="SOLUTIONS_DIR",
+                          help="with --commonroad: write each method's ego trajectory as a CommonRoad solution "
+                               "file (KS model, BMW 320i) into SOLUTIONS_DIR/METHOD/")
+    recorded.add_argument("--dt", metavar="DT", type=positive_float, default=SimConfig().dt,
+                          help=f"with --commonroad: the simulation step the recordings are resampled to, s "
+                               f"(default: {SimConfig().dt:g})")
     parser.set_defaults(handler=run_compare, command_parser=parser)
 
 
@@ -38,8 +51,12 @@ def run_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     """``jaxavoid compare``; ``parser`` is its subparser."""
     from jaxavoid.viz.comparison_figures import write_comparison_figures  # matplotlib only when figures are drawn
 
+    if args.commonroad is None and args.solutions is not None:
+        parser.error("argument --solutions: needs --commonroad")
     folder = prepare_out(parser, args.out)
     start = time.perf_counter()
+    if args.commonroad is not None:
+        return run_recorded(args, parser, folder, start)
     try:
         comparison = compare.compare(args.scenarios, args.seed, horizon=args.horizon,
                                      latency_calls=args.latency_calls, latency_batch=args.latency_batch,
@@ -52,4 +69,25 @@ def run_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     for path in written.values():
         print(f"wrote {path}")
     print(f"jaxavoid compare: {time.perf_counter() - start:.1f} s in all")
+    return 0
+
+
+def run_recorded(args: argparse.Namespace, parser: argparse.ArgumentParser, folder, start: float) -> int:
+    """``jaxavoid compare --commonroad PATH... [--solutions DIR]``."""
+    from jaxavoid.experiments import recorded_compare
+    from jaxavoid.viz.recorded_figures import write_recorded_figures
+
+    try:
+        comparison = recorded_compare.compare_recorded(args.commonroad, dt=args.dt, horizon=args.horizon)
+    except (ValidationError, ImportError) as error:
+        return refuse(parser, error)
+    written = recorded_compare.write_recorded(comparison, folder) | write_recorded_figures(comparison, folder)
+    print(recorded_compare.recorded_report(comparison))
+    print()
+    for path in written.values():
+        print(f"wrote {path}")
+    if args.solutions is not None:
+        solutions = recorded_compare.write_solutions(comparison, prepare_out(parser, args.solutions))
+        print(f"wrote {len(solutions)} solution files into {args.solutions}")
+    print(f"jaxavoid compare --commonroad: {time.perf_counter() - start:.1f} s in all")
     return 0

@@ -47,7 +47,10 @@ def check_file(path: str | os.PathLike) -> FilePath:
     if root.find("planningProblem") is None:
         raise ValidationError(f"{file}: the scenario has no planning problem (no <planningProblem>): there is "
                               "no ego vehicle to plan for")
-    for obstacle in root.iter("dynamicObstacle"):
+    # 2020a files have <dynamicObstacle>, 2018b ones <obstacle> with <role>dynamic</role>
+    dynamic = list(root.iter("dynamicObstacle")) + [o for o in root.iter("obstacle")
+                                                    if (o.findtext("role") or "").strip() == "dynamic"]
+    for obstacle in dynamic:
         if obstacle.find("initialState") is None:
             raise ValidationError(f"{file}: dynamic obstacle {obstacle.get('id')} has no state (no "
                                   "<initialState>)")
