@@ -3,6 +3,7 @@
     python sweeps/throughput.py            # the full table (about 9 minutes on 2 cores)
     python sweeps/throughput.py --quick    # small sizes, a smoke run
     python sweeps/throughput.py --json     # ... and a last line holding a JSON object of the headline figures
+    python sweeps/throughput.py --recorded-only [--commonroad DIR]   # only the recorded-traffic section
 
 For every planner (``paper``, ``apf``, ``dwa``), batch size and obstacle capacity it reports vehicle-steps per
 second of the whole closed loop (planner, dynamics, reward, metrics; metrics only, no trajectory recording) and the
@@ -10,11 +11,18 @@ compile time apart from the run time; then, for the paper's method, the single-d
 under ``jit``, peak memory, ``value_and_grad`` against the forward pass, and the NumPy reference run one scenario
 at a time on the same scenarios, checked to give the same metrics.
 Speed claims are ratios measured here, in this run; timings are medians of repeated runs.
+
+The recorded-traffic section times scenes as ``jaxavoid.commonroad`` builds them: obstacles *replayed* from a
+(T, N, 2) recording, road edges, N = 64 and 192 disc rows of which each planner sees the K = 16 nearest
+(``SimConfig.planner_obstacles``). The scenes are random roads with their constant-velocity motion written out as
+a recording (so the sizes are exact and no data is needed); with ``--commonroad DIR`` (and the ``commonroad``
+extra) the files in DIR, loaded at Δt = 0.05 s and repeated to the batch size, are timed too.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import glob
 import gzip
 import json
@@ -35,6 +43,7 @@ import jaxavoid
 from jaxavoid.experiments.compare import decision_latency
 from jaxavoid.experiments.stats import timed_calls
 from jaxavoid.experiments.tuning import gradient_cost
+from jaxavoid.model.obstacles import Recording
 from jaxavoid.planners import METHODS
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
@@ -46,6 +55,55 @@ HORIZON = 400
 def scenarios_for(batch: int, obstacles: int, seed: int = 0):
     return jaxavoid.random_road(jax.random.key(seed), batch, num_obstacles=(obstacles // 2, obstacles),
                                 capacity=obstacles)
+
+
+def recorded_scenes(batch: int, discs: int, steps: int, seed: int = 0):
+    """Random roads with edges whose obstacles (discs/2 … discs of ``discs`` rows) are replayed from a recording of
+    ``steps`` + 1 rows: their constant-velocity motion, written out."""
+    scenarios = jaxavoid.random_road(jax.random.key(seed), batch, num_obstacles=(discs // 2, discs), capacity=discs,
+                                     road=True)
+    obstacles, dt = scenarios.obstacles, jaxavoid.SimConfig().dt
+    times = dt * jax.numpy.arange(steps + 1, dtype=obstacles.position.dtype)
+    recording = Recording(
+        position=obstacles.position[:, None] + times[None, :, None, None] * obstacles.velocity[:, None],
+        velocity=jax.numpy.broadcast_to(obstacles.velocity[:, None], (batch, steps + 1, discs, 2)),
+        valid=jax.numpy.broadcast_to(obstacles.valid[:, None], (batch, steps + 1, discs)),
+        persistent=jax.numpy.zeros((batch, discs), bool))
+    ids = jax.numpy.where(obstacles.valid, jax.numpy.arange(discs), -1).astype(jax.numpy.int32)
+    return dataclasses.replace(scenarios, recording=recording, obstacle_ids=ids)
+
+
+def commonroad_scenes(folder: str, batch: int):
+    """The CommonRoad files of ``folder`` at Δt = 0.05 s, repeated to ``batch`` scenes."""
+    files = sorted(glob.glob(os.path.join(folder, "*.xml")))
+    scenes = jaxavoid.commonroad.load_many(files, dt=jaxavoid.SimConfig().dt)
+    return scenes[np.arange(batch) % scenes.count], len(files)
+
+
+def recorded_rows(methods, batches, params, config, repeats: int, commonroad: str | None) -> list[dict]:
+    """The recorded-traffic section (module docstring): one row per method, disc rows and batch."""
+    print(f"recorded traffic: replayed obstacles, road edges, planners see the K = {config.planner_obstacles} "
+          f"nearest discs, {HORIZON} steps")
+    print(f"{'method':>6} {'scenes':>18} {'discs':>6} {'batch':>7} {'compile s':>10} {'run s':>8} "
+          f"{'vehicle-steps/s':>16}")
+    sources = [("replay + edges", lambda b, d=discs: recorded_scenes(b, d, HORIZON)) for discs in (64, 192)]
+    if commonroad:
+        sources.append(("commonroad files", lambda b: commonroad_scenes(commonroad, b)[0]))
+    rows = []
+    for method in methods:
+        for label, build in sources:
+            for batch in batches:
+                scenarios = build(batch)
+                capacity = scenarios.obstacles.capacity
+                cfg = config.replace(obstacle_capacity=capacity, method=method)
+                compile_s, run_s = time_evaluate(scenarios, params, cfg, repeats)
+                rate = batch * HORIZON / run_s
+                rows.append({"method": method, "scenes": label, "obstacles": capacity, "batch": batch,
+                             "planner_obstacles": config.planner_obstacles, "compile_s": compile_s,
+                             "run_s": run_s, "vehicle_steps_per_s": rate})
+                print(f"{method:>6} {label:>18} {capacity:>6} {batch:>7} {compile_s:>10.2f} {run_s:>8.3f} "
+                      f"{rate:>16.3g}", flush=True)
+    return rows
 
 
 def time_evaluate(scenarios, params, config, repeats: int):
@@ -188,6 +246,9 @@ def main(argv=None) -> int:
     parser.add_argument("--profile", action="store_true", help="only the per-stage profile of one step")
     parser.add_argument("--methods", default="paper,apf,dwa",
                         help="comma-separated planners to time (default: paper,apf,dwa)")
+    parser.add_argument("--recorded-only", action="store_true", help="only the recorded-traffic section")
+    parser.add_argument("--commonroad", metavar="DIR",
+                        help="also time the CommonRoad files of DIR in the recorded-traffic section")
     args = parser.parse_args(argv)
     if args.profile:
         print("where one closed-loop step goes: paper method, batch 4096, 8 obstacles, one CPU device, XLA's kernel "
@@ -207,6 +268,13 @@ def main(argv=None) -> int:
     capacities = [8] if args.quick else [8, 32]
     params = jaxavoid.Params()
     config = jaxavoid.SimConfig(horizon=HORIZON)
+    # Recorded scenes are few and large (a 401 x 192 recording is 0.6 MB per scene): batches up to 256.
+    recorded_methods, recorded_batches = (["paper"], [64]) if args.quick else (methods, [64, 256])
+    if args.recorded_only:
+        recorded = recorded_rows(recorded_methods, recorded_batches, params, config, args.repeats, args.commonroad)
+        if args.json:
+            print(json.dumps({"recorded_rows": recorded}))
+        return 0
 
     print(f"jaxavoid {jaxavoid.__version__}, jax {jax.__version__}, {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPU cores, devices: {len(jax.devices())} x {jax.devices()[0].platform}")
@@ -244,13 +312,14 @@ def main(argv=None) -> int:
           f"metrics agree with the JAX loop (float64) on {agree}/{count} scenarios")
     ratio = headline["vehicle_steps_per_s"] / ref_rate
     print(f"ratio, JAX batch {headline['batch']} / NumPy reference: {ratio:.0f}x")
+    recorded = recorded_rows(recorded_methods, recorded_batches, params, config, args.repeats, args.commonroad)
     summary = {
         "vehicle_steps_per_s": headline["vehicle_steps_per_s"], "batch": headline["batch"],
         "numpy_reference_vehicle_steps_per_s": ref_rate, "ratio": ratio, "compile_s": headline["compile_s"],
         "single_decision_us": decision_us, "peak_rss_mb": memory, "peak_rss_batch": memory_batch,
         "value_and_grad_over_forward": over_relaxed, "value_and_grad_over_hard_forward": over_hard,
         "reference_agreement": f"{agree}/{count}",
-        "devices": len(jax.devices()), "cpu_count": os.cpu_count(), "rows": rows,
+        "devices": len(jax.devices()), "cpu_count": os.cpu_count(), "rows": rows, "recorded_rows": recorded,
     }
     if args.json:
         print(json.dumps(summary))
