@@ -16,7 +16,8 @@ The recorded-traffic section times scenes as ``jaxavoid.commonroad`` builds them
 (T, N, 2) recording, road edges, N = 64 and 192 disc rows of which each planner sees the K = 16 nearest
 (``SimConfig.planner_obstacles``). The scenes are random roads with their constant-velocity motion written out as
 a recording (so the sizes are exact and no data is needed); with ``--commonroad DIR`` (and the ``commonroad``
-extra) the files in DIR, loaded at Δt = 0.05 s and repeated to the batch size, are timed too.
+extra) the files in DIR, loaded at Δt = 0.05 s and repeated to the batch size, are timed too. The section starts
+with synthetic roads (8 discs, constant velocity, no edges) at the same batch sizes, as its yardstick.
 """
 
 from __future__ import annotations
@@ -86,7 +87,8 @@ def recorded_rows(methods, batches, params, config, repeats: int, commonroad: st
           f"nearest discs, {HORIZON} steps")
     print(f"{'method':>6} {'scenes':>18} {'discs':>6} {'batch':>7} {'compile s':>10} {'run s':>8} "
           f"{'vehicle-steps/s':>16}")
-    sources = [("replay + edges", lambda b, d=discs: recorded_scenes(b, d, HORIZON)) for discs in (64, 192)]
+    sources = [("synthetic (CV)", lambda b: scenarios_for(b, 8))]  # the same run's yardstick
+    sources += [("replay + edges", lambda b, d=discs: recorded_scenes(b, d, HORIZON)) for discs in (64, 192)]
     if commonroad:
         sources.append(("commonroad files", lambda b: commonroad_scenes(commonroad, b)[0]))
     rows = []

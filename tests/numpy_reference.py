@@ -678,6 +678,7 @@ def simulate(
     time_to_goal = math.nan
     path_length = 0.0
     min_clearance = min_ttc = math.inf
+    hit_row = -1
     first_threat_time = reaction_time = math.nan
     maneuvers = reversals = last_side = 0
     avoiding_prev = False
@@ -777,6 +778,8 @@ def simulate(
         if reached and not collided and not (terminate and off_now):
             success, time_to_goal = True, (n + 1) * dt
         collision = collision or collided
+        if collided:  # spec metric collision_obstacle: the row nearest after the colliding step
+            hit_row = int(np.argmin(gaps_now))
         if terminate:
             off_road = off_road or (off_now and not collided)  # the ending step's outcome; collision first
         else:
@@ -874,6 +877,7 @@ def simulate(
         "reward_angle": float(sums["angle"]),
         "share_eq1": float(n_eq1 / max(steps, 1)),
         "share_eq2": float(n_eq2 / max(steps, 1)),
+        "collision_obstacle": int(hit_row),
     }
     if edges is not None:  # spec "Road edges", Metrics
         metrics["off_road"] = bool(off_road)

@@ -31,6 +31,9 @@ def test_quick_run_reports_every_headline_figure_and_agrees_with_numpy():
     assert summary["ratio"] == pytest.approx(summary["vehicle_steps_per_s"]
                                              / summary["numpy_reference_vehicle_steps_per_s"])
     assert {row["method"] for row in summary["rows"]} == {"paper", "apf", "dwa"}
+    recorded = {(row["scenes"], row["obstacles"]) for row in summary["recorded_rows"]}
+    assert recorded == {("synthetic (CV)", 8), ("replay + edges", 64), ("replay + edges", 192)}
+    assert all(row["vehicle_steps_per_s"] > 0 and row["planner_obstacles"] == 16 for row in summary["recorded_rows"])
 
 
 # A hand-made module: %a comes from free_gaps (frame 2, whose parent is analyse_sectors), %b from a frame outside
