@@ -319,3 +319,13 @@ def test_cli_runs_every_method_and_writes_tables_figures_and_solutions(fixture_s
     assert set(table["outcome"]) <= {"goal", "collision", "off road", "timeout"}
     assert (out / "recorded_ZAM_Tests-1_1_T-1.png").stat().st_size > 10_000
     assert sorted(p.parent.name for p in solutions.glob("*/*.xml")) == sorted(jaxavoid.planners.METHODS)
+
+
+def test_jaxavoid_commonroad_resolves_lazily_without_loading_commonroad_io():
+    import subprocess
+    import sys
+
+    code = ("import sys, jaxavoid; module = jaxavoid.commonroad; "
+            "print(module.__name__, 'commonroad' in sys.modules)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=300)
+    assert result.stdout.split() == ["jaxavoid.recorded.commonroad", "False"]
