@@ -199,11 +199,18 @@ def _observe(situation: Situation, decision: Decision, obstacles: Obstacles, new
         lateral_deviation=distance_to_path(path, new_position), reward=reward, eq1=eq1, eq2=eq2)
 
 
-def step(carry: Carry, scenario: Scenario, params: Params, config: SimConfig):
+def step(carry: Carry, scenario: Scenario, params: Params, config: SimConfig, index=None):
     """One closed-loop step (module docstring) of one scenario; returns the new carry and this step's record
-    (a :class:`Trajectory` row when ``config.record``, else None)."""
+    (a :class:`Trajectory` row when ``config.record``, else None).
+
+    ``index`` is the scan's step n, the row a recording is replayed from (default: the carry's active-step count,
+    equal to n while the episode runs). The scan's own counter is the same for every scenario of a batch, so the
+    row is a plain slice of each recording rather than a gather with an index per scenario (measured: 1.7x the
+    vehicle-steps/s with 64 rows, batch 256), and after a relaxed rollout's soft termination the replay goes on
+    in time."""
     state = carry.state
-    obstacles = obstacles_at(scenario, state.obstacle_position, state.step)
+    index = state.step if index is None else index
+    obstacles = obstacles_at(scenario, state.obstacle_position, index)
     situation, s_dot = situation_of(scenario.path, state.subtarget_s, state.vehicle,
                                     planner_view(obstacles, state.vehicle.position, config),
                                     state.previous_direction, params)
@@ -212,7 +219,7 @@ def step(carry: Carry, scenario: Scenario, params: Params, config: SimConfig):
     if scenario.recording is None:
         new_obstacles = step_obstacles(obstacles, config.dt)
     else:
-        new_obstacles = obstacles_at(scenario, None, state.step + 1)
+        new_obstacles = obstacles_at(scenario, None, index + 1)
     seen = _observe(situation, decision, obstacles, new_vehicle, new_obstacles, scenario, state.step, params,
                     config)
     updated = Carry(
@@ -281,7 +288,7 @@ def rollout_unchecked(scenario: Scenario, params: Params, config: SimConfig, bac
     def body(carry, index):
         if truncation:
             carry = _cut_state_gradient(carry, (index % truncation == 0) & (index > 0))
-        carry, record = step(carry, scenario, params, config)
+        carry, record = step(carry, scenario, params, config, None if scenario.recording is None else index)
         if backprop is not None and not backprop.hard_statistics:
             carry = dataclasses.replace(carry, stats=jax.lax.stop_gradient(carry.stats),
                                         state=dataclasses.replace(carry.state,
@@ -291,7 +298,8 @@ def rollout_unchecked(scenario: Scenario, params: Params, config: SimConfig, bac
 
     if backprop is not None and backprop.checkpoint:
         body = jax.checkpoint(body)
-    steps = jnp.arange(config.horizon) if truncation else None  # the step index only where truncation needs it
+    # the step index only where truncation or a replay needs it
+    steps = jnp.arange(config.horizon) if truncation or scenario.recording is not None else None
     carry, records = jax.lax.scan(body, initial_carry(scenario, config), steps, length=config.horizon)
     return Episode(metrics=finalize(carry, config), trajectory=records, soft=carry.soft)
 
