@@ -26,6 +26,7 @@ CONFIG = ja.SimConfig(horizon=180, obstacle_capacity=CAPACITY, record=True)
 ROAD = {"num_obstacles": (2, 4), "capacity": CAPACITY, "road_length": 60.0}
 
 METRIC_NAMES = [f.name for f in dataclasses.fields(ja.Metrics)]
+ROW_FREE_METRICS = [name for name in METRIC_NAMES if name != "collision_obstacle"]  # the one that names a row
 OUTCOME_NAMES = ["success", "collision", "timeout", "steps"]
 
 
@@ -224,7 +225,11 @@ def test_permuting_obstacle_rows_changes_nothing(scenes, base_episode):
     assert not np.array_equal(np.asarray(permuted.obstacles.valid), np.asarray(obstacles.valid)) or \
         not np.array_equal(np.asarray(permuted.obstacles.position), np.asarray(obstacles.position))
     episode = numpy_tree(ja.evaluate(permuted, config=CONFIG, devices=single_device()))
-    assert_metrics_close(base_episode.metrics, episode.metrics, rtol=1e-6, atol=1e-6)
+    assert_metrics_close(base_episode.metrics, episode.metrics, rtol=1e-6, atol=1e-6, names=ROW_FREE_METRICS)
+    # collision_obstacle names a row: new row j holds the old row perms[j]
+    hit = np.asarray(episode.metrics.collision_obstacle)
+    mapped = np.where(hit >= 0, perms[np.arange(SCENES), np.maximum(hit, 0)], -1)
+    np.testing.assert_array_equal(mapped, np.asarray(base_episode.metrics.collision_obstacle))
     expected = dataclasses.replace(
         base_episode.trajectory,
         obstacle_position=np.take_along_axis(base_episode.trajectory.obstacle_position, perms[:, None, :, None],
@@ -251,7 +256,9 @@ def test_invalid_padding_rows_change_nothing(scenes, base_episode):
     ))
     config = CONFIG.replace(obstacle_capacity=capacity)
     episode = numpy_tree(ja.evaluate(padded, config=config, devices=single_device()))
-    assert_metrics_close(base_episode.metrics, episode.metrics, rtol=1e-6, atol=1e-6)
+    assert_metrics_close(base_episode.metrics, episode.metrics, rtol=1e-6, atol=1e-6, names=ROW_FREE_METRICS)
+    hit, base_hit = np.asarray(episode.metrics.collision_obstacle), np.asarray(base_episode.metrics.collision_obstacle)
+    np.testing.assert_array_equal(np.where(hit >= 0, hit - extra, -1), base_hit)  # the rows moved down by 3
     assert episode.trajectory.obstacle_position.shape == (SCENES, CONFIG.horizon, capacity, 2)
     trimmed = dataclasses.replace(episode.trajectory,
                                   obstacle_position=episode.trajectory.obstacle_position[:, :, extra:])
