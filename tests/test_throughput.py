@@ -34,6 +34,9 @@ def test_quick_run_reports_every_headline_figure_and_agrees_with_numpy():
     (road,) = summary["road"]  # --quick: the paper's method with and without road edges
     assert road["method"] == "paper" and road["with_edges"] > 0 and road["without_edges"] > 0
     assert road["with_over_without"] == pytest.approx(road["with_edges"] / road["without_edges"])
+    recorded = {(row["scenes"], row["obstacles"]) for row in summary["recorded_rows"]}
+    assert recorded == {("synthetic (CV)", 8), ("replay + edges", 64), ("replay + edges", 192)}
+    assert all(row["vehicle_steps_per_s"] > 0 and row["planner_obstacles"] == 16 for row in summary["recorded_rows"])
 
 
 # A hand-made module: %a comes from free_gaps (frame 2, whose parent is analyse_sectors), %b from a frame outside
