@@ -183,7 +183,7 @@ class Params:
     temperatures of the relaxed rollout (``relaxation``, used only for gradients). ``Params()`` gives the defaults.
 
     Leaves are scalars for one parameter set, or arrays with a common leading axis P for P sets
-    (see :func:`stack_params`).
+    (see :func:`stack_params`); ``policy`` holds a learned planner's weights (arrays of any shape) or None.
     """
 
     vehicle: VehicleParams = dataclasses.field(default_factory=VehicleParams)
@@ -193,6 +193,10 @@ class Params:
     apf: APFParams = dataclasses.field(default_factory=APFParams)
     dwa: DWAParams = dataclasses.field(default_factory=DWAParams)
     relaxation: RelaxationParams = dataclasses.field(default_factory=RelaxationParams)
+    # The learned policy planner's weights (``jaxavoid.planners.policy.PolicyWeights``, for
+    # ``SimConfig(method="policy")``), None otherwise: a pytree of arrays, not a group of named scalars, so it is
+    # outside ``flat``, ``to_json`` and ``validate_params`` (a policy is saved with ``jaxavoid.rl.save_policy``).
+    policy: Any = None
 
     def replace(self, **changes) -> Params:
         """A copy with dotted fields changed: ``params.replace(**{"planner.k1": 3.0, "reward.eta": -1.0})``."""
@@ -200,7 +204,7 @@ class Params:
         for dotted, value in changes.items():
             group, field = split_name(dotted)
             groups[group] = dataclasses.replace(groups[group], **{field: value})
-        return Params(**groups)
+        return Params(**groups, policy=self.policy)
 
     def flat(self) -> dict[str, Any]:
         """``{"vehicle.wheelbase": value, ...}`` for every field."""

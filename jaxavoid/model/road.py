@@ -101,14 +101,19 @@ def first_nearest(distance):
 
 def signed_edge_distance(edges: RoadEdges, point):
     """e(p) (module docstring): positive on the road, negative beyond an edge, +inf without edges. Scalar."""
+    return jnp.min(side_edge_distances(edges, point))
+
+
+def side_edge_distances(edges: RoadEdges, point):
+    """The signed distance to each side's edge (2,), in the order of ``edges`` (left, right): positive on the
+    road side, +inf for a side without segments. e(p) is their minimum."""
     qx, qy, cross = segment_offsets(edges, point)
     distance = jnp.where(edges.valid, safe_hypot(qx, qy), jnp.inf)  # (2, K)
     nearest = jnp.min(distance, axis=-1, keepdims=True)
     side_cross = jnp.sum(jnp.where(first_nearest(distance), cross, 0.0), axis=-1)
     sign = jnp.asarray(SIDE_SIGN, side_cross.dtype)
     inside = sign * side_cross >= 0.0
-    per_side = jnp.where(inside, nearest[:, 0], -nearest[:, 0])
-    return jnp.min(per_side)
+    return jnp.where(inside, nearest[:, 0], -nearest[:, 0])
 
 
 def clip_to_disc(edges: RoadEdges, position, radius):

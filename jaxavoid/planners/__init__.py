@@ -5,7 +5,7 @@ Adding a planner means one module that defines a :class:`~jaxavoid.planners.base
 """
 
 from jaxavoid.core.registry import register_method
-from jaxavoid.planners import apf, direct, dwa, free_sectors
+from jaxavoid.planners import apf, direct, dwa, free_sectors, policy
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, decide, straight_through
 
 PLANNERS: dict[str, Planner] = {planner.name: planner for planner in (
@@ -13,11 +13,14 @@ PLANNERS: dict[str, Planner] = {planner.name: planner for planner in (
     apf.PLANNER,
     dwa.PLANNER,
     direct.PLANNER,
+    policy.PLANNER,
 )}
 for _planner in PLANNERS.values():
     register_method(_planner.name)
 
-METHODS = tuple(PLANNERS)
+# The planners that run with the default Params(): every comparison and sweep over "all methods" means these. A
+# learned planner ("policy") needs its weights in Params(policy=...) and joins a comparison when given them.
+METHODS = tuple(name for name, planner in PLANNERS.items() if not planner.learned)
 
 
 def get_planner(name: str) -> Planner:

@@ -111,6 +111,7 @@ class Planner:
     parameters: Callable[[Params], Any]
     hard: DecisionFunction
     relaxed: DecisionFunction | None = None
+    learned: bool = False  # its parameters are trained weights (Params.policy), not defaults of Params
 
 
 def follow_direction(situation: Situation, direction, has_candidate, params: Params, *, speed_weight=None) -> Control:

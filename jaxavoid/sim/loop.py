@@ -169,22 +169,43 @@ def _observe(situation: Situation, decision: Decision, new_state: VehicleState, 
         lateral_deviation=distance_to_path(path, new_position), reward=reward, eq1=eq1, eq2=eq2)
 
 
+def obstacles_now(state: LoopState, scenario: Scenario) -> Obstacles:
+    """The scenario's obstacles at the state's positions."""
+    return Obstacles(state.obstacle_position, scenario.obstacles.velocity, scenario.obstacles.radius,
+                     scenario.obstacles.valid)
+
+
+def sense(state: LoopState, scenario: Scenario, params: Params):
+    """Step 1 of the loop (module docstring): the planner's :class:`~jaxavoid.planners.base.Situation` at
+    ``state`` and the sub-target speed ṡ (eq 3–6)."""
+    return situation_of(scenario.path, state.subtarget_s, state.vehicle, obstacles_now(state, scenario),
+                        state.previous_direction, params)
+
+
+def advance(state: LoopState, situation: Situation, s_dot, decision: Decision, scenario: Scenario, params: Params,
+            config: SimConfig):
+    """Steps 3–4 of the loop (module docstring) for a given ``decision``, whoever made it (a planner, or a learner
+    through :mod:`jaxavoid.rl`): the next :class:`LoopState` (not frozen when ``state`` is done: the caller masks)
+    and what the step observed (:class:`~jaxavoid.sim.carry.StepObservation`, its reward terms eq 12–17)."""
+    new_vehicle = bicycle_step(state.vehicle, decision.control, params.vehicle, config.dt)
+    new_obstacles = step_obstacles(situation.obstacles, config.dt)
+    seen = _observe(situation, decision, new_vehicle, new_obstacles, scenario, state.step, params, config)
+    new_state = LoopState(vehicle=new_vehicle, obstacle_position=new_obstacles.position,
+                          subtarget_s=state.subtarget_s + config.dt * s_dot, previous_direction=decision.direction,
+                          done=_ends(seen, config), step=state.step + 1)
+    return new_state, seen
+
+
 def step(carry: Carry, scenario: Scenario, params: Params, config: SimConfig):
     """One closed-loop step (module docstring) of one scenario; returns the new carry and this step's record
     (a :class:`Trajectory` row when ``config.record``, else None)."""
     state = carry.state
-    obstacles = Obstacles(state.obstacle_position, scenario.obstacles.velocity, scenario.obstacles.radius,
-                          scenario.obstacles.valid)
-    situation, s_dot = situation_of(scenario.path, state.subtarget_s, state.vehicle, obstacles,
-                                    state.previous_direction, params)
+    situation, s_dot = sense(state, scenario, params)
     decision = plan(situation, context_of(scenario), params, config)
-    new_vehicle = bicycle_step(state.vehicle, decision.control, params.vehicle, config.dt)
-    new_obstacles = step_obstacles(obstacles, config.dt)
-    seen = _observe(situation, decision, new_vehicle, new_obstacles, scenario, state.step, params, config)
+    new_state, seen = advance(state, situation, s_dot, decision, scenario, params, config)
+    new_vehicle = new_state.vehicle
     updated = Carry(
-        state=LoopState(vehicle=new_vehicle, obstacle_position=new_obstacles.position,
-                        subtarget_s=state.subtarget_s + config.dt * s_dot, previous_direction=decision.direction,
-                        done=_ends(seen, config), step=state.step + 1),
+        state=new_state,
         stats=update_statistics(carry.stats, seen, state.step, config.dt, config.road_departure == "terminate"),
         soft=None if carry.soft is None else soft_step(
             carry.soft, state.vehicle.position, new_vehicle.position, state.vehicle.heading, new_vehicle.heading,
