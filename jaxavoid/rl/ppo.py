@@ -1,0 +1,353 @@
+"""PPO in JAX, PureJaxRL-style: ``train = make_train(config)``, ``train(key, reward)`` is the whole training, one
+pure function to ``jit`` and ``vmap`` (over seeds and over reward parameter sets at once: :func:`train_grid`).
+
+One update (Schulman et al., 2017): ``num_steps`` steps of ``num_envs`` environments (``AvoidEnv`` under ``vmap``,
+auto-reset), generalised advantage estimation (GAE, Schulman et al., 2016),
+
+    δ_t = r_t + γ·V(o_{t+1})·(1 − d_t) − V(o_t),    A_t = δ_t + γ·λ·(1 − d_t)·A_{t+1},
+
+with d_t = terminated or truncated; a *truncated* step adds γ·V(final observation) to r_t, so the time limit is not
+mistaken for an end of the task. Then ``update_epochs`` epochs over ``num_minibatches`` shuffled minibatches of the
+clipped surrogate,
+
+    L = −E[min(ρ_t·Â_t, clip(ρ_t, 1 − ε, 1 + ε)·Â_t)] + c_v·E[(V − (A + V_old))²] − c_e·H[π],
+
+Â normalised per minibatch; optax adam with global-norm clipping and a linear learning-rate schedule. The policy
+is a diagonal Gaussian whose mean is :func:`jaxavoid.planners.policy.mlp` (the planner acts on the mean) and whose
+log standard deviation is a free vector; the critic is a separate MLP.
+
+Why not rejax: it installs with this JAX (0.1.3, through distrax and a nightly TensorFlow Probability) and its
+``env_params`` are traced, but its ``train`` runs the whole training with no resumable state between chunks, and its
+flax networks are not the planner's plain-JAX forward pass; this module is the ~300 lines that give both.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from jaxavoid.core.pytree import pytree_dataclass
+from jaxavoid.core.validation import NON_NEGATIVE, POSITIVE, Interval, ValidationError, check_float, check_int
+from jaxavoid.model.params import Params, RewardParams, SimConfig
+from jaxavoid.model.scenarios import random_road
+from jaxavoid.planners.policy import PolicyLayout, PolicyWeights, mlp
+from jaxavoid.rl.env import AvoidEnv
+
+UNIT = Interval(0.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """Static training configuration (hashable). Defaults: the ``jaxavoid train`` run.
+
+    Attributes:
+        num_envs, num_steps: environments and steps per update (batch num_envs·num_steps).
+        total_timesteps: environment steps per run; updates = total_timesteps // (num_envs·num_steps).
+        update_epochs, num_minibatches: passes over each batch and minibatches per pass.
+        gamma, gae_lambda: γ and λ of GAE.  clip_eps: ε.  vf_coef, ent_coef: c_v, c_e.
+        learning_rate, anneal_lr: adam's rate, decayed linearly to 0 when ``anneal_lr``.  max_grad_norm: global norm.
+        reward_scale: rewards are multiplied by this before GAE (the guided return is O(100)).
+        init_log_std: the policy's initial log σ.  layout: :class:`~jaxavoid.planners.policy.PolicyLayout`.
+        bank_size, bank_seed: the training scenario bank, ``random_road(key(bank_seed), bank_size, road=True)``.
+        horizon: steps before truncation (``SimConfig.horizon``).
+    """
+
+    num_envs: int = 256
+    num_steps: int = 64
+    total_timesteps: int = 4_194_304
+    update_epochs: int = 4
+    num_minibatches: int = 8
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2
+    vf_coef: float = 0.5
+    ent_coef: float = 0.0
+    learning_rate: float = 3e-4
+    anneal_lr: bool = True
+    max_grad_norm: float = 0.5
+    reward_scale: float = 0.1
+    init_log_std: float = -1.0
+    layout: PolicyLayout = dataclasses.field(default_factory=PolicyLayout)
+    bank_size: int = 2048
+    bank_seed: int = 0
+    horizon: int = 400
+
+    def __post_init__(self):
+        for name in ("num_envs", "num_steps", "update_epochs", "num_minibatches", "bank_size", "horizon"):
+            check_int(f"ppo.{name}", getattr(self, name), 1)
+        check_int("ppo.bank_seed", self.bank_seed, 0)
+        check_int("ppo.total_timesteps", self.total_timesteps, self.num_envs * self.num_steps)
+        if (self.num_envs * self.num_steps) % self.num_minibatches:
+            raise ValidationError(f"ppo.num_minibatches ({self.num_minibatches}) must divide num_envs·num_steps "
+                                  f"({self.num_envs * self.num_steps})")
+        for name in ("gamma", "gae_lambda"):
+            check_float(f"ppo.{name}", getattr(self, name), UNIT)
+        for name in ("clip_eps", "learning_rate", "max_grad_norm", "reward_scale"):
+            check_float(f"ppo.{name}", getattr(self, name), POSITIVE)
+        for name in ("vf_coef", "ent_coef"):
+            check_float(f"ppo.{name}", getattr(self, name), NON_NEGATIVE)
+        check_float("ppo.init_log_std", self.init_log_std, Interval(-5.0, 2.0))
+        if not isinstance(self.layout, PolicyLayout):
+            raise ValidationError(f"ppo.layout must be a PolicyLayout, got {type(self.layout).__name__}")
+
+    @property
+    def num_updates(self) -> int:
+        return self.total_timesteps // (self.num_envs * self.num_steps)
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.num_steps
+
+    def replace(self, **changes) -> PPOConfig:
+        return dataclasses.replace(self, **changes)
+
+
+@pytree_dataclass
+class Runner:
+    """Everything one training run carries between updates (checkpointed as it is).
+
+    Attributes:
+        network: {"actor": (kernels, biases), "log_std": (A,), "critic": (kernels, biases)}.
+        opt_state: optax state.  env_state: the E environments' states.  obs: (E, D).  returns: (E,) the running
+        episode returns.  key: a raw uint32 PRNG key (2,).  update: int32, updates done.
+    """
+
+    network: Any
+    opt_state: Any
+    env_state: Any
+    obs: Any
+    returns: Any
+    key: Any
+    update: Any
+
+
+def build_env(config: PPOConfig, params: Params | None = None) -> AvoidEnv:
+    """The training environment: a bank of ``bank_size`` random roads with edges (key ``bank_seed``)."""
+    bank = random_road(jax.random.key(config.bank_seed), config.bank_size, road=True)
+    return AvoidEnv(bank, SimConfig(horizon=config.horizon), config.layout, params)
+
+
+def _dense(key, fan_in, fan_out, scale):
+    return jax.nn.initializers.orthogonal(scale)(key, (fan_in, fan_out)), jnp.zeros((fan_out,))
+
+
+def _init_mlp(key, sizes, last_scale):
+    """Orthogonal weights (√2 for the tanh layers, ``last_scale`` for the output), zero biases."""
+    keys = jax.random.split(key, len(sizes) - 1)
+    scales = [math.sqrt(2.0)] * (len(sizes) - 2) + [last_scale]
+    layers = [_dense(k, a, b, s) for k, a, b, s in zip(keys, sizes[:-1], sizes[1:], scales, strict=True)]
+    return tuple(w for w, _ in layers), tuple(b for _, b in layers)
+
+
+def init_network(key, config: PPOConfig):
+    """The actor-critic: actor D → hidden → A (output scale 0.01: a ≈ 0 at first, the direct planner in the
+    ``"direction"`` mode), log σ = ``init_log_std``, critic D → hidden → 1."""
+    layout = config.layout
+    actor_key, critic_key = jax.random.split(key)
+    sizes = (layout.observation_size, *layout.hidden)
+    return {"actor": _init_mlp(actor_key, (*sizes, layout.action_size), 0.01),
+            "log_std": jnp.full((layout.action_size,), config.init_log_std),
+            "critic": _init_mlp(critic_key, (*sizes, 1), 1.0)}
+
+
+def policy_weights(network, layout: PolicyLayout) -> PolicyWeights:
+    """The planner's parameter pytree (``Params.policy``) of a network: the actor."""
+    kernels, biases = network["actor"]
+    return PolicyWeights(kernels=tuple(kernels), biases=tuple(biases), layout=layout)
+
+
+def _log_prob(mean, log_std, action):
+    """log N(action; mean, σ²) of the diagonal Gaussian, summed over the action axis."""
+    z = (action - mean) * jnp.exp(-log_std)
+    return jnp.sum(-0.5 * z * z - log_std - 0.5 * math.log(2.0 * math.pi), axis=-1)
+
+
+def _evaluate(network, obs):
+    mean = mlp(*network["actor"], obs)
+    value = mlp(*network["critic"], obs)[..., 0]
+    return mean, value
+
+
+def _optimizer(config: PPOConfig):
+    steps_per_update = config.update_epochs * config.num_minibatches
+    if config.anneal_lr:
+        rate = optax.linear_schedule(config.learning_rate, 0.0, config.num_updates * steps_per_update)
+    else:
+        rate = config.learning_rate
+    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(rate, eps=1e-5))
+
+
+@pytree_dataclass
+class Transition:
+    """One step of E environments (leading axis E; a rollout stacks T of them)."""
+
+    obs: Any
+    action: Any
+    log_prob: Any
+    value: Any
+    reward: Any
+    done: Any
+    outcome: Any
+
+
+def _rollout(env: AvoidEnv, env_params, network, runner: Runner, config: PPOConfig):
+    """``num_steps`` steps of the E environments under the current policy: (runner, Transition (T, E, …))."""
+    step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+
+    def body(carry, _):
+        env_state, obs, returns, key = carry
+        key, action_key, step_key = jax.random.split(key, 3)
+        mean, value = _evaluate(network, obs)
+        action = mean + jnp.exp(network["log_std"]) * jax.random.normal(action_key, mean.shape)
+        new_obs, env_state, reward, terminated, truncated, info = step(
+            jax.random.split(step_key, config.num_envs), env_state, action, env_params)
+        done = terminated | truncated
+        # the time limit is not the task's end: bootstrap a truncated step from its final observation
+        _, final_value = _evaluate(network, info["final_observation"])
+        bootstrap = jnp.where(truncated & ~terminated, config.gamma * final_value, 0.0)
+        returns = returns + reward
+        outcome = {"done": done, "success": done & info["reached"] & ~info["collided"] & ~info["off_road"],
+                   "collision": done & info["collided"], "off_road": done & info["off_road"] & ~info["collided"],
+                   "timeout": truncated & ~terminated, "return": jnp.where(done, returns, 0.0)}
+        returns = jnp.where(done, 0.0, returns)
+        transition = Transition(obs=obs, action=action, log_prob=_log_prob(mean, network["log_std"], action),
+                                value=value, reward=reward * config.reward_scale + bootstrap, done=done,
+                                outcome=outcome)
+        return (env_state, new_obs, returns, key), transition
+
+    carry = (runner.env_state, runner.obs, runner.returns, runner.key)
+    (env_state, obs, returns, key), transitions = jax.lax.scan(body, carry, None, length=config.num_steps)
+    return dataclasses.replace(runner, env_state=env_state, obs=obs, returns=returns, key=key), transitions
+
+
+def gae(transitions: Transition, last_value, gamma, lam):
+    """Advantages and value targets (T, E) by the GAE recursion (module docstring), backwards in one scan."""
+    def body(carry, transition):
+        advantage, next_value = carry
+        mask = 1.0 - transition.done
+        delta = transition.reward + gamma * next_value * mask - transition.value
+        advantage = delta + gamma * lam * mask * advantage
+        return (advantage, transition.value), advantage
+
+    _, advantages = jax.lax.scan(body, (jnp.zeros_like(last_value), last_value), transitions, reverse=True)
+    return advantages, advantages + transitions.value
+
+
+def _loss(network, batch, config: PPOConfig):
+    """The clipped surrogate, value and entropy terms (module docstring) of one minibatch."""
+    obs, action, old_log_prob, advantage, target = batch
+    mean, value = _evaluate(network, obs)
+    log_std = network["log_std"]
+    ratio = jnp.exp(_log_prob(mean, log_std, action) - old_log_prob)
+    advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
+    surrogate = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1.0 - config.clip_eps, 1.0 + config.clip_eps)
+                            * advantage)
+    value_loss = 0.5 * jnp.mean((value - target) ** 2)
+    entropy = jnp.sum(log_std + 0.5 * math.log(2.0 * math.pi * math.e))
+    total = -surrogate.mean() + config.vf_coef * value_loss - config.ent_coef * entropy
+    return total, {"value_loss": value_loss, "entropy": entropy, "approx_kl": jnp.mean((ratio - 1.0) - jnp.log(ratio))}
+
+
+def _learn(network, opt_state, batch, key, optimizer, config: PPOConfig):
+    """``update_epochs`` epochs of shuffled minibatches; returns (network, opt_state, mean loss diagnostics)."""
+    grad = jax.value_and_grad(_loss, has_aux=True)
+
+    def minibatch_step(state, minibatch):
+        network, opt_state = state
+        (_, aux), grads = grad(network, minibatch, config)
+        updates, opt_state = optimizer.update(grads, opt_state, network)
+        return (optax.apply_updates(network, updates), opt_state), aux
+
+    def epoch(state, epoch_key):
+        order = jax.random.permutation(epoch_key, config.batch_size)
+        shuffled = jax.tree_util.tree_map(
+            lambda x: x[order].reshape((config.num_minibatches, -1, *x.shape[1:])), batch)
+        return jax.lax.scan(minibatch_step, state, shuffled)
+
+    (network, opt_state), aux = jax.lax.scan(epoch, (network, opt_state),
+                                             jax.random.split(key, config.update_epochs))
+    return network, opt_state, jax.tree_util.tree_map(jnp.mean, aux)
+
+
+def _update_metrics(transitions: Transition, aux, config: PPOConfig):
+    """Per update: the outcome shares of the episodes that ended in it (NaN when none did), their mean return, and
+    the learner's diagnostics."""
+    outcome = transitions.outcome
+    ended = jnp.sum(outcome["done"])
+    share = {name: jnp.where(ended > 0, jnp.sum(outcome[name]) / jnp.maximum(ended, 1), jnp.nan)
+             for name in ("success", "collision", "off_road", "timeout", "return")}
+    return {**share, "episodes": ended, **aux}
+
+
+def make_train(config: PPOConfig, env: AvoidEnv | None = None):
+    """``train(key, reward=None) -> (Runner, metrics)``: the whole training (``config.num_updates`` updates) as one
+    pure function; ``key`` a raw PRNG key (2,) uint32, ``reward`` a :class:`~jaxavoid.model.params.RewardParams`
+    (traced: vmap over it) or None for the environment's own. Metrics have a leading axis U (updates).
+
+    The returned function also has ``train.init(key, reward) -> Runner``, ``train.update(runner, reward)`` (one
+    update, and its metrics) and ``train.chunk(runner, reward, count)`` (``count`` updates, static), for a run that
+    is split into chunks to show progress and save checkpoints; and ``train.env``, ``train.config``.
+    """
+    env = build_env(config) if env is None else env
+    optimizer = _optimizer(config)
+
+    def env_params_of(reward):
+        base = env.default_params
+        return base if reward is None else env.with_reward(base, reward)
+
+    def init(key, reward=None) -> Runner:
+        network_key, reset_key, key = jax.random.split(key, 3)
+        network = init_network(network_key, config)
+        obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(reset_key, config.num_envs),
+                                                                env_params_of(reward))
+        return Runner(network=network, opt_state=optimizer.init(network), env_state=env_state, obs=obs,
+                      returns=jnp.zeros((config.num_envs,)), key=key, update=jnp.zeros((), jnp.int32))
+
+    def update(runner: Runner, reward=None):
+        runner, transitions = _rollout(env, env_params_of(reward), runner.network, runner, config)
+        _, last_value = _evaluate(runner.network, runner.obs)
+        advantages, targets = gae(transitions, last_value, config.gamma, config.gae_lambda)
+        flat = jax.tree_util.tree_map(lambda x: x.reshape((config.batch_size, *x.shape[2:])),
+                                      (transitions.obs, transitions.action, transitions.log_prob, advantages,
+                                       targets))
+        key, learn_key = jax.random.split(runner.key)
+        network, opt_state, aux = _learn(runner.network, runner.opt_state, flat, learn_key, optimizer, config)
+        runner = dataclasses.replace(runner, network=network, opt_state=opt_state, key=key, update=runner.update + 1)
+        return runner, _update_metrics(transitions, aux, config)
+
+    def chunk(runner: Runner, reward=None, count: int = 1):
+        return jax.lax.scan(lambda r, _: update(r, reward), runner, None, length=count)
+
+    def train(key, reward=None):
+        return chunk(init(key, reward), reward, config.num_updates)
+
+    train.init, train.update, train.chunk, train.env, train.config = init, update, chunk, env, config
+    return train
+
+
+def reward_grid(settings) -> RewardParams:
+    """Stack R reward settings (dicts of RewardParams fields, e.g. ``{"eta": 0.0, "beta": 0.0}``) into one
+    RewardParams with leading axis R."""
+    rewards = [dataclasses.replace(RewardParams(), **dict(setting)) for setting in settings]
+    if not rewards:
+        raise ValidationError("reward_grid needs at least one reward setting")
+    return jax.tree_util.tree_map(lambda *leaves: jnp.stack([jnp.asarray(x, jnp.float32) for x in leaves]),
+                                  *rewards)
+
+
+def grid(function, keys, rewards):
+    """``function(key, reward, ...)`` vmapped over seeds (``keys`` (S, 2)) inside reward settings (``rewards``,
+    leading axis R): results with leading axes (R, S)."""
+    return jax.vmap(jax.vmap(function, in_axes=(0, None)), in_axes=(None, 0))(keys, rewards)
+
+
+def train_grid(config: PPOConfig, seeds, rewards: RewardParams):
+    """R reward settings × S seeds trained in one jitted, vmapped call: (Runner, metrics) with axes (R, S, …)."""
+    train = make_train(config)
+    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds, jnp.uint32))
+    return jax.jit(lambda k, r: grid(train, k, r))(keys, rewards)
