@@ -73,6 +73,7 @@ _LAZY_FUNCTIONS = {
     "load_results": ("jaxavoid.experiments.sweep_storage", "load_results"),
     "run_sweep": ("jaxavoid.experiments.sweep", "run_sweep"),
     "tune": ("jaxavoid.experiments.tuning", "tune"),
+    "load_policy": ("jaxavoid.rl.policy_file", "load_policy"),
 }
 
 
@@ -96,7 +97,7 @@ __all__ = [
     "Control", "Episode", "Metrics", "Obstacles", "Params", "Path", "PlannerParams", "RelaxationParams",
     "RewardParams", "Scenario", "SimConfig", "TrackingParams", "Trajectory", "ValidationError", "VehicleParams",
     "VehicleState", "compare", "concatenate_scenarios", "configure_cpu", "dynamics", "evaluate", "from_arrays",
-    "geometry", "gradcheck", "load_results", "loop", "make_path", "objectives", "obstacles", "paper_road",
+    "geometry", "gradcheck", "load_policy", "load_results", "loop", "make_path", "objectives", "obstacles", "paper_road",
     "parameter_names", "path", "random_road", "relaxed", "reward", "rollout", "run_sweep", "samplers",
     "scenarios", "sectors", "sensitivity", "stack_params", "stack_scenarios", "tune", "tuning",
 ]

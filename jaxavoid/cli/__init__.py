@@ -33,10 +33,17 @@ Subcommands:
     ``DIR/tuned_params.json`` (``Params.from_json``), ``learning_curves.png``, ``before_after.csv`` and
     ``history.csv``. A progress bar shows the step, the loss and the best validation score.
 
+``jaxavoid train --out DIR [--config FILE.toml] [--seeds N] [--timesteps N] [--heldout N] [--heldout-seed S]``
+    PPO on the paper's reward (:mod:`jaxavoid.rl.training`, needs the ``rl`` extra): R reward settings × S seeds in
+    one vmapped call per chunk of updates, behind a progress bar, resuming from ``DIR/checkpoint.npz``; writes
+    ``DIR/policy.npz`` (``jaxavoid.load_policy``), ``learning_curves.png``, ``metrics.csv`` (per setting, seed and
+    update) and ``heldout.csv`` (the policy on held-out random roads with edges), and prints the held-out outcome
+    shares with 95 % intervals. ``jaxavoid compare --policy FILE`` adds the policy to the comparison.
+
 Bad options or values are refused by argparse before anything runs: a one-line error naming the option, exit 2.
 
 One module per subcommand (:mod:`~jaxavoid.cli.demo`, :mod:`~jaxavoid.cli.compare`, :mod:`~jaxavoid.cli.sweep`,
-:mod:`~jaxavoid.cli.tune`), their shared options in :mod:`jaxavoid.cli.options`. This is the only layer that
+:mod:`~jaxavoid.cli.tune`, :mod:`~jaxavoid.cli.train`), their shared options in :mod:`jaxavoid.cli.options`. This is the only layer that
 imports argparse; the commands call the experiments for their tables and :mod:`jaxavoid.viz` for their figures.
 """
 
@@ -47,12 +54,13 @@ import argparse
 from jaxavoid.cli.compare import add_compare_command
 from jaxavoid.cli.demo import add_demo_command
 from jaxavoid.cli.sweep import add_sweep_command
+from jaxavoid.cli.train import add_train_command
 from jaxavoid.cli.tune import add_tune_command
 from jaxavoid.core.config import configure_cpu
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``jaxavoid`` parser with its four subcommands; each sets ``handler`` and ``command_parser``."""
+    """The ``jaxavoid`` parser with its five subcommands; each sets ``handler`` and ``command_parser``."""
     parser = argparse.ArgumentParser(prog="jaxavoid", description="Dynamic obstacle avoidance with moving "
                                      "sub-targets, as a JAX-vectorised batch evaluator.")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -60,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_compare_command(commands)
     add_sweep_command(commands)
     add_tune_command(commands)
+    add_train_command(commands)
     return parser
 
 

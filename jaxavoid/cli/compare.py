@@ -10,7 +10,9 @@ from jaxavoid.cli.options import add_random_road_options, integer_option, prepar
 from jaxavoid.core.validation import ValidationError
 from jaxavoid.experiments import compare
 from jaxavoid.experiments.compare_report import report
+from jaxavoid.model.params import Params
 from jaxavoid.planners import PLANNERS
+from jaxavoid.rl.policy_file import load_policy
 
 
 def add_compare_command(commands) -> None:
@@ -30,6 +32,8 @@ def add_compare_command(commands) -> None:
                         help="timed single-vehicle decisions per response scenario, >= 1 (default: 200)")
     parser.add_argument("--latency-batch", metavar="B", type=integer_option(1), default=4096,
                         help="vehicles of the amortised-latency batch, >= 1 (default: 4096)")
+    parser.add_argument("--policy", metavar="FILE", default=None,
+                        help="also compare a trained policy (jaxavoid train's policy.npz) as the method 'policy'")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(handler=run_compare, command_parser=parser)
 
@@ -41,7 +45,10 @@ def run_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     folder = prepare_out(parser, args.out)
     start = time.perf_counter()
     try:
-        comparison = compare.compare(args.scenarios, args.seed, horizon=args.horizon,
+        params, methods = Params(), compare.COMPARED_METHODS
+        if args.policy is not None:
+            params, methods = Params(policy=load_policy(args.policy)), (*methods, "policy")
+        comparison = compare.compare(args.scenarios, args.seed, params=params, horizon=args.horizon, methods=methods,
                                      latency_calls=args.latency_calls, latency_batch=args.latency_batch,
                                      progress=not args.no_progress)
     except ValidationError as error:

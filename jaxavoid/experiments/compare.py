@@ -62,7 +62,7 @@ from jaxavoid.experiments.stats import host_metrics, mean_interval, timed_calls
 from jaxavoid.experiments.storage import atomic_csv, atomic_parquet
 from jaxavoid.model.params import Params, SimConfig, validate_params
 from jaxavoid.model.scenarios import Scenario, concatenate_scenarios, paper_road, random_road
-from jaxavoid.planners import METHODS
+from jaxavoid.planners import METHODS, PLANNERS
 from jaxavoid.sim.loop import Episode, decide, evaluate, shard_scenarios
 
 COMPARED_METHODS = METHODS  # ("paper", "apf", "dwa", "direct")
@@ -255,9 +255,9 @@ def _validate(scenarios, seed, horizon, latency_calls, latency_batch, latency_re
     check_int("latency_calls", latency_calls, 1)
     check_int("latency_batch", latency_batch, 1)
     check_int("latency_repeats", latency_repeats, 1)
-    unknown = [m for m in methods if m not in METHODS]
+    unknown = [m for m in methods if m not in PLANNERS]
     if unknown or not methods:
-        raise ValidationError(f"methods must be a non-empty subset of {list(METHODS)}, got {list(methods)}")
+        raise ValidationError(f"methods must be a non-empty subset of {list(PLANNERS)}, got {list(methods)}")
     if "paper" not in methods:
         raise ValidationError("methods must include 'paper': the differences are paper − reference")
 
@@ -272,7 +272,8 @@ def compare(scenarios: int = DEFAULT_SCENARIOS, seed: int = 0, *, params: Params
         scenarios: number of random roads S for the statistics. seed: their PRNG seed.
         params: the parameter set of every method (each reads its own groups); default ``Params()``.
         horizon: steps per episode (default ``SimConfig().horizon``, 400 × 0.05 s).
-        methods: which of :data:`COMPARED_METHODS` (``paper`` included).
+        methods: which of :data:`COMPARED_METHODS` (``paper`` included), and ``"policy"`` (a trained policy, whose
+            weights ``params.policy`` holds: ``jaxavoid compare --policy FILE``).
         latency_calls: single-vehicle decisions timed per response scenario (median reported; ≥ 100 advised).
         latency_batch, latency_repeats: the batch of the amortised latency (the first ``latency_batch`` random
             roads, repeated cyclically when S is smaller) and the number of batched calls timed.
@@ -283,6 +284,8 @@ def compare(scenarios: int = DEFAULT_SCENARIOS, seed: int = 0, *, params: Params
     methods = tuple(methods)
     _validate(scenarios, seed, horizon, latency_calls, latency_batch, latency_repeats, methods)
     validate_params(params)
+    if any(PLANNERS[method].learned for method in methods) and params.policy is None:
+        raise ValidationError("the 'policy' method needs trained weights: Params(policy=jaxavoid.load_policy(FILE))")
     base = SimConfig(horizon=horizon)
     capacity = base.obstacle_capacity
 

@@ -117,9 +117,10 @@ def observation_names(layout: PolicyLayout) -> list[str]:
 
 def mlp(kernels, biases, x):
     """The network: x (..., D) → tanh hidden layers → linear output (..., out)."""
+    lead = (None,) * (jnp.ndim(x) - 1)  # explicit broadcasting of the biases over a batch of observations
     for kernel, bias in zip(kernels[:-1], biases[:-1], strict=True):
-        x = jnp.tanh(x @ kernel + bias)
-    return x @ kernels[-1] + biases[-1]
+        x = jnp.tanh(x @ kernel + bias[lead])
+    return x @ kernels[-1] + biases[-1][lead]
 
 
 def path_frame(path, position, heading):
@@ -144,12 +145,12 @@ def _car_frame(vectors, heading):
 def _obstacle_rows(obstacles: Obstacles, state, params: Params, count: int):
     """(K, 6): the K nearest sensed obstacles (surface distance below the sensing range), nearest first."""
     position = jnp.stack([state.x, state.y])
-    relative = obstacles.position - position
+    relative = obstacles.position - position[None, :]
     surface = jnp.sqrt(jnp.sum(relative * relative, axis=-1)) - obstacles.radius - params.vehicle.radius
     sensed = obstacles.valid & (surface < params.planner.sensing_range)
     own_velocity = state.speed * jnp.stack([jnp.cos(state.heading), jnp.sin(state.heading)])
     rows = jnp.concatenate([_car_frame(relative, state.heading) / OBSTACLE_SCALE,
-                            _car_frame(obstacles.velocity - own_velocity, state.heading) / VELOCITY_SCALE,
+                            _car_frame(obstacles.velocity - own_velocity[None, :], state.heading) / VELOCITY_SCALE,
                             obstacles.radius[:, None], jnp.ones_like(obstacles.radius)[:, None]], axis=-1)
     rows = jnp.where(sensed[:, None], rows, 0.0)
     count = min(count, obstacles.radius.shape[-1])

@@ -151,7 +151,7 @@ def init_network(key, config: PPOConfig):
     actor_key, critic_key = jax.random.split(key)
     sizes = (layout.observation_size, *layout.hidden)
     return {"actor": _init_mlp(actor_key, (*sizes, layout.action_size), 0.01),
-            "log_std": jnp.full((layout.action_size,), config.init_log_std),
+            "log_std": jnp.full((layout.action_size,), config.init_log_std, jnp.float32),
             "critic": _init_mlp(critic_key, (*sizes, 1), 1.0)}
 
 
@@ -163,6 +163,7 @@ def policy_weights(network, layout: PolicyLayout) -> PolicyWeights:
 
 def _log_prob(mean, log_std, action):
     """log N(action; mean, σ²) of the diagonal Gaussian, summed over the action axis."""
+    log_std = jnp.broadcast_to(log_std, mean.shape)
     z = (action - mean) * jnp.exp(-log_std)
     return jnp.sum(-0.5 * z * z - log_std - 0.5 * math.log(2.0 * math.pi), axis=-1)
 
@@ -203,7 +204,8 @@ def _rollout(env: AvoidEnv, env_params, network, runner: Runner, config: PPOConf
         env_state, obs, returns, key = carry
         key, action_key, step_key = jax.random.split(key, 3)
         mean, value = _evaluate(network, obs)
-        action = mean + jnp.exp(network["log_std"]) * jax.random.normal(action_key, mean.shape)
+        std = jnp.broadcast_to(jnp.exp(network["log_std"]), mean.shape)
+        action = mean + std * jax.random.normal(action_key, mean.shape)
         new_obs, env_state, reward, terminated, truncated, info = step(
             jax.random.split(step_key, config.num_envs), env_state, action, env_params)
         done = terminated | truncated

@@ -1,0 +1,183 @@
+"""The learning environment against the closed loop it is built on (issue 15): the same step, the same metrics,
+gymnax's reset and auto-reset, 4,096 environments under one compilation; the policy planner; PPO's pieces."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+pytest.importorskip("gymnax")
+
+from jaxavoid import Params, SimConfig, evaluate, random_road  # noqa: E402
+from jaxavoid.model.scenarios import paper_road  # noqa: E402
+from jaxavoid.planners import get_planner  # noqa: E402
+from jaxavoid.planners import decide as planner_decide  # noqa: E402
+from jaxavoid.planners.policy import PolicyLayout, PolicyWeights, observe, policy_action  # noqa: E402
+from jaxavoid.rl.env import AvoidEnv, EnvState  # noqa: E402
+from jaxavoid.sim.carry import initial_carry  # noqa: E402
+from jaxavoid.sim.loop import context_of, sense, step  # noqa: E402
+
+HORIZON = 400
+
+
+def _row(batch, index):
+    return jax.tree_util.tree_map(lambda leaf: leaf[index], batch)
+
+
+@pytest.fixture(scope="module")
+def roads():
+    return random_road(jax.random.key(7), 12, road=True)
+
+
+def _carry_after(scenario, steps, config):
+    carry = initial_carry(scenario, config)
+    one = jax.jit(lambda c: step(c, scenario, Params(), config))
+    for _ in range(steps):
+        carry, _ = one(carry)
+    return carry
+
+
+def test_env_step_equals_the_loop_step(roads):
+    """Direction mode, a = 0, is φ_s = φ_T: the direct planner's decision. Thirty loop steps in, one env step gives
+    the loop's next state bit for bit and the same reward terms."""
+    config = SimConfig(method="direct", record=True)
+    env = AvoidEnv(roads, SimConfig())
+    scenario = _row(roads, 2)
+    carry = _carry_after(scenario, 30, config)
+    expected, record = jax.jit(lambda c: step(c, scenario, Params(), config))(carry)
+    state = EnvState(time=jnp.asarray(30, jnp.int32), loop=carry.state, scenario=scenario)
+    _, new, reward, terminated, info = jax.jit(env.step_env)(jax.random.PRNGKey(0), state, jnp.zeros(1),
+                                                             env.default_params)
+    for got, want in zip(jax.tree_util.tree_leaves(new.loop), jax.tree_util.tree_leaves(expected.state), strict=True):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    assert float(reward) == float(record.reward)
+    assert bool(terminated) == bool(expected.state.done)
+    for term in ("goal", "collision", "time", "distance", "angle"):
+        step_value = float(getattr(expected.stats, f"reward_{term}")) - float(getattr(carry.stats, f"reward_{term}"))
+        assert float(info[f"reward_{term}"]) == pytest.approx(step_value, abs=1e-5)
+    assert float(info["reward_distance"]) != 0.0  # the term is live here, not trivially equal
+
+
+def _through_env(env, scenarios, choose, memory0):
+    """Run every scenario through env.step_env (no auto-reset), actions from ``choose(state, memory) -> (action,
+    memory)``; frozen once terminated. Returns the metrics evaluate reports, from the env's side."""
+    def one(scenario):
+        state = EnvState(time=jnp.zeros((), jnp.int32), loop=initial_carry(scenario).state, scenario=scenario)
+
+        def body(carry, _):
+            state, memory, total, done, outcome = carry
+            action, new_memory = choose(state, memory)
+            _, new, reward, terminated, info = env.step_env(jax.random.PRNGKey(0), state, action, env.default_params)
+            keep = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(done, y, x), a, b)  # noqa: E731
+            success = info["reached"] & ~info["collided"] & ~info["off_road"]
+            outcome = jnp.where(done, outcome, jnp.stack([success, info["collided"],
+                                                          info["off_road"] & ~info["collided"]]))
+            steps = jnp.where(done, 0, 1)
+            return (keep(new, state), keep(new_memory, memory), total + jnp.where(done, 0.0, reward),
+                    done | terminated, outcome), steps
+
+        init = (state, memory0(scenario), jnp.zeros(()), jnp.zeros((), bool), jnp.zeros(3, bool))
+        (_, _, total, _, outcome), steps = jax.lax.scan(body, init, None, length=HORIZON)
+        return outcome, total, jnp.sum(steps)
+
+    return jax.jit(jax.vmap(one))(scenarios)
+
+
+def _check_against_evaluate(metrics, outcome, total, steps):
+    np.testing.assert_array_equal(np.asarray(outcome[:, 0]), np.asarray(metrics.success))
+    np.testing.assert_array_equal(np.asarray(outcome[:, 1]), np.asarray(metrics.collision))
+    np.testing.assert_array_equal(np.asarray(outcome[:, 2]), np.asarray(metrics.off_road))
+    np.testing.assert_array_equal(np.asarray(steps), np.asarray(metrics.steps))
+    np.testing.assert_allclose(np.asarray(total), np.asarray(metrics.episode_return), rtol=1e-5, atol=1e-4)
+
+
+def test_the_free_sector_planner_as_a_policy_reproduces_evaluate(roads):
+    """The paper's planner drives through the env in the control mode (a / a_max, ω / Ω_max; exact, both are powers
+    of two) and keeps its own φ_{s−1}: success, collision, off-road, episode length and return equal evaluate's."""
+    env = AvoidEnv(roads, SimConfig(), PolicyLayout(action="control"))
+    params, config, planner = Params(), SimConfig(), get_planner("paper")
+    assert params.vehicle.max_accel == 4.0 and params.vehicle.max_steer_rate == 1.0
+
+    def choose(state, previous_direction):
+        situation, _ = sense(dataclasses.replace(state.loop, previous_direction=previous_direction), state.scenario,
+                             params)
+        decision = planner_decide(planner, situation, params, context_of(state.scenario), config)
+        action = jnp.stack([decision.control.accel / params.vehicle.max_accel,
+                            decision.control.steer_rate / params.vehicle.max_steer_rate])
+        return action, decision.direction
+
+    outcome, total, steps = _through_env(env, roads, choose, lambda s: s.vehicle.heading)
+    metrics = evaluate(roads, params, config).metrics
+    _check_against_evaluate(metrics, outcome, total, steps)
+    assert len(set(np.asarray(steps).tolist())) > 3 and int(np.sum(metrics.collision)) > 0  # episodes that differ
+
+
+def _random_weights(key, layout):
+    sizes = (layout.observation_size, *layout.hidden, layout.action_size)
+    keys = jax.random.split(key, len(sizes) - 1)
+    kernels = tuple(jax.random.normal(k, (a, b)) / np.sqrt(a) for k, a, b in zip(keys, sizes[:-1], sizes[1:],
+                                                                                    strict=True))
+    return PolicyWeights(kernels=kernels, biases=tuple(jnp.zeros(b) for b in sizes[1:]), layout=layout)
+
+
+def test_a_policy_drives_the_same_in_the_env_and_as_a_planner(roads):
+    """A (random) policy acting on the env's observation and the same weights as SimConfig(method="policy") give
+    the same episodes: one observation, one action map, one loop."""
+    layout = PolicyLayout(hidden=(16,))
+    weights = _random_weights(jax.random.key(3), layout)
+    env = AvoidEnv(roads, SimConfig(), layout)
+
+    def choose(state, memory):
+        return policy_action(weights, env.get_obs(state, env.default_params)), memory
+
+    outcome, total, steps = _through_env(env, roads, choose, lambda s: jnp.zeros(()))
+    metrics = evaluate(roads, Params(policy=weights), SimConfig(method="policy")).metrics
+    _check_against_evaluate(metrics, outcome, total, steps)
+
+
+def test_a_zero_policy_is_the_direct_planner():
+    """Output 0 in the direction mode is φ_s = φ_T: every metric of the direct planner, bit for bit."""
+    layout = PolicyLayout(hidden=(8,))
+    zero = dataclasses.replace(_random_weights(jax.random.key(0), layout),
+                               kernels=(jnp.ones((layout.observation_size, 8)), jnp.zeros((8, 1))))
+    for scenarios in (random_road(jax.random.key(11), 8, road=True), paper_road(road=True)):
+        direct = evaluate(scenarios, Params(), SimConfig(method="direct")).metrics
+        policy = evaluate(scenarios, Params(policy=zero), SimConfig(method="policy")).metrics
+        for field in dataclasses.fields(direct):
+            np.testing.assert_array_equal(np.asarray(getattr(policy, field.name)),
+                                          np.asarray(getattr(direct, field.name)), err_msg=field.name)
+
+
+def test_the_policy_method_without_weights_is_refused():
+    from jaxavoid.core.validation import ValidationError
+
+    with pytest.raises(ValidationError, match="trained weights"):
+        evaluate(random_road(jax.random.key(0), 2), Params(), SimConfig(method="policy"))
+
+
+def test_observation_layout(roads):
+    """The documented entries, checked by hand on a built state: an obstacle 10 m straight ahead of a car on the
+    path's start heading along it, the right edge 1.75 m − r_v away."""
+    layout = PolicyLayout(obstacles=2)
+    scenario = _row(roads, 0)
+    vehicle = scenario.vehicle
+    heading = vehicle.heading
+    ahead = jnp.stack([vehicle.x + 10.0 * jnp.cos(heading), vehicle.y + 10.0 * jnp.sin(heading)])
+    obstacles = dataclasses.replace(scenario.obstacles,
+                                    position=scenario.obstacles.position.at[0].set(ahead),
+                                    velocity=jnp.zeros_like(scenario.obstacles.velocity),
+                                    valid=jnp.zeros_like(scenario.obstacles.valid).at[0].set(True))
+    scenario = dataclasses.replace(scenario, obstacles=obstacles)
+    state = initial_carry(scenario).state
+    situation, _ = sense(state, scenario, Params())
+    obs = np.asarray(observe(situation, context_of(scenario), Params(), layout))
+    assert obs.shape == (layout.observation_size,) == (25,)
+    speed = float(vehicle.speed)
+    np.testing.assert_allclose(obs[11:17], [10.0 / 30, 0.0, -speed / 15, 0.0, float(obstacles.radius[0]), 1.0],
+                               atol=1e-5)
+    np.testing.assert_array_equal(obs[17:23], 0.0)  # the second row: nothing else in view
+    right = obs[-1] * 5.0
+    assert right == pytest.approx(1.75 - 1.0, abs=0.05)
+    assert abs(obs[0]) < 0.05 and obs[2] == pytest.approx(1.0, abs=1e-3)  # on the path, along it
