@@ -166,6 +166,8 @@ def run_training(spec: TrainingSpec, folder=None, *, progress: bool = True, stop
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(spec.seeds, dtype=jnp.uint32))
     init = jax.jit(lambda k, r: grid(train.init, k, r))
     folder = None if folder is None else Path(folder)
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
     restored = None if folder is None else _load_checkpoint(folder, spec, jax.eval_shape(init, keys, rewards))
     runner, metrics = (init(keys, rewards), {}) if restored is None else restored
     done = 0 if not metrics else next(iter(metrics.values())).shape[-1]

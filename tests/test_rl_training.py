@@ -1,0 +1,204 @@
+"""gymnax's reset and auto-reset contract, 4,096 environments under one compilation, GAE against a plain loop, PPO
+vmapped over seeds and reward settings, resuming from a checkpoint, the policy file, the adapters and the CLI."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+pytest.importorskip("gymnax")
+gymnasium = pytest.importorskip("gymnasium")
+
+from jaxavoid import SimConfig, random_road  # noqa: E402
+from jaxavoid.core.validation import ValidationError  # noqa: E402
+from jaxavoid.planners.policy import PolicyLayout  # noqa: E402
+from jaxavoid.rl import AvoidEnv, AvoidVectorEnv, legacy, load_policy, save_policy  # noqa: E402
+from jaxavoid.rl.ppo import PPOConfig, gae, policy_weights, reward_grid, train_grid  # noqa: E402
+from jaxavoid.rl.training import TrainingSpec, run_training  # noqa: E402
+from jaxavoid.sim.carry import initial_carry  # noqa: E402
+
+TINY = PPOConfig(num_envs=8, num_steps=16, total_timesteps=8 * 16 * 2, update_epochs=1, num_minibatches=2,
+                 bank_size=8, horizon=60, layout=PolicyLayout(obstacles=2, hidden=(8,)))
+
+
+@pytest.fixture(scope="module")
+def env():
+    return AvoidEnv(random_road(jax.random.key(5), 6, road=True), SimConfig(), PolicyLayout(obstacles=3))
+
+
+def _equal_trees(a, b):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_reset_starts_a_bank_scenario(env):
+    obs, state = env.reset(jax.random.PRNGKey(1))
+    assert obs.shape == env.observation_space(env.default_params).shape == (13 + 18,)
+    bank = env.default_params.bank
+    rows = [i for i in range(env.bank_size)
+            if np.array_equal(np.asarray(bank.path.points[i]), np.asarray(state.scenario.path.points))]
+    assert len(rows) == 1
+    scenario = jax.tree_util.tree_map(lambda leaf: leaf[rows[0]], bank)
+    _equal_trees(state.loop, initial_carry(scenario).state)
+    assert int(state.time) == 0
+    keys = jax.random.split(jax.random.PRNGKey(2), 64)
+    _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, env.default_params)
+    assert len({float(x) for x in np.asarray(states.scenario.path.points[:, -1, 1])}) > 1  # draws differ
+
+
+def test_truncation_auto_resets_as_gymnax_documents(env):
+    """At ``max_steps_in_episode`` the step is truncated, not terminated; the state and observation returned are the
+    reset drawn from the step key's second half, and ``final_observation`` is the observation of the step."""
+    params = env.default_params.replace(max_steps_in_episode=3)
+    obs, state = env.reset(jax.random.PRNGKey(0), params)
+    for index in range(3):
+        key = jax.random.PRNGKey(10 + index)
+        raw_obs, raw_state, _, raw_terminated, _ = env.step_env(jax.random.split(key)[0], state, jnp.zeros(1), params)
+        obs, new_state, reward, terminated, truncated, info = env.step(key, state, jnp.zeros(1), params)
+        assert not bool(raw_terminated) and not bool(terminated)
+        assert bool(truncated) == (index == 2)
+        # jitted env.step against eager step_env: the same numbers up to XLA's fusion (~1e-9)
+        np.testing.assert_allclose(np.asarray(info["final_observation"]), np.asarray(raw_obs), atol=1e-6)
+        state = new_state
+    reset_obs, reset_state = env.reset_env(jax.random.split(jax.random.PRNGKey(12))[1], params)
+    np.testing.assert_allclose(np.asarray(obs), np.asarray(reset_obs), atol=1e-6)
+    _equal_trees(state, reset_state)  # the reset state itself is a gather: exact
+
+
+def test_termination_at_the_goal_is_not_truncation(env):
+    """A car 0.5 m before the goal, heading along the last segment, reaches it in one step: terminated, r_g paid,
+    eq 15–16 off, and the next state is a fresh episode."""
+    params = env.default_params
+    _, state = env.reset(jax.random.PRNGKey(3), params)
+    path = state.scenario.path
+    position = path.goal - 0.5 * path.goal_direction
+    vehicle = dataclasses.replace(state.loop.vehicle, x=position[0], y=position[1],
+                                  heading=jnp.arctan2(path.goal_direction[1], path.goal_direction[0]))
+    far = jnp.full_like(state.loop.obstacle_position, 1e4)
+    state = state.replace(loop=dataclasses.replace(state.loop, vehicle=vehicle, obstacle_position=far,
+                                                   subtarget_s=path.length))
+    _, new_state, reward, terminated, truncated, info = env.step(jax.random.PRNGKey(4), state, jnp.zeros(1), params)
+    assert bool(terminated) and not bool(truncated) and bool(info["reached"])
+    assert float(info["reward_goal"]) == 15.0 and float(info["reward_time"]) == 0.0
+    assert float(reward) == pytest.approx(15.0 + float(info["reward_angle"]) + float(info["reward_collision"]))
+    assert int(new_state.time) == 0 and not bool(new_state.loop.done)
+
+
+def test_4096_environments_compile_once(env):
+    count = 4096
+    params = env.default_params
+    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+    step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
+    obs, state = reset(jax.random.split(jax.random.PRNGKey(0), count), params)
+    for index in range(3):
+        key = jax.random.PRNGKey(index)
+        actions = jax.random.uniform(key, (count, 1), minval=-1.0, maxval=1.0)
+        obs, state, reward, terminated, truncated, info = step(jax.random.split(key, count), state, actions, params)
+    assert step._cache_size() == 1 and reset._cache_size() == 1
+    assert obs.shape == (count, env.layout.observation_size) and np.all(np.isfinite(np.asarray(obs)))
+    assert np.all(np.isfinite(np.asarray(reward)))
+
+
+def test_gae_matches_a_plain_loop():
+    rng = np.random.default_rng(0)
+    steps, envs, gamma, lam = 7, 3, 0.9, 0.8
+    reward, value = rng.normal(size=(steps, envs)), rng.normal(size=(steps, envs))
+    done = rng.random((steps, envs)) < 0.3
+    last = rng.normal(size=envs)
+    expected = np.zeros((steps, envs))
+    running = np.zeros(envs)
+    for t in reversed(range(steps)):
+        following = last if t == steps - 1 else value[t + 1]
+        delta = reward[t] + gamma * following * (1 - done[t]) - value[t]
+        running = delta + gamma * lam * (1 - done[t]) * running
+        expected[t] = running
+
+    @dataclasses.dataclass
+    class Rows:
+        reward: np.ndarray
+        value: np.ndarray
+        done: np.ndarray
+
+    jax.tree_util.register_dataclass(Rows, data_fields=["reward", "value", "done"], meta_fields=[])
+    advantages, targets = gae(Rows(jnp.asarray(reward), jnp.asarray(value), jnp.asarray(done, jnp.float32)),
+                              jnp.asarray(last), gamma, lam)
+    np.testing.assert_allclose(np.asarray(advantages), expected, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(targets), expected + value, rtol=1e-5, atol=1e-6)
+
+
+def test_ppo_trains_reward_settings_by_seeds_in_one_call():
+    rewards = reward_grid([{}, {"eta": 0.0, "beta": 0.0}, {"eta": -4.0, "beta": -0.4}])
+    runner, metrics = train_grid(TINY, [0, 1], rewards)
+    assert metrics["success"].shape == (3, 2, TINY.num_updates)
+    for name in ("value_loss", "entropy", "approx_kl", "episodes"):
+        assert np.all(np.isfinite(np.asarray(metrics[name]))), name
+    kernels = np.asarray(runner.network["actor"][0][0])
+    assert kernels.shape == (3, 2, TINY.layout.observation_size, 8) and np.all(np.isfinite(kernels))
+    assert not np.array_equal(kernels[0, 0], kernels[0, 1])  # seeds differ
+    assert not np.array_equal(kernels[0, 0], kernels[1, 0])  # the reward setting changed what was learned
+
+
+def test_a_run_resumes_from_its_checkpoint(tmp_path):
+    spec = TrainingSpec(ppo=TINY.replace(total_timesteps=8 * 16 * 3), seeds=2, rewards=(("guided", {}),), chunk=1)
+    whole = run_training(spec, tmp_path / "whole", progress=False)
+    first = run_training(spec, tmp_path / "split", progress=False, stop_after=1)
+    assert first.metrics["success"].shape[-1] == 1
+    resumed = run_training(spec, tmp_path / "split", progress=False)
+    for name, values in whole.metrics.items():
+        np.testing.assert_array_equal(resumed.metrics[name], values, err_msg=name)
+    _equal_trees(resumed.runner.network, whole.runner.network)
+    other = dataclasses.replace(spec, seeds=3)
+    with pytest.raises(ValidationError, match="another training run"):
+        run_training(other, tmp_path / "split", progress=False)
+
+
+def test_the_policy_file_round_trips(tmp_path):
+    from jaxavoid.rl.ppo import init_network
+
+    weights = policy_weights(init_network(jax.random.PRNGKey(0), TINY), TINY.layout)
+    path = save_policy(weights, tmp_path / "policy.npz")
+    loaded = load_policy(path)
+    assert loaded.layout == weights.layout
+    _equal_trees(loaded, weights)
+    with np.load(path) as data:
+        meta = json.loads(str(data["meta"]))
+    assert meta["layout"]["action"] == "direction" and len(meta["observation"]) == TINY.layout.observation_size
+    (tmp_path / "junk.npz").write_bytes(b"not a policy")
+    with pytest.raises(ValidationError, match="cannot read a policy"):
+        load_policy(tmp_path / "junk.npz")
+    np.savez(tmp_path / "wrong.npz", kernel0=np.zeros((3, 3)), bias0=np.zeros(3), kernel1=np.zeros((3, 1)),
+             bias1=np.zeros(1), meta=np.array(json.dumps(meta)))
+    with pytest.raises(ValidationError, match="layer 0 has shapes"):
+        load_policy(tmp_path / "wrong.npz")
+
+
+def test_legacy_step_has_five_values(env):
+    old = legacy(env)
+    obs, state = old.reset(jax.random.PRNGKey(0))
+    result = old.step(jax.random.PRNGKey(1), state, jnp.zeros(1))
+    assert len(result) == 5
+    _, _, _, done, info = result
+    assert bool(done) == bool(info["terminated"] | info["truncated"]) and float(info["discount"]) == 1.0
+
+
+def test_a_cleanrl_style_loop_runs_on_the_vector_env(env):
+    """Reset, act from the observation with a linear policy, step, and read the same-step auto-reset."""
+    vector = AvoidVectorEnv(env, 4, env.default_params.replace(max_steps_in_episode=5))
+    assert vector.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.SAME_STEP
+    assert vector.action_space.shape == (4, 1) and vector.observation_space.shape == (4, 31)
+    obs, _ = vector.reset(seed=0)
+    weights = np.random.default_rng(0).normal(size=(31, 1)) * 0.1
+    total, ended = np.zeros(4), 0
+    for _ in range(12):
+        actions = np.clip(obs @ weights, -1.0, 1.0)
+        obs, rewards, terminations, truncations, infos = vector.step(actions)
+        total += rewards
+        finished = terminations | truncations
+        ended += int(finished.sum())
+        assert np.array_equal(infos["_final_obs"], finished)
+        assert obs.shape == (4, 31) and np.all(np.isfinite(obs))
+    assert ended >= 8  # every episode is truncated after 5 steps at the latest
+    assert np.all(np.isfinite(total))
