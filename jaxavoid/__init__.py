@@ -97,7 +97,7 @@ __all__ = [
     "Control", "Episode", "Metrics", "Obstacles", "Params", "Path", "PlannerParams", "RelaxationParams",
     "RewardParams", "Scenario", "SimConfig", "TrackingParams", "Trajectory", "ValidationError", "VehicleParams",
     "VehicleState", "compare", "concatenate_scenarios", "configure_cpu", "dynamics", "evaluate", "from_arrays",
-    "geometry", "gradcheck", "load_policy", "load_results", "loop", "make_path", "objectives", "obstacles", "paper_road",
-    "parameter_names", "path", "random_road", "relaxed", "reward", "rollout", "run_sweep", "samplers",
+    "geometry", "gradcheck", "load_policy", "load_results", "loop", "make_path", "objectives", "obstacles",
+    "paper_road", "parameter_names", "path", "random_road", "relaxed", "reward", "rollout", "run_sweep", "samplers",
     "scenarios", "sectors", "sensitivity", "stack_params", "stack_scenarios", "tune", "tuning",
 ]

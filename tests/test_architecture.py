@@ -26,7 +26,7 @@ SOURCE = Path(__file__).resolve().parent.parent / PACKAGE
 LAYERS = ("core", "model", "recorded", "suites", "planners", "sim", "rl", "experiments", "viz", "cli")
 ROOT = "root"  # the root package and its entry points: above every layer
 ROOT_MODULES = frozenset({PACKAGE, f"{PACKAGE}.__main__"})
-HEAVY = ("pandas", "pyarrow", "optax", "SALib", "tqdm", "matplotlib")
+HEAVY = ("pandas", "pyarrow", "optax", "SALib", "tqdm", "matplotlib", "gymnax", "gymnasium", "flax")
 MAX_FUNCTION_LINES = 80
 MAX_MODULE_LINES = 500
 

@@ -12,8 +12,8 @@ pytest.importorskip("gymnax")
 
 from jaxavoid import Params, SimConfig, evaluate, random_road  # noqa: E402
 from jaxavoid.model.scenarios import paper_road  # noqa: E402
-from jaxavoid.planners import get_planner  # noqa: E402
 from jaxavoid.planners import decide as planner_decide  # noqa: E402
+from jaxavoid.planners import get_planner  # noqa: E402
 from jaxavoid.planners.policy import PolicyLayout, PolicyWeights, observe, policy_action  # noqa: E402
 from jaxavoid.rl.env import AvoidEnv, EnvState  # noqa: E402
 from jaxavoid.sim.carry import initial_carry  # noqa: E402

@@ -43,8 +43,9 @@ Subcommands:
 Bad options or values are refused by argparse before anything runs: a one-line error naming the option, exit 2.
 
 One module per subcommand (:mod:`~jaxavoid.cli.demo`, :mod:`~jaxavoid.cli.compare`, :mod:`~jaxavoid.cli.sweep`,
-:mod:`~jaxavoid.cli.tune`, :mod:`~jaxavoid.cli.train`), their shared options in :mod:`jaxavoid.cli.options`. This is the only layer that
-imports argparse; the commands call the experiments for their tables and :mod:`jaxavoid.viz` for their figures.
+:mod:`~jaxavoid.cli.tune`, :mod:`~jaxavoid.cli.train`), their shared options in :mod:`jaxavoid.cli.options`. This
+is the only layer that imports argparse; the commands call the experiments for their tables and :mod:`jaxavoid.viz`
+for their figures.
 """
 
 from __future__ import annotations
