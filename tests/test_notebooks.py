@@ -15,6 +15,8 @@ def test_the_exploration_notebook_is_there():
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[path.stem for path in NOTEBOOKS])
 def test_notebook_runs(path, tmp_path, monkeypatch):
+    if path.stem == "learning":
+        pytest.importorskip("gymnax")  # the learning notebook needs the rl extra
     notebook = nbformat.read(path, as_version=4)
     stored = [cell for cell in notebook.cells if cell.cell_type == "code" and cell.get("outputs")]
     assert not stored, f"{path.name} is stored with outputs; clear them so the file shows only the code"

@@ -1,0 +1,103 @@
+"""Throughput of the learning environment and of PPO training, on this machine (issue 15's speed targets).
+
+    python sweeps/rl_throughput.py           # 4,096 environments, road edges on; PPO at the train defaults
+    python sweeps/rl_throughput.py --quick   # small sizes, a smoke run
+
+1. ``AvoidEnv`` under ``vmap`` (gymnax's ``step``, auto-reset included), random actions in [−1, 1], road edges on:
+   environment steps per second of a jitted ``lax.scan`` of ``--steps`` steps (compile time apart, median of
+   ``--repeats`` runs). Target: 2 × 10⁶ steps/s at 4,096 environments.
+2. PPO (:mod:`jaxavoid.rl.ppo`) at the ``jaxavoid train`` defaults: environment steps per second of whole updates
+   (rollout, GAE, the epochs of minibatches), one seed, a jitted chunk of ``--updates`` updates. Target: 3 × 10⁵.
+Prints a table and a last line with a JSON object of the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+
+import jaxavoid
+from jaxavoid.planners.policy import PolicyLayout
+from jaxavoid.rl.env import AvoidEnv
+from jaxavoid.rl.ppo import PPOConfig, make_train
+
+
+def env_throughput(envs: int, steps: int, repeats: int, action: str) -> tuple[float, float]:
+    """(compile s, steps/s) of ``envs`` environments × ``steps`` random-action steps."""
+    env = AvoidEnv(jaxavoid.random_road(jax.random.key(0), 1024, road=True), layout=PolicyLayout(action=action))
+    params = env.default_params
+    size = env.layout.action_size
+
+    @jax.jit
+    def run(key):
+        obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, envs), params)
+
+        def body(state, key):
+            action_key, step_key = jax.random.split(key)
+            actions = jax.random.uniform(action_key, (envs, size), minval=-1.0, maxval=1.0)
+            obs, state, reward, terminated, truncated, _ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+                jax.random.split(step_key, envs), state, actions, params)
+            return state, jnp.sum(reward) + jnp.sum(obs[:, 0])
+
+        return jax.lax.scan(body, state, jax.random.split(key, steps))[1]
+
+    start = time.perf_counter()
+    jax.block_until_ready(run(jax.random.PRNGKey(0)))
+    compile_s = time.perf_counter() - start
+    times = []
+    for repeat in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(run(jax.random.PRNGKey(repeat + 1)))
+        times.append(time.perf_counter() - start)
+    return compile_s, envs * steps / statistics.median(times)
+
+
+def ppo_throughput(config: PPOConfig, updates: int, repeats: int) -> tuple[float, float]:
+    """(compile s, environment steps/s including the updates) of one seed."""
+    train = make_train(config)
+    runner = jax.jit(train.init)(jax.random.PRNGKey(0))
+    chunk = jax.jit(lambda r: train.chunk(r, None, updates))
+    start = time.perf_counter()
+    runner, _ = jax.block_until_ready(chunk(runner))
+    compile_s = time.perf_counter() - start
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        runner, _ = jax.block_until_ready(chunk(runner))
+        times.append(time.perf_counter() - start)
+    return compile_s, updates * config.batch_size / statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="small sizes: a smoke run")
+    parser.add_argument("--envs", type=int, default=4096)
+    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--updates", type=int, default=4)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    envs, steps, updates, repeats = (64, 10, 1, 1) if args.quick else (args.envs, args.steps, args.updates,
+                                                                       args.repeats)
+    config = PPOConfig() if not args.quick else PPOConfig(num_envs=16, num_steps=16, bank_size=16)
+    figures = {"cpu_count": os.cpu_count(), "devices": len(jax.devices()), "envs": envs}
+    for action in ("direction", "control"):
+        compile_s, rate = env_throughput(envs, steps, repeats, action)
+        figures[f"env_{action}_steps_per_s"], figures[f"env_{action}_compile_s"] = rate, compile_s
+        print(f"AvoidEnv ({action}), {envs} envs, random actions, road on: {rate:,.0f} steps/s "
+              f"(compile {compile_s:.1f} s; target 2,000,000: {'met' if rate >= 2e6 else 'missed'})")
+    compile_s, rate = ppo_throughput(config, updates, repeats)
+    figures["ppo_steps_per_s"], figures["ppo_compile_s"] = rate, compile_s
+    print(f"PPO ({config.num_envs} envs x {config.num_steps} steps, {config.update_epochs} epochs x "
+          f"{config.num_minibatches} minibatches): {rate:,.0f} env steps/s incl. updates (compile {compile_s:.1f} s; "
+          f"target 300,000: {'met' if rate >= 3e5 else 'missed'})")
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()
