@@ -133,11 +133,14 @@ def build_env(config: PPOConfig, params: Params | None = None) -> AvoidEnv:
 
 
 def _dense(key, fan_in, fan_out, scale):
-    return jax.nn.initializers.orthogonal(scale)(key, (fan_in, fan_out)), jnp.zeros((fan_out,))
+    # Gaussian, not orthogonal (PureJaxRL's choice): the QR decomposition behind jax.nn.initializers.orthogonal,
+    # batched under vmap over seeds and reward settings, did not finish in minutes on this CPU (jax 0.10.2)
+    return scale * jax.random.normal(key, (fan_in, fan_out)) / math.sqrt(fan_in), jnp.zeros((fan_out,))
 
 
 def _init_mlp(key, sizes, last_scale):
-    """Orthogonal weights (√2 for the tanh layers, ``last_scale`` for the output), zero biases."""
+    """Gaussian weights of standard deviation gain/√fan_in (gain √2 for the tanh layers, ``last_scale`` for the
+    output), zero biases."""
     keys = jax.random.split(key, len(sizes) - 1)
     scales = [math.sqrt(2.0)] * (len(sizes) - 2) + [last_scale]
     layers = [_dense(k, a, b, s) for k, a, b, s in zip(keys, sizes[:-1], sizes[1:], scales, strict=True)]
@@ -287,9 +290,12 @@ def _update_metrics(transitions: Transition, aux, config: PPOConfig):
 
 
 def make_train(config: PPOConfig, env: AvoidEnv | None = None):
-    """``train(key, reward=None) -> (Runner, metrics)``: the whole training (``config.num_updates`` updates) as one
-    pure function; ``key`` a raw PRNG key (2,) uint32, ``reward`` a :class:`~jaxavoid.model.params.RewardParams`
-    (traced: vmap over it) or None for the environment's own. Metrics have a leading axis U (updates).
+    """``train(key, reward=None, env_params=None) -> (Runner, metrics)``: the whole training
+    (``config.num_updates`` updates) as one pure function; ``key`` a raw PRNG key (2,) uint32, ``reward`` a
+    :class:`~jaxavoid.model.params.RewardParams` (traced: vmap over it) or None for the environment's own.
+    Metrics have a leading axis U (updates). Pass ``env_params`` (``train.env.default_params``) as an argument of
+    the jitted function: closed over, the scenario bank becomes a constant of the compiled program, and XLA's
+    constant folding of a 2,048-road bank took minutes.
 
     The returned function also has ``train.init(key, reward) -> Runner``, ``train.update(runner, reward)`` (one
     update, and its metrics) and ``train.chunk(runner, reward, count)`` (``count`` updates, static), for a run that
@@ -298,20 +304,20 @@ def make_train(config: PPOConfig, env: AvoidEnv | None = None):
     env = build_env(config) if env is None else env
     optimizer = _optimizer(config)
 
-    def env_params_of(reward):
-        base = env.default_params
+    def env_params_of(reward, env_params):
+        base = env.default_params if env_params is None else env_params
         return base if reward is None else env.with_reward(base, reward)
 
-    def init(key, reward=None) -> Runner:
+    def init(key, reward=None, env_params=None) -> Runner:
         network_key, reset_key, key = jax.random.split(key, 3)
         network = init_network(network_key, config)
         obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(reset_key, config.num_envs),
-                                                                env_params_of(reward))
+                                                                env_params_of(reward, env_params))
         return Runner(network=network, opt_state=optimizer.init(network), env_state=env_state, obs=obs,
                       returns=jnp.zeros((config.num_envs,)), key=key, update=jnp.zeros((), jnp.int32))
 
-    def update(runner: Runner, reward=None):
-        runner, transitions = _rollout(env, env_params_of(reward), runner.network, runner, config)
+    def update(runner: Runner, reward=None, env_params=None):
+        runner, transitions = _rollout(env, env_params_of(reward, env_params), runner.network, runner, config)
         _, last_value = _evaluate(runner.network, runner.obs)
         advantages, targets = gae(transitions, last_value, config.gamma, config.gae_lambda)
         flat = jax.tree_util.tree_map(lambda x: x.reshape((config.batch_size, *x.shape[2:])),
@@ -322,11 +328,11 @@ def make_train(config: PPOConfig, env: AvoidEnv | None = None):
         runner = dataclasses.replace(runner, network=network, opt_state=opt_state, key=key, update=runner.update + 1)
         return runner, _update_metrics(transitions, aux, config)
 
-    def chunk(runner: Runner, reward=None, count: int = 1):
-        return jax.lax.scan(lambda r, _: update(r, reward), runner, None, length=count)
+    def chunk(runner: Runner, reward=None, count: int = 1, env_params=None):
+        return jax.lax.scan(lambda r, _: update(r, reward, env_params), runner, None, length=count)
 
-    def train(key, reward=None):
-        return chunk(init(key, reward), reward, config.num_updates)
+    def train(key, reward=None, env_params=None):
+        return chunk(init(key, reward, env_params), reward, config.num_updates, env_params)
 
     train.init, train.update, train.chunk, train.env, train.config = init, update, chunk, env, config
     return train
@@ -352,4 +358,5 @@ def train_grid(config: PPOConfig, seeds, rewards: RewardParams):
     """R reward settings × S seeds trained in one jitted, vmapped call: (Runner, metrics) with axes (R, S, …)."""
     train = make_train(config)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds, jnp.uint32))
-    return jax.jit(lambda k, r: grid(train, k, r))(keys, rewards)
+    run = jax.jit(lambda k, r, p: grid(lambda key, reward: train(key, reward, p), k, r))
+    return run(keys, rewards, train.env.default_params)

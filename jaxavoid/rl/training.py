@@ -164,24 +164,27 @@ def run_training(spec: TrainingSpec, folder=None, *, progress: bool = True, stop
     train = make_train(spec.ppo)
     rewards = reward_grid([dict(values) for _, values in spec.rewards])
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(spec.seeds, dtype=jnp.uint32))
-    init = jax.jit(lambda k, r: grid(train.init, k, r))
+    env_params = train.env.default_params  # an argument, not a constant of the compiled program (make_train)
+    init = jax.jit(lambda k, r, p: grid(lambda key, reward: train.init(key, reward, p), k, r))
     folder = None if folder is None else Path(folder)
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
-    restored = None if folder is None else _load_checkpoint(folder, spec, jax.eval_shape(init, keys, rewards))
-    runner, metrics = (init(keys, rewards), {}) if restored is None else restored
+    restored = None if folder is None else _load_checkpoint(folder, spec, jax.eval_shape(init, keys, rewards,
+                                                                                         env_params))
+    runner, metrics = (init(keys, rewards, env_params), {}) if restored is None else restored
     done = 0 if not metrics else next(iter(metrics.values())).shape[-1]
     total = spec.ppo.num_updates
 
     @functools.partial(jax.jit, static_argnames="count")
-    def chunk(runner, rewards, count):
-        return jax.vmap(jax.vmap(lambda r, w: train.chunk(r, w, count), in_axes=(0, None)))(runner, rewards)
+    def chunk(runner, rewards, env_params, count):
+        one = jax.vmap(lambda r, w: train.chunk(r, w, count, env_params), in_axes=(0, None))
+        return jax.vmap(one)(runner, rewards)
 
     bar = _progress(total, done, progress)
     stop = total if stop_after is None else min(total, done + stop_after)
     while done < stop:
         count = min(spec.chunk, total - done)
-        runner, new = chunk(runner, rewards, count)
+        runner, new = chunk(runner, rewards, env_params, count)
         new = {name: np.asarray(values) for name, values in new.items()}  # (R, S, count)
         metrics = new if not metrics else {n: np.concatenate([metrics[n], new[n]], axis=-1) for n in new}
         done += count
