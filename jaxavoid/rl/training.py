@@ -115,7 +115,7 @@ class TrainingResult:
         """The planner weights of one run; ``seed`` None: the seed of the setting with the best success over the
         last tenth of the updates."""
         if seed is None:
-            seed = int(np.argmax(final_value(self.metrics["success"][setting])))
+            seed = int(np.argmax(np.nan_to_num(final_value(self.metrics["success"][setting]), nan=-1.0)))
         network = jax.tree_util.tree_map(lambda x: x[setting, seed], self.runner.network)
         return policy_weights(network, self.spec.ppo.layout), seed
 
@@ -192,7 +192,7 @@ def run_training(spec: TrainingSpec, folder=None, *, progress: bool = True, stop
             _save_checkpoint(folder, spec, runner, metrics)
         if bar is not None:
             bar.update(count)
-            bar.set_postfix(success=f"{np.nanmean(new['success']):.2f}")
+            bar.set_postfix(success=f"{float(final_value(new['success'].reshape(1, -1), 1.0)[0]):.2f}")
     if bar is not None:
         bar.close()
     return TrainingResult(spec=spec, metrics=metrics, runner=runner)

@@ -26,6 +26,18 @@ def _smooth(curves, width: int):
         return np.where(counts > 0, sums / counts, np.nan)
 
 
+def _mean_interval(runs):
+    """Per update: the mean over the seeds (axis 0) that have a value, and 1.96·s/√n (0 with fewer than 2)."""
+    finite = np.isfinite(runs)
+    count = np.sum(finite, axis=0)
+    values = np.where(finite, runs, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(count > 0, np.sum(values, axis=0) / np.maximum(count, 1), np.nan)
+        squares = np.sum(np.where(finite, (runs - mean) ** 2, 0.0), axis=0)
+        spread = np.where(count > 1, Z_95 * np.sqrt(squares / np.maximum(count - 1, 1) / np.maximum(count, 1)), 0.0)
+    return mean, spread
+
+
 def learning_curves_figure(metrics: dict, names, steps_per_update: int, smooth: int = 5) -> Figure:
     """Four panels (success, collision, off-road, return) of ``metrics`` {name: (R, S, U)}; one line per setting
     (``names``), its band the 95 % interval over the S seeds."""
@@ -36,11 +48,7 @@ def learning_curves_figure(metrics: dict, names, steps_per_update: int, smooth: 
         steps = np.arange(1, curves.shape[-1] + 1) * steps_per_update
         for index, name in enumerate(names):
             runs = curves[index]
-            with np.errstate(invalid="ignore"):
-                count = np.sum(np.isfinite(runs), axis=0)
-                mean = np.nanmean(np.where(np.isfinite(runs), runs, np.nan), axis=0) if runs.size else runs
-                spread = Z_95 * np.nanstd(runs, axis=0, ddof=1) / np.sqrt(np.maximum(count, 1)) if runs.shape[0] > 1 \
-                    else np.zeros_like(mean)
+            mean, spread = _mean_interval(runs)
             line, = axes.plot(steps, mean, lw=1.2, label=f"{name} ({runs.shape[0]} seeds)")
             axes.fill_between(steps, mean - spread, mean + spread, color=line.get_color(), alpha=0.2, lw=0)
         axes.set(xlabel="environment steps", title=label)
