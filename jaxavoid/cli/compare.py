@@ -11,8 +11,9 @@ from jaxavoid.cli.options import add_random_road_options, integer_option, positi
 from jaxavoid.core.validation import ValidationError
 from jaxavoid.experiments import compare
 from jaxavoid.experiments.compare_report import report
-from jaxavoid.model.params import SimConfig
+from jaxavoid.model.params import Params, SimConfig
 from jaxavoid.planners import PLANNERS
+from jaxavoid.rl.policy_file import load_policy
 
 
 def add_compare_command(commands) -> None:
@@ -34,6 +35,8 @@ def add_compare_command(commands) -> None:
                         help="vehicles of the amortised-latency batch, >= 1 (default: 4096)")
     parser.add_argument("--road", action="store_true",
                         help="random roads with their carriageway's edges (leaving the road is an outcome)")
+    parser.add_argument("--policy", metavar="FILE", default=None,
+                        help="also compare a trained policy (jaxavoid train's policy.npz) as the method 'policy'")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     recorded = parser.add_argument_group("recorded traffic (needs pip install 'jaxavoid[commonroad]')")
     recorded.add_argument("--commonroad", metavar="PATH", nargs="+",
@@ -60,7 +63,10 @@ def run_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     if args.commonroad is not None:
         return run_recorded(args, parser, folder, start)
     try:
-        comparison = compare.compare(args.scenarios, args.seed, horizon=args.horizon,
+        params, methods = Params(), compare.COMPARED_METHODS
+        if args.policy is not None:
+            params, methods = Params(policy=load_policy(args.policy)), (*methods, "policy")
+        comparison = compare.compare(args.scenarios, args.seed, params=params, horizon=args.horizon, methods=methods,
                                      latency_calls=args.latency_calls, latency_batch=args.latency_batch,
                                      progress=not args.no_progress, road=args.road)
     except ValidationError as error:

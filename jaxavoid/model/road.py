@@ -102,14 +102,19 @@ def first_nearest(distance):
 
 def signed_edge_distance(edges: RoadEdges, point):
     """e(p) (module docstring): positive on the road, negative beyond an edge, +inf without edges. Scalar."""
+    return jnp.min(side_edge_distances(edges, point))
+
+
+def side_edge_distances(edges: RoadEdges, point):
+    """The signed distance to each side's edge (2,), in the order of ``edges`` (left, right): positive on the
+    road side, +inf for a side without segments. e(p) is their minimum."""
     qx, qy, cross = segment_offsets(edges, point)
     distance = jnp.where(edges.valid, safe_hypot(qx, qy), jnp.inf)  # (2, K)
     nearest = jnp.min(distance, axis=-1, keepdims=True)
     side_cross = jnp.sum(jnp.where(first_nearest(distance), cross, 0.0), axis=-1)
     sign = jnp.asarray(SIDE_SIGN, side_cross.dtype)
     inside = sign * side_cross >= 0.0
-    per_side = jnp.where(inside, nearest[:, 0], -nearest[:, 0])
-    return jnp.min(per_side)
+    return jnp.where(inside, nearest[:, 0], -nearest[:, 0])
 
 
 def clip_to_disc(edges: RoadEdges, position, radius):
@@ -162,18 +167,6 @@ def road_heading(edges: RoadEdges, position, fallback):
     y = jnp.sum(jnp.where(nearest, uy / length, 0.0) / count)
     return safe_atan2(y, x, fallback=fallback)
 
-def side_distances(edges: RoadEdges, point):
-    """Distance from ``point`` to each side's nearest valid segment, positive on the road's side: (2,) (left,
-    right), +inf for a side without a valid segment."""
-    qx, qy, cross = segment_offsets(edges, point)
-    distance = jnp.where(edges.valid, safe_hypot(qx, qy), jnp.inf)
-    nearest = first_nearest(distance)
-    side_cross = jnp.sum(jnp.where(nearest, cross, 0.0), axis=-1)
-    inside = jnp.asarray(SIDE_SIGN, side_cross.dtype) * side_cross >= 0.0
-    closest = jnp.min(distance, axis=-1)
-    return jnp.where(inside, closest, -closest)
-
-
 def passage_stop_distance(edges: RoadEdges, position, offset_x, offset_y, enlarged, sensed, corridor):
     """How far ahead the road is closed, m (+inf when it is open): the smallest surface distance ‖q̂_i − p‖ − R_i
     over the sensed obstacles ahead whose enlarged disc (radius R_i, centre p + offset) leaves, on both sides,
@@ -181,7 +174,7 @@ def passage_stop_distance(edges: RoadEdges, position, offset_x, offset_y, enlarg
     edge. Obstacles are judged one at a time; two that close the road only together are not seen as closing it.
     All obstacle arguments are (N,)."""
     points = jnp.stack([position[0] + offset_x, position[1] + offset_y], axis=-1)
-    room = jax.vmap(lambda point: side_distances(edges, point))(points) - enlarged[:, None]  # (N, 2)
+    room = jax.vmap(lambda point: side_edge_distances(edges, point))(points) - enlarged[:, None]  # (N, 2)
     closed = sensed & jnp.all(room < corridor, axis=-1)
     distance = safe_hypot(offset_x, offset_y) - enlarged
     return jnp.min(jnp.where(closed, distance, jnp.inf))
@@ -195,7 +188,7 @@ def closed_by_parked(edges: RoadEdges, position, radius, static, vehicle_radius)
     obstacles are left out. ``position`` (N, 2), ``radius`` (N,), ``static`` (N,) bool (valid and at rest).
     Traceable; scalar bool."""
     width = 2.0 * vehicle_radius
-    rooms = jax.vmap(lambda point: side_distances(edges, point))(position) - radius[:, None]  # (N, 2)
+    rooms = jax.vmap(lambda point: side_edge_distances(edges, point))(position) - radius[:, None]  # (N, 2)
     left, right = static & (rooms[:, 0] < width), static & (rooms[:, 1] < width)
     apart = safe_hypot(position[:, None, 0] - position[None, :, 0], position[:, None, 1] - position[None, :, 1])
     linked = static[:, None] & static[None, :] & (apart - radius[:, None] - radius[None, :] < width)

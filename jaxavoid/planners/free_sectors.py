@@ -69,7 +69,7 @@ from jaxavoid.model.road import (
     first_nearest,
     passage_stop_distance,
     road_heading,
-    side_distances,
+    side_edge_distances,
 )
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction, product, soft_argmin
 
@@ -207,7 +207,7 @@ def close_to_edges(position, offset_x, offset_y, radius, low, high, edges: RoadE
     look-ahead. (The road's left is the vehicle's left while it drives along the road.)"""
     planner = params.planner
     points = jnp.stack([position[0] + offset_x, position[1] + offset_y], axis=-1)
-    room = jax.vmap(lambda point: side_distances(edges, point))(points) - (radius + planner.safety_margin)[:, None]
+    room = jax.vmap(lambda point: side_edge_distances(edges, point))(points) - (radius + planner.safety_margin)[:, None]
     corridor = 2.0 * params.vehicle.radius + planner.edge_margin
     half_fov = 0.5 * planner.fov
     high = jnp.where(room[:, 0] < corridor, jnp.maximum(high, half_fov), high)

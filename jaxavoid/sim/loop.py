@@ -199,6 +199,39 @@ def _observe(situation: Situation, decision: Decision, obstacles: Obstacles, new
         lateral_deviation=distance_to_path(path, new_position), reward=reward, eq1=eq1, eq2=eq2)
 
 
+def sense(state: LoopState, scenario: Scenario, params: Params, config: SimConfig, index=None):
+    """Step 1 of the loop (module docstring): the obstacles at step ``index`` (every row: the recorded row of a
+    recording, else the constant-velocity positions), the planner's :class:`~jaxavoid.planners.base.Situation`
+    (its K nearest rows when N > K) and the sub-target speed ṡ (eq 3–6). ``index`` defaults to the state's
+    active-step count. Returns (situation, s_dot, obstacles)."""
+    index = state.step if index is None else index
+    obstacles = obstacles_at(scenario, state.obstacle_position, index)
+    situation, s_dot = situation_of(scenario.path, state.subtarget_s, state.vehicle,
+                                    planner_view(obstacles, state.vehicle.position, config),
+                                    state.previous_direction, params)
+    return situation, s_dot, obstacles
+
+
+def advance(state: LoopState, situation: Situation, s_dot, decision: Decision, obstacles: Obstacles,
+            scenario: Scenario, params: Params, config: SimConfig, index=None):
+    """Steps 3–4 of the loop (module docstring) for a given ``decision``, whoever made it (a planner, or a learner
+    through :mod:`jaxavoid.rl`): the next :class:`LoopState` (not frozen when ``state`` is done: the caller masks)
+    and what the step observed (:class:`~jaxavoid.sim.carry.StepObservation`, its reward terms eq 12–17).
+    ``obstacles`` are every row at the step's start (:func:`sense`), ``index`` the step as in :func:`sense`."""
+    index = state.step if index is None else index
+    new_vehicle = bicycle_step(state.vehicle, decision.control, params.vehicle, config.dt)
+    if scenario.recording is None:
+        new_obstacles = step_obstacles(obstacles, config.dt)
+    else:
+        new_obstacles = obstacles_at(scenario, None, index + 1)
+    seen = _observe(situation, decision, obstacles, new_vehicle, new_obstacles, scenario, state.step, params,
+                    config)
+    new_state = LoopState(vehicle=new_vehicle, obstacle_position=new_obstacles.position,
+                          subtarget_s=state.subtarget_s + config.dt * s_dot, previous_direction=decision.direction,
+                          done=_ends(seen, config), step=state.step + 1)
+    return new_state, seen
+
+
 def step(carry: Carry, scenario: Scenario, params: Params, config: SimConfig, index=None):
     """One closed-loop step (module docstring) of one scenario; returns the new carry and this step's record
     (a :class:`Trajectory` row when ``config.record``, else None).
@@ -209,23 +242,12 @@ def step(carry: Carry, scenario: Scenario, params: Params, config: SimConfig, in
     vehicle-steps/s with 64 rows, batch 256), and after a relaxed rollout's soft termination the replay goes on
     in time."""
     state = carry.state
-    index = state.step if index is None else index
-    obstacles = obstacles_at(scenario, state.obstacle_position, index)
-    situation, s_dot = situation_of(scenario.path, state.subtarget_s, state.vehicle,
-                                    planner_view(obstacles, state.vehicle.position, config),
-                                    state.previous_direction, params)
+    situation, s_dot, obstacles = sense(state, scenario, params, config, index)
     decision = plan(situation, context_of(scenario), params, config)
-    new_vehicle = bicycle_step(state.vehicle, decision.control, params.vehicle, config.dt)
-    if scenario.recording is None:
-        new_obstacles = step_obstacles(obstacles, config.dt)
-    else:
-        new_obstacles = obstacles_at(scenario, None, index + 1)
-    seen = _observe(situation, decision, obstacles, new_vehicle, new_obstacles, scenario, state.step, params,
-                    config)
+    new_state, seen = advance(state, situation, s_dot, decision, obstacles, scenario, params, config, index)
+    new_vehicle = new_state.vehicle
     updated = Carry(
-        state=LoopState(vehicle=new_vehicle, obstacle_position=new_obstacles.position,
-                        subtarget_s=state.subtarget_s + config.dt * s_dot, previous_direction=decision.direction,
-                        done=_ends(seen, config), step=state.step + 1),
+        state=new_state,
         stats=update_statistics(carry.stats, seen, state.step, config.dt, config.road_departure == "terminate"),
         soft=None if carry.soft is None else soft_step(
             carry.soft, state.vehicle.position, new_vehicle.position, state.vehicle.heading, new_vehicle.heading,
