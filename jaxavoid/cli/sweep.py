@@ -11,18 +11,31 @@ import jax
 import numpy as np
 import pandas as pd
 
-from jaxavoid.cli.options import refuse
+from jaxavoid.cli.options import integer_option, refuse
 from jaxavoid.core.validation import ValidationError
 from jaxavoid.experiments.aggregates import output_column
 from jaxavoid.experiments.sensitivity import analyse_sweep
-from jaxavoid.experiments.storage import atomic_csv
+from jaxavoid.experiments.storage import atomic_csv, cannot_write
 from jaxavoid.experiments.sweep import run_sweep
 from jaxavoid.experiments.sweep_spec import load_spec
 from jaxavoid.experiments.sweep_storage import SweepResults
 
 
+def shard_option(text: str) -> tuple[int, int]:
+    """An argparse ``type`` for ``--shard I/N``: integers with 0 <= I < N."""
+    index, slash, count = text.partition("/")
+    try:
+        shard = (int(index), int(count)) if slash else None
+    except ValueError:
+        shard = None
+    if shard is None or not 0 <= shard[0] < shard[1]:
+        raise argparse.ArgumentTypeError(f"must be I/N with integers 0 <= I < N, got {text!r}")
+    return shard
+
+
 def add_sweep_command(commands) -> None:
-    """Register ``jaxavoid sweep SPEC.toml [--out DIR] [--resume] [--quiet]`` on the CLI's subparsers."""
+    """Register ``jaxavoid sweep SPEC.toml [--out DIR] [--resume] [--quiet] [--shard I/N] [--ray]
+    [--ray-address ADDRESS] [--ray-retries R]`` on the CLI's subparsers."""
     parser = commands.add_parser(
         "sweep", help="run a parameter sweep from a TOML spec; aggregate table, sensitivity indices, figures",
         description="Run the parameter sweep described by SPEC.toml (see jaxavoid.sweep_spec), chunk by chunk, "
@@ -34,13 +47,23 @@ def add_sweep_command(commands) -> None:
     parser.add_argument("--resume", action="store_true",
                         help="continue the sweep already in DIR (same manifest), skipping its finished chunks")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--shard", metavar="I/N", type=shard_option, default=(0, 1),
+                        help="run only the chunks k with k mod N = I (0 <= I < N), so that N processes or machines "
+                             "share the sweep and DIR; the last one to finish writes the tables and figures")
+    parser.add_argument("--ray", action="store_true",
+                        help="one Ray task per chunk, retried when its worker dies (needs the ray extra; DIR must be "
+                             "on a file system that every node sees)")
+    parser.add_argument("--ray-address", metavar="ADDRESS", default=None,
+                        help="the Ray cluster to join, e.g. ray://head:10001 or auto (implies --ray; default: a "
+                             "local cluster)")
+    parser.add_argument("--ray-retries", metavar="R", type=integer_option(0), default=3,
+                        help="times a chunk's task is rerun after its worker dies, >= 0 (default: 3)")
     parser.set_defaults(handler=sweep_command, command_parser=parser)
 
 
 def sweep_command(args, parser) -> int:
-    """``jaxavoid sweep``: errors in the spec or the directory are one line on stderr and exit status 2."""
-    from jaxavoid.viz.sweep_plots import write_sweep_figures  # matplotlib only when figures are drawn
-
+    """``jaxavoid sweep``: errors in the spec, the directory or its files are one line on stderr and exit status 2.
+    """
     try:
         spec = load_spec(args.spec)
         out = Path(args.out if args.out is not None else f"{Path(args.spec).stem}-out")
@@ -51,10 +74,28 @@ def sweep_command(args, parser) -> int:
               f"{len(design.names)} parameter{'s' if len(design.names) != 1 else ''}) x {roads} scenarios x "
               f"{config.horizon} steps, chunks of {spec.chunk_size}; JAX on {len(jax.devices())} "
               f"{jax.devices()[0].platform} device(s)")
-        results = run_sweep(spec, out, resume=args.resume, progress=not args.quiet)
-    except ValidationError as error:
+        results = run_sweep(spec, out, resume=args.resume, progress=not args.quiet, shard=args.shard,
+                            ray=args.ray or args.ray_address is not None, ray_address=args.ray_address,
+                            ray_retries=args.ray_retries)
+        for line in fault_lines(results):
+            print(line)
+        print(computed_line(results))
+        if not results.complete:
+            print(f"{len(results.missing_chunks)} of {results.manifest['sweep']['chunks']} chunks are still missing "
+                  f"(other shards, or a run to --resume); the tables and figures come when all are done")
+            return 0
+        written = _write_reports(results, spec, design, out)
+    except ValidationError as error:  # a StorageError too: a full disk, a denied write
         return refuse(parser, error)
-    print(computed_line(results))
+    print()
+    print("wrote " + ", ".join(str(path) for path in written))
+    return 0
+
+
+def _write_reports(results: SweepResults, spec, design, out: Path) -> list[Path]:
+    """Print the summary (and the indices of Sobol and Morris designs); write the indices and figures."""
+    from jaxavoid.viz.sweep_plots import write_sweep_figures  # matplotlib only when figures are drawn
+
     aggregate = results.aggregate
     print("\n".join(summary_lines(aggregate, spec.outputs, design.names)))
     written = [out / "aggregate.parquet", out / "aggregate.csv"]
@@ -64,10 +105,18 @@ def sweep_command(args, parser) -> int:
         print()
         print("\n".join(indices_lines(indices)))
         written.append(atomic_csv(indices, out / f"{design.sampler}_indices.csv"))
-    written += write_sweep_figures(design, aggregate, spec.outputs, out, indices)
-    print()
-    print("wrote " + ", ".join(str(path) for path in written))
-    return 0
+    try:
+        written += write_sweep_figures(design, aggregate, spec.outputs, out, indices)
+    except OSError as error:
+        raise cannot_write(out, error) from error
+    return written
+
+
+def fault_lines(results: SweepResults) -> list[str]:
+    """What the run found and repaired: stale locks removed, damaged parts recomputed."""
+    lines = [f"removed the stale lock {lock}" for lock in results.recovered_locks]
+    lines += [f"chunk {k}: damaged part ({reason}), recomputed" for k, reason in results.repaired_chunks]
+    return lines
 
 
 def computed_line(results: SweepResults) -> str:

@@ -6,8 +6,13 @@ The P parameter sets are evaluated in chunks of C (``chunk_size``, static): chun
 chunk. Each call evaluates the C × S product on the *same* S scenarios (common random numbers: differences between
 parameter sets are not blurred by different roads), the scenario axis sharded over the devices by ``evaluate``.
 
-What a sweep stores in its directory (manifest, design, one part per chunk, the aggregate table), and how it is
-resumed, is :mod:`jaxavoid.experiments.sweep_storage`; the aggregate columns and the output names for sensitivity
+Many machines. ``shard=(I, N)`` runs only the chunks k with k mod N = I, so that N runs started by any scheduler
+(a Slurm array, a Kubernetes job) fill one shared folder; ``ray=True`` runs one Ray task per chunk
+(:mod:`jaxavoid.experiments.ray_runner`, the ``ray`` extra), retried when its worker dies. Either way the files
+hold the state: a run killed anywhere, its scheduler included, is finished by ``resume=True``.
+
+What a sweep stores in its directory (manifest, design, one checksummed part per chunk, locks, the aggregate
+table), and how it is resumed, is :mod:`jaxavoid.experiments.sweep_storage`; the aggregate columns and the output names for sensitivity
 analysis (:data:`OUTPUTS`) are :mod:`jaxavoid.experiments.aggregates`. Their public names are importable from here
 too.
 """
@@ -34,10 +39,14 @@ from jaxavoid.experiments.sweep_storage import (
     PART_PATTERN,
     SweepDirectoryError,
     SweepResults,
-    finished_chunks,
+    check_shard,
     load_results,
+    lock_shard,
     make_manifest,
     prepare_directory,
+    remove_temporary_files,
+    scan_parts,
+    shard_chunks,
     store_part,
     write_aggregate_files,
 )
@@ -53,7 +62,8 @@ __all__ = ["DEFAULT_OUTPUTS", "FORMAT", "OUTPUTS", "PART_PATTERN", "SweepDirecto
 
 
 def run_sweep(spec, out_dir, *, resume: bool = False, progress: bool = True, devices=None,
-              on_chunk: Callable[[int, pd.DataFrame], None] | None = None) -> SweepResults:
+              on_chunk: Callable[[int, pd.DataFrame], None] | None = None, shard: tuple[int, int] = (0, 1),
+              ray: bool = False, ray_address: str | None = None, ray_retries: int = 3) -> SweepResults:
     """Run a :class:`~jaxavoid.sweep_spec.SweepSpec` (or the path of a TOML spec, or a spec dict) into ``out_dir``.
 
     Builds the design, the scenarios and the configuration from the spec, then :func:`run_design`.
@@ -63,14 +73,16 @@ def run_sweep(spec, out_dir, *, resume: bool = False, progress: bool = True, dev
     return run_design(spec.build_design(), spec.build_scenarios(), out_dir, config=spec.build_config(),
                       base=spec.base_params(), chunk_size=spec.chunk_size, keep_scenarios=spec.keep_scenarios,
                       scenario_spec=spec.scenarios, outputs=spec.outputs, resume=resume, progress=progress,
-                      devices=devices, on_chunk=on_chunk)
+                      devices=devices, on_chunk=on_chunk, shard=shard, ray=ray, ray_address=ray_address,
+                      ray_retries=ray_retries)
 
 
 def run_design(design: Design, scenarios: Scenario, out_dir, *, config: SimConfig | None = None,
                base: Params | None = None, chunk_size: int = 64, keep_scenarios: bool = False,
                scenario_spec: dict | None = None, outputs=DEFAULT_OUTPUTS, resume: bool = False,
                progress: bool = True, devices=None,
-               on_chunk: Callable[[int, pd.DataFrame], None] | None = None) -> SweepResults:
+               on_chunk: Callable[[int, pd.DataFrame], None] | None = None, shard: tuple[int, int] = (0, 1),
+               ray: bool = False, ray_address: str | None = None, ray_retries: int = 3) -> SweepResults:
     """Evaluate every parameter set of ``design`` on ``scenarios`` and store the results in ``out_dir``.
 
     Args:
@@ -84,21 +96,132 @@ def run_design(design: Design, scenarios: Scenario, out_dir, *, config: SimConfi
         scenario_spec: how the scenarios were made (for the manifest; their values are fingerprinted anyway).
         outputs: output names for later analysis (kept in the manifest, informational).
         resume: continue a sweep found in ``out_dir`` with the same manifest; without it an existing sweep is
-            refused. The device count is not part of the manifest: a sweep may be resumed on other devices, whose
-            results agree to float32 rounding (sharding changes no value beyond that; tested for 1 and 2 devices).
+            refused (for a shard: one whose own chunks are started). The device count is not part of the
+            manifest: a sweep may be resumed on other devices, whose results agree to float32 rounding (sharding
+            changes no value beyond that; tested for 1 and 2 devices).
         progress: a tqdm progress bar (on stderr) with the chunk count, ETA and vehicle-steps per second.
-        devices: passed to :func:`jaxavoid.evaluate` (default: all of ``jax.devices()``).
+        devices: passed to :func:`jaxavoid.evaluate` (default: all of ``jax.devices()``; Ray tasks use their own).
         on_chunk: called as ``on_chunk(k, part)`` after chunk k's part is safely stored.
+        shard: (I, N), 0 ≤ I < N: run only the chunks k with k mod N = I (default (0, 1): all). Not in the
+            manifest, so the N shards share one folder; each holds a lock on its chunks while it runs.
+        ray: run one Ray task per chunk (needs the ``ray`` extra); ``ray_address`` names an existing cluster
+            (default: the one this process is connected to, or a local one), and a task whose worker dies is
+            retried up to ``ray_retries`` times. The tasks write their parts; this process the rest.
 
-    Returns the :class:`SweepResults` of the whole sweep.
+    Returns the :class:`SweepResults` of the whole sweep (of every shard's parts found; ``complete`` once all
+    shards are done).
     """
     config = SimConfig() if config is None else config
     base = Params() if base is None else base
+    design = _checked_design(design, base)
+    _check_options(chunk_size, config, outputs, base, ray_retries)
+    shard = check_shard(shard)
+    # Everything evaluate would refuse is refused here, before anything is written: every parameter set (field
+    # ranges, θ_min < θ_mid) and the scenarios against the configuration (shapes, obstacle capacity).
+    validate_params(_chunk_params(design.values, design.names, base))
+    scenario_count = validate_scenario(scenarios, config, batched=True)
+    chunk_size = int(chunk_size)
+    chunks = -(-design.count // chunk_size)
+    out = Path(out_dir)
+    job = ChunkJob(out, design, scenarios, config, base, chunk_size, bool(keep_scenarios))
+    manifest = make_manifest(design, scenarios, config, base, chunk_size, chunks, keep_scenarios, scenario_spec,
+                             outputs, devices)
+    prepare_directory(out, manifest, design, resume, shared=shard[1] > 1)
+    lock, recovered = lock_shard(out, shard, chunks)
+    try:
+        remove_temporary_files(out, shard, chunks)
+        mine = shard_chunks(shard, chunks)
+        done, damaged = scan_parts(out, design.count, chunk_size, mine)
+        if shard[1] > 1 and done and not resume:
+            raise SweepDirectoryError(f"{out} already holds parts of shard {shard[0]}/{shard[1]}; resume it "
+                                      "(resume=True, --resume) or choose another directory")
+        todo = [k for k in mine if k not in set(done)]
+        start = time.perf_counter()
+        bar = _progress_bar(len(mine), len(done), progress, design.count, scenario_count, config.horizon)
+        rate = _Rate(scenario_count * config.horizon)
+        try:
+            if ray:
+                _run_on_ray(job, todo, on_chunk, lambda sets: rate.stored(sets, bar), ray_address, ray_retries)
+            else:
+                _run_here(job, todo, devices, on_chunk, lambda sets: rate.stored(sets, bar))
+        finally:
+            bar.close()
+        wall = time.perf_counter() - start
+    finally:
+        lock.release()
+    results = load_results(out)
+    if results.complete:  # also when a run was killed after its last part, before these files
+        write_aggregate_files(out, results.aggregate)
+    return dataclasses.replace(results, computed_chunks=len(todo), wall_seconds=wall,
+                               repaired_chunks=tuple(damaged.items()), recovered_locks=tuple(recovered))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ChunkJob:
+    """What evaluating and storing one chunk needs: the same object for every chunk, in this process or a Ray
+    task (it pickles; the scenarios as NumPy arrays)."""
+
+    out: Path
+    design: Design
+    scenarios: Scenario
+    config: SimConfig
+    base: Params
+    chunk_size: int
+    keep_scenarios: bool
+
+    def bounds(self, k: int) -> tuple[int, int]:
+        """Rows [low, high) of the design in chunk k."""
+        return k * self.chunk_size, min((k + 1) * self.chunk_size, self.design.count)
+
+    def evaluate(self, k: int, devices=None):
+        """Chunk k's metrics (dispatched, not waited for): C parameter sets, the last chunk padded with copies
+        of its last set, so every chunk has the same shapes and compiles once."""
+        low, high = self.bounds(k)
+        rows = np.arange(low, low + self.chunk_size).clip(max=high - 1)
+        params = _chunk_params(self.design.values[rows], self.design.names, self.base)
+        return evaluate(self.scenarios, params, self.config, devices=devices).metrics
+
+    def store(self, k: int, metrics, on_chunk=None) -> int:
+        """Write chunk k's part (and its checksum); returns the number of sets stored."""
+        low, high = self.bounds(k)
+        return store_part(self.out, self.design, k, low, high, metrics, self.keep_scenarios, on_chunk)
+
+
+def _run_here(job: ChunkJob, todo, devices, on_chunk, stored) -> None:
+    """The chunks in this process; chunk k + 1 is dispatched before chunk k is stored, so that the host work
+    overlaps the device's."""
+    pending = None
+    for k in todo:
+        metrics = job.evaluate(k, devices)
+        if pending is not None:
+            stored(job.store(*pending, on_chunk))
+        pending = (k, metrics)
+    if pending is not None:
+        stored(job.store(*pending, on_chunk))
+
+
+def _run_on_ray(job: ChunkJob, todo, on_chunk, stored, address, retries) -> None:
+    """The chunks as Ray tasks; ``on_chunk`` gets each part as read back from its file."""
+    from jaxavoid.experiments import ray_runner  # ray only when asked for
+
+    def done(k: int, sets: int) -> None:
+        if on_chunk is not None:
+            on_chunk(k, pd.read_parquet(job.out / "parts" / PART_PATTERN.format(k)))
+        stored(sets)
+
+    ray_runner.run_chunks(job, todo, address=address, retries=retries, stored=done)
+
+
+def _checked_design(design, base: Params) -> Design:
     if isinstance(design, (pd.DataFrame, dict)):
         design = samplers.from_table(design, base=base)
     if not isinstance(design, Design):
         raise ValidationError(f"design must be a jaxavoid.samplers.Design or a table of parameter sets, got "
                               f"{type(design).__name__}")
+    return design
+
+
+def _check_options(chunk_size, config: SimConfig, outputs, base: Params, ray_retries) -> None:
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
         raise ValidationError(f"chunk_size must be an integer >= 1, got {chunk_size!r}")
     if config.record:
@@ -108,42 +231,8 @@ def run_design(design: Design, scenarios: Scenario, out_dir, *, config: SimConfi
         raise ValidationError(f"unknown output {unknown[0]!r}; known outputs: {', '.join(OUTPUTS)}")
     if param_batch_size(base) is not None:
         raise ValidationError("base must be one parameter set (scalar leaves), not a stacked Params")
-    # Everything evaluate would refuse is refused here, before anything is written: every parameter set (field
-    # ranges, θ_min < θ_mid) and the scenarios against the configuration (shapes, obstacle capacity).
-    validate_params(_chunk_params(design.values, design.names, base))
-    scenario_count = validate_scenario(scenarios, config, batched=True)
-    chunk_size = int(chunk_size)
-    chunks = -(-design.count // chunk_size)
-    out = Path(out_dir)
-    manifest = make_manifest(design, scenarios, config, base, chunk_size, chunks, keep_scenarios, scenario_spec,
-                             outputs, devices)
-    prepare_directory(out, manifest, design, resume)
-
-    done = set(finished_chunks(out, design.count, chunk_size, chunks))
-    todo = [k for k in range(chunks) if k not in done]
-    steps_per_set = scenario_count * config.horizon
-    start = time.perf_counter()
-    bar = _progress_bar(chunks, len(done), progress, design.count, scenario_count, config.horizon)
-    rate = _Rate(steps_per_set)
-    try:
-        pending = None  # dispatch chunk k + 1 before storing chunk k, so the host work overlaps the device's
-        for k in todo:
-            low, high = k * chunk_size, min((k + 1) * chunk_size, design.count)
-            rows = np.arange(low, low + chunk_size).clip(max=high - 1)  # padding repeats the chunk's last set
-            params = _chunk_params(design.values[rows], design.names, base)
-            metrics = evaluate(scenarios, params, config, devices=devices).metrics
-            if pending is not None:
-                rate.stored(store_part(out, design, *pending, keep_scenarios, on_chunk), bar)
-            pending = (k, low, high, metrics)
-        if pending is not None:
-            rate.stored(store_part(out, design, *pending, keep_scenarios, on_chunk), bar)
-    finally:
-        bar.close()
-    wall = time.perf_counter() - start
-    results = load_results(out)
-    if results.complete:  # also when a run was killed after its last part, before these files
-        write_aggregate_files(out, results.aggregate)
-    return dataclasses.replace(results, computed_chunks=len(todo), wall_seconds=wall)
+    if isinstance(ray_retries, bool) or not isinstance(ray_retries, (int, np.integer)) or ray_retries < 0:
+        raise ValidationError(f"ray_retries must be an integer >= 0, got {ray_retries!r}")
 
 
 def _chunk_params(values: np.ndarray, names, base: Params) -> Params:
