@@ -27,7 +27,7 @@ LAYERS = ("core", "model", "recorded", "suites", "planners", "sim", "rl", "exper
 ROOT = "root"  # the root package and its entry points: above every layer
 ROOT_MODULES = frozenset({PACKAGE, f"{PACKAGE}.__main__"})
 HEAVY = ("pandas", "pyarrow", "optax", "SALib", "tqdm", "matplotlib", "commonroad", "gymnax", "gymnasium",
-         "flax")
+         "flax", "ray", "hypothesis")
 MAX_FUNCTION_LINES = 80
 MAX_MODULE_LINES = 500
 
@@ -255,7 +255,8 @@ def test_no_import_cycles(graph):
 
 
 @pytest.mark.parametrize(("library", "layer"),
-                         [("argparse", "cli"), ("matplotlib", "viz"), ("commonroad", "recorded")])
+                         [("argparse", "cli"), ("matplotlib", "viz"), ("commonroad", "recorded"),
+                          ("ray", "experiments")])
 def test_library_is_imported_only_in_its_layer(graph, library, layer):
     _, everything = graph
     offenders = misplaced_imports(everything, library, layer)

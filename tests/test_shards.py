@@ -144,3 +144,16 @@ def test_the_cli_refuses_a_bad_shard_in_one_line(tmp_path, capsys, text):
     error = capsys.readouterr().err
     assert "argument --shard: must be I/N with integers 0 <= I < N" in error and "Traceback" not in error
     assert not (tmp_path / "never").exists()
+
+
+def test_ray_without_the_extra_is_one_line(tmp_path, capsys):
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        pytest.skip("ray is installed here; tests/test_ray.py runs the Ray sweeps")
+    assert main(["sweep", write_spec(tmp_path), "--out", str(tmp_path / "out"), "--quiet", "--ray"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("jaxavoid sweep: error: --ray needs the ray extra (pip install 'jaxavoid[ray]')")
+    assert len(error.splitlines()) == 1 and not (tmp_path / "out").exists()

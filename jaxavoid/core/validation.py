@@ -14,6 +14,9 @@ import numpy as np
 
 # The largest PRNG seed that the command line and the sweep specs accept: seeds are unsigned 32-bit integers.
 MAX_SEED = 2**32 - 1
+# The largest finite float32: without jax_enable_x64 every traced value is float32, and a finite float64 beyond
+# this (1e39) would become inf on the device, so it is refused on the host like inf itself.
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 class ValidationError(ValueError):
@@ -83,6 +86,9 @@ def check_values(name: str, value, allowed: Interval = ANY, *, unit: str = "") -
     if not np.all(np.isfinite(array)):
         raise ValidationError(f"{name} must be finite (no NaN or inf) and lie in {allowed.describe()}{unit_text}, "
                               f"got {_sample(array[~np.isfinite(array)])}")
+    if not jax.config.jax_enable_x64 and np.any(np.abs(array) > FLOAT32_MAX):
+        raise ValidationError(f"{name} must be finite in float32 (|value| <= {FLOAT32_MAX:g}) and lie in "
+                              f"{allowed.describe()}{unit_text}, got {_sample(array[np.abs(array) > FLOAT32_MAX])}")
     bad = allowed.violated(array)
     if np.any(bad):
         raise ValidationError(f"{name} must lie in {allowed.describe()}{unit_text}, got {_sample(array[bad])}")

@@ -56,24 +56,32 @@ def run_chunks(job, todo, *, address: str | None, retries: int, stored) -> None:
         task = ray.remote(max_retries=retries, retry_exceptions=False)(_run_task)
         shared = ray.put(_portable(job))
         pending = {task.remote(shared, k): k for k in todo}
+        failures = []  # the other tasks go on: their parts are kept, and a resume computes only the failed chunks
         while pending:
             finished, _ = ray.wait(list(pending), num_returns=1)
             for reference in finished:
                 k = pending.pop(reference)
                 try:
-                    sets = ray.get(reference)
-                except ray.exceptions.RayTaskError as error:  # the task raised: not retried
-                    cause = getattr(error, "cause", None)
-                    if isinstance(cause, ValidationError):
-                        raise type(cause)(str(cause)) from None
-                    raise RayTaskError(f"chunk {k} failed in its Ray task: {_first_line(cause or error)}") from None
-                except ray.exceptions.RayError as error:  # its worker died every time
-                    raise RayTaskError(f"chunk {k} failed on Ray after {retries} retries: "
-                                       f"{_first_line(error)}; rerun with --resume") from None
-                stored(k, sets)
+                    stored(k, ray.get(reference))
+                except ray.exceptions.RayError as error:
+                    failures.append(_failure(ray, k, error, retries))
+        if failures:
+            more = f" ({len(failures)} of {len(todo)} chunks failed)" if len(failures) > 1 else ""
+            error = failures[0]
+            raise type(error)(f"{error}{more}")
     finally:
         if started_here:
             ray.shutdown()
+
+
+def _failure(ray, k: int, error, retries: int) -> ValidationError:
+    """The one-line error for chunk k's failed task: the task's own ValidationError, or what killed it."""
+    if isinstance(error, ray.exceptions.RayTaskError):  # the task raised (not retried)
+        cause = getattr(error, "cause", None)
+        if isinstance(cause, ValidationError):
+            return type(cause)(str(cause))
+        return RayTaskError(f"chunk {k} failed in its Ray task: {_first_line(cause or error)}")
+    return RayTaskError(f"chunk {k} failed on Ray after {retries} retries: {_first_line(error)}; rerun with --resume")
 
 
 def _run_task(job, k: int) -> int:

@@ -114,7 +114,7 @@ def run_design(design: Design, scenarios: Scenario, out_dir, *, config: SimConfi
     config = SimConfig() if config is None else config
     base = Params() if base is None else base
     design = _checked_design(design, base)
-    _check_options(chunk_size, config, outputs, base, ray_retries)
+    _check_options(chunk_size, config, outputs, base, ray, ray_retries)
     shard = check_shard(shard)
     # Everything evaluate would refuse is refused here, before anything is written: every parameter set (field
     # ranges, θ_min < θ_mid) and the scenarios against the configuration (shapes, obstacle capacity).
@@ -221,7 +221,7 @@ def _checked_design(design, base: Params) -> Design:
     return design
 
 
-def _check_options(chunk_size, config: SimConfig, outputs, base: Params, ray_retries) -> None:
+def _check_options(chunk_size, config: SimConfig, outputs, base: Params, ray: bool, ray_retries) -> None:
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
         raise ValidationError(f"chunk_size must be an integer >= 1, got {chunk_size!r}")
     if config.record:
@@ -233,6 +233,10 @@ def _check_options(chunk_size, config: SimConfig, outputs, base: Params, ray_ret
         raise ValidationError("base must be one parameter set (scalar leaves), not a stacked Params")
     if isinstance(ray_retries, bool) or not isinstance(ray_retries, (int, np.integer)) or ray_retries < 0:
         raise ValidationError(f"ray_retries must be an integer >= 0, got {ray_retries!r}")
+    if ray:
+        from jaxavoid.experiments.ray_runner import import_ray
+
+        import_ray()  # a missing extra is refused before anything is written
 
 
 def _chunk_params(values: np.ndarray, names, base: Params) -> Params:

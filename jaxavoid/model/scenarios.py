@@ -25,6 +25,7 @@ import numpy as np
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.core.validation import (
     ANY,
+    MAX_SEED,
     NON_NEGATIVE,
     POSITIVE,
     Interval,
@@ -388,6 +389,9 @@ def random_road(key, count: int, *, num_obstacles: int | tuple[int, int] = (4, 8
     check_int("count", count, 1)
     check_int("capacity", capacity, 1)
     check_int("path_points", path_points, 2)
+    if not isinstance(num_obstacles, (int, np.integer)) and not (
+            isinstance(num_obstacles, (tuple, list)) and len(num_obstacles) == 2):
+        raise ValidationError(f"num_obstacles must be an integer or a (low, high) pair, got {num_obstacles!r}")
     low, high = (num_obstacles, num_obstacles) if isinstance(num_obstacles, (int, np.integer)) else num_obstacles
     check_int("num_obstacles (low)", low, 0)
     check_int("num_obstacles (high)", high, low)
@@ -405,9 +409,22 @@ def random_road(key, count: int, *, num_obstacles: int | tuple[int, int] = (4, 8
         raise ValidationError("kind_weights must have a positive sum (weights of parked, crossing, oncoming, same "
                               f"direction), got {tuple(weights.tolist())}")
     offsets = _road_offsets(lane_width, lanes) if road else None
-    key = jnp.asarray(key) if not isinstance(key, int) else jax.random.key(key)
+    key = _random_key(key)
     return _random_road(key, count, low, high, capacity, float(road_length), float(curvature_amplitude), path_points,
                         speeds, tuple(float(w) for w in weights / weights.sum()), offsets)
+
+
+def _random_key(key):
+    """A PRNG key from a key (typed or raw uint32 array) or an integer seed in [0, MAX_SEED]."""
+    if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
+        if not 0 <= key <= MAX_SEED:
+            raise ValidationError(f"key must be a jax.random.key or an integer seed in [0, {MAX_SEED}], got {key!r}")
+        return jax.random.key(int(key))
+    if isinstance(key, (jax.Array, np.ndarray)) and (jnp.issubdtype(key.dtype, jax.dtypes.prng_key)
+                                                     or key.dtype == np.uint32):
+        return jnp.asarray(key)
+    raise ValidationError(f"key must be a jax.random.key or an integer seed in [0, {MAX_SEED}], got "
+                          f"{type(key).__name__}")
 
 
 def _speed_range(name: str, value) -> tuple[float, float]:
