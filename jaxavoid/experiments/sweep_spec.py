@@ -140,6 +140,8 @@ def load_spec(source) -> SweepSpec:
             text = path.read_text()
         except OSError as error:
             raise ValidationError(f"cannot read the spec {str(path)!r}: {error.strerror or error}") from None
+        except UnicodeDecodeError as error:
+            raise ValidationError(f"the spec {str(path)!r} is not UTF-8 text: {error}") from None
         where = str(path)
     try:
         data = tomllib.loads(text)

@@ -240,7 +240,7 @@ class Params:
         if isinstance(source, FilePath) or (isinstance(source, str) and not source.lstrip().startswith(("{", "["))):
             try:
                 source = FilePath(source).read_text()
-            except OSError as error:
+            except (OSError, UnicodeDecodeError) as error:
                 raise ValidationError(f"cannot read parameters from {str(source)!r}: {error}") from None
         try:
             values = json.loads(source)

@@ -84,7 +84,7 @@ def spec_from_toml(path) -> TrainingSpec:
     """A :class:`TrainingSpec` from a TOML file (module docstring); unknown keys and bad values are refused."""
     try:
         data = tomllib.loads(Path(path).read_text())
-    except (OSError, tomllib.TOMLDecodeError) as error:
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
         raise ValidationError(f"cannot read the training config {str(path)!r}: {error}") from None
     unknown = sorted(set(data) - {"seeds", "chunk", "ppo", "reward"})
     if unknown:
