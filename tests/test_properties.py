@@ -14,8 +14,9 @@
 CI runs the ``ci`` profile: derandomised (the same examples every run), few examples, no deadline. Every rollout
 has one shape (a batch of 4 scenes, 4 obstacle rows, 16 path points, 15 edge segments a side, 60 steps, float64
 for the tight rigid-motion tolerances), so the closed loop compiles once and no example recompiles (checked).
-``sweeps/fuzz.py`` runs the same tests under the ``fuzz`` profile with many more examples and counts the cases
-(:data:`CASES`). The profile is chosen by ``JAXAVOID_HYPOTHESIS_PROFILE`` (default ``ci``).
+``sweeps/fuzz.py`` runs the same tests under the ``fuzz`` profile (random, not derandomised) with many more
+examples (``JAXAVOID_FUZZ_ROLLOUT``, ``_HOST``, ``_CLI`` per test) and counts the cases (:data:`CASES`). The
+profile is chosen by ``JAXAVOID_HYPOTHESIS_PROFILE`` (default ``ci``).
 """
 
 from __future__ import annotations
@@ -59,7 +60,8 @@ PROFILE = os.environ.get("JAXAVOID_HYPOTHESIS_PROFILE", "ci")
 settings.load_profile(PROFILE)
 # examples per test: rollouts are the expensive cases, host-side refusals the cheap ones
 EXAMPLES = {"ci": {"rollout": 6, "host": 40, "cli": 12},
-            "fuzz": {"rollout": 150, "host": 1500, "cli": 150}}[PROFILE]
+            "fuzz": {kind: int(os.environ.get(f"JAXAVOID_FUZZ_{kind.upper()}", default))
+                     for kind, default in (("rollout", 150), ("host", 1700), ("cli", 150))}}[PROFILE]
 CASES: collections.Counter = collections.Counter()  # what ran, by kind: sweeps/fuzz.py prints it
 
 CAPACITY, POINTS, SCENES, HORIZON = 4, 16, 4, 60
@@ -409,7 +411,8 @@ SCENARIO_LEAVES = {
     "obstacles.velocity": (lambda s: s.obstacles.velocity, ANY),
     "obstacles.radius": (lambda s: s.obstacles.radius, NON_NEGATIVE), "vehicle.x": (lambda s: s.vehicle.x, ANY),
     "vehicle.y": (lambda s: s.vehicle.y, ANY), "vehicle.heading": (lambda s: s.vehicle.heading, ANY),
-    "vehicle.speed": (lambda s: s.vehicle.speed, NON_NEGATIVE), "vehicle.steer": (lambda s: s.vehicle.steer, STEER_RANGE),
+    "vehicle.speed": (lambda s: s.vehicle.speed, NON_NEGATIVE),
+    "vehicle.steer": (lambda s: s.vehicle.steer, STEER_RANGE),
     "subtarget_s": (lambda s: s.subtarget_s, NON_NEGATIVE), "edges.start": (lambda s: s.edges.start, ANY),
     "edges.end": (lambda s: s.edges.end, ANY),
 }

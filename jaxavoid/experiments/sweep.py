@@ -12,9 +12,9 @@ Many machines. ``shard=(I, N)`` runs only the chunks k with k mod N = I, so that
 hold the state: a run killed anywhere, its scheduler included, is finished by ``resume=True``.
 
 What a sweep stores in its directory (manifest, design, one checksummed part per chunk, locks, the aggregate
-table), and how it is resumed, is :mod:`jaxavoid.experiments.sweep_storage`; the aggregate columns and the output names for sensitivity
-analysis (:data:`OUTPUTS`) are :mod:`jaxavoid.experiments.aggregates`. Their public names are importable from here
-too.
+table), and how it is resumed, is :mod:`jaxavoid.experiments.sweep_storage`; the aggregate columns and the output
+names for sensitivity analysis (:data:`OUTPUTS`) are :mod:`jaxavoid.experiments.aggregates`. Their public names
+are importable from here too.
 """
 
 from __future__ import annotations

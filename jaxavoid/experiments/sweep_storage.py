@@ -10,12 +10,12 @@ In ``out_dir``:
 - ``parts/chunk-00000.parquet``…: one file per finished chunk, written to a temporary file in ``parts/`` then
   renamed with ``os.replace`` (atomic on POSIX), so a part exists only when complete; its SHA-256 is in
   ``checksums/chunk-00000.parquet.sha256``, written just before it (``cd parts && sha256sum -c
-  ../checksums/*.sha256`` checks them; ``parts/`` holds parts alone, so it reads as one Parquet data set). With ``resume=True``
-  the finished parts are checked (the checksum, and their ``set`` column must be exactly their chunk's sets) and
-  skipped: a sweep killed at any moment, even by SIGKILL, and resumed has exactly the rows of an uninterrupted
-  one. A part that fails the check (truncated, corrupted, no longer readable) is recomputed and reported
-  (:attr:`SweepResults.repaired_chunks`); a part without a sidecar (written before checksums were kept) is checked
-  by its ``set`` column alone.
+  ../checksums/*.sha256`` checks them; ``parts/`` holds parts alone, so it reads as one Parquet data set). With
+  ``resume=True`` the finished parts are checked (the checksum, and their ``set`` column must be exactly their
+  chunk's sets) and skipped: a sweep killed at any moment, even by SIGKILL, and resumed has exactly the rows of an
+  uninterrupted one. A part that fails the check (truncated, corrupted, no longer readable) is recomputed and
+  reported (:attr:`SweepResults.repaired_chunks`); a part without a checksum (written before checksums were kept)
+  is checked by its ``set`` column alone.
 - ``locks/shard-I-of-N.lock``: who is running which chunks now (host, pid, start time, shard). A run refuses to
   start while a live process holds a lock on any of its chunks; the lock of a process that is gone (same host)
   is removed. Shards with no chunk in common run at once; the whole sweep is shard 0/1 and overlaps every shard.
