@@ -286,11 +286,22 @@ def test_every_parameter_refuses_its_invalid_values(data):
     name, allowed = data.draw(st.sampled_from(PARAM_FIELDS), label="field")
     value = data.draw(st.one_of(out_of(allowed), NOT_NUMBERS), label="value")
     refused(name, lambda: ja.evaluate(good_batch(), ja.Params().replace(**{name: value}), FLOAT_CONFIG))
-    if isinstance(value, float):  # one bad set among good ones in a stacked batch
-        stacked = ja.stack_params([ja.Params(), ja.Params().replace(**{name: value})]) if math.isfinite(
-            value) and abs(value) <= FLOAT32_MAX else None
-        if stacked is not None:
-            refused(name, lambda: ja.evaluate(good_batch(), stacked, FLOAT_CONFIG))
+    # one bad set among good ones in a stacked batch, when the value is still bad once stacked (as float32: -1e-250
+    # becomes -0.0, a valid radius)
+    if isinstance(value, float) and math.isfinite(value) and abs(value) <= FLOAT32_MAX \
+            and allowed.violated(np.float32(value)):
+        stacked = ja.stack_params([ja.Params(), ja.Params().replace(**{name: value})])
+        refused(name, lambda: ja.evaluate(good_batch(), stacked, FLOAT_CONFIG))
+
+
+@settings(max_examples=EXAMPLES["host"])
+@given(data=st.data())
+def test_a_positive_value_that_is_zero_in_float32_is_refused(data):
+    """1e-50 > 0 in float64, but the float32 the device computes with is 0: a zero wheelbase, gain or time step."""
+    name = data.draw(st.sampled_from([n for n, allowed in PARAM_FIELDS if allowed.low == 0.0 and allowed.low_open]))
+    value = data.draw(st.floats(min_value=1e-300, max_value=1e-46))
+    refused(name, lambda: ja.evaluate(good_batch(), ja.Params().replace(**{name: value}), FLOAT_CONFIG))
+    refused("config.dt", lambda: ja.SimConfig(dt=value))
 
 
 @settings(max_examples=EXAMPLES["host"])

@@ -127,8 +127,9 @@ def computed_line(results: SweepResults) -> str:
     steps *= manifest["config"]["horizon"]
     rate = (f", {steps / results.wall_seconds:.3g} vehicle-steps/s (compilation included)"
             if computed and results.wall_seconds > 0 else "")
+    found = manifest["chunks"] - computed - len(results.missing_chunks)
     return (f"{computed} of {manifest['chunks']} chunks computed in {results.wall_seconds:.1f} s "
-            f"({manifest['chunks'] - computed} found finished){rate}")
+            f"({found} found finished){rate}")
 
 
 def summary_lines(aggregate: pd.DataFrame, outputs, names) -> list[str]:

@@ -90,6 +90,8 @@ def check_values(name: str, value, allowed: Interval = ANY, *, unit: str = "") -
         raise ValidationError(f"{name} must be finite in float32 (|value| <= {FLOAT32_MAX:g}) and lie in "
                               f"{allowed.describe()}{unit_text}, got {_sample(array[np.abs(array) > FLOAT32_MAX])}")
     bad = allowed.violated(array)
+    if not jax.config.jax_enable_x64:  # the range must hold for the float32 value the device sees too (1e-50 > 0 → 0)
+        bad |= allowed.violated(array.astype(np.float32))
     if np.any(bad):
         raise ValidationError(f"{name} must lie in {allowed.describe()}{unit_text}, got {_sample(array[bad])}")
 

@@ -307,10 +307,13 @@ def prepare_directory(out: Path, manifest: dict, design: Design, resume: bool, *
     existing = _read_manifest(out)
     if existing is None:
         if any(not entry.name.endswith(".tmp") and entry.name != "locks" for entry in out.iterdir()):
-            raise SweepDirectoryError(f"{out} is not empty and holds no sweep (no manifest.json); choose an empty or "
-                                      "new directory")
-        atomic_write(out / "manifest.json", (json.dumps(manifest, indent=2) + "\n").encode())
-    else:
+            existing = _read_manifest(out)  # another shard may have written it since the first look
+            if existing is None:
+                raise SweepDirectoryError(f"{out} is not empty and holds no sweep (no manifest.json); choose an "
+                                          "empty or new directory")
+        else:
+            atomic_write(out / "manifest.json", (json.dumps(manifest, indent=2) + "\n").encode())
+    if existing is not None:
         differences = _differences(existing.get("sweep", {}), manifest["sweep"])
         if differences:
             raise SweepDirectoryError(f"{out} holds a different sweep (its manifest differs in: "
