@@ -3,7 +3,8 @@ a shard runs exactly the chunks k with k mod N = I; the manifest does not record
 
 Every sweep here (and in test_storage_faults.py and test_ray.py, which import this spec) has one static
 configuration and chunk shape (3 parameter sets × 3 scenarios × 40 steps), so the closed loop compiles once per
-process; the two shard processes compile once each, at the same time (about 20 s on two busy cores).
+process. The two shard processes start JAX and compile once each, at the same time: the slowest test here, 90 s
+on two cores shared with other work (no way around two fresh processes: the test is that two run at once).
 """
 
 from __future__ import annotations
