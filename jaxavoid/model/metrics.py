@@ -40,6 +40,8 @@ class Metrics:
         time_off_road: s, active time with the disc over an edge.
         collision_obstacle: int, the obstacle row (disc) of the collision, the one overlapping most at the first
             colliding step; −1 without a collision. ``Scenario.obstacle_ids`` maps it to the source file's id.
+        start_overlap: bool, the vehicle overlaps an obstacle at t = 0 (its footprint, or its disc without
+            footprints): such an episode is reported apart and left out of the outcome rates.
     """
 
     success: Any
@@ -68,6 +70,7 @@ class Metrics:
     min_edge_clearance: Any
     time_off_road: Any
     collision_obstacle: Any
+    start_overlap: Any
 
 
 METRIC_NAMES = tuple(field.name for field in dataclasses.fields(Metrics))

@@ -36,10 +36,12 @@ from jaxavoid.core.validation import (
     host_array,
 )
 from jaxavoid.model.dynamics import VehicleState
+from jaxavoid.model.footprints import Footprints
 from jaxavoid.model.obstacles import Obstacles, Recording
 from jaxavoid.model.params import SimConfig
 from jaxavoid.model.path import Path, make_path, point_at
 from jaxavoid.model.road import RoadEdges, edges_from_polylines, offset_edges
+from jaxavoid.model.scene_rules import GoalRegion, SceneLimits
 
 ROAD_LENGTH = 150.0  # m, the paper's test section
 # tan δ must stay finite: the bicycle step clips δ to ±max_steer only after using the initial one.
@@ -63,6 +65,9 @@ class Scenario:
             ``obstacles`` holds its first row.
         obstacle_ids: (N,) int32, the id (in the source file) of the obstacle each row covers, −1 for padding;
             None for synthetic scenes.
+        limits, goal, footprints: a recorded scene's speed limit and CommonRoad goal region
+            (:mod:`jaxavoid.model.scene_rules`) and its exact shapes (:mod:`jaxavoid.model.footprints`); None
+            (synthetic scenes): ``Params`` set the speeds, the path's end is the goal, everything is a disc.
     """
 
     path: Path
@@ -72,6 +77,9 @@ class Scenario:
     edges: RoadEdges | None = None
     recording: Recording | None = None
     obstacle_ids: Any = None
+    limits: SceneLimits | None = None
+    goal: GoalRegion | None = None
+    footprints: Footprints | None = None
 
     def __getitem__(self, index) -> Scenario:
         """Select scenarios of a batch (an int gives one unbatched scenario)."""

@@ -74,6 +74,7 @@ class Statistics:
     min_edge_clearance: Any
     off_road_steps: Any
     collision_obstacle: Any
+    start_overlap: Any
 
 
 @pytree_dataclass
@@ -91,7 +92,8 @@ class StepObservation:
     """What one step observed, for the statistics (scalars; times in s, lengths in m).
 
     Attributes:
-        time: t_n, the step's start.  reached, collided: this step's goal and collision tests.  off_road: the
+        time: t_n, the step's start.  reached, collided: this step's goal and collision tests.  missed: past the
+        route's end without the goal region (recorded goals; False otherwise).  off_road: the
         vehicle's disc is over a road edge after the step.  edge_clearance: signed edge distance minus r_v.
         travelled: ‖p_{n+1} − p_n‖.  clearance: the minimum surface distance after the step (over the row
         ``nearest_row``, int32).  ttc: the minimum
@@ -103,6 +105,7 @@ class StepObservation:
 
     time: Any
     reached: Any
+    missed: Any
     collided: Any
     off_road: Any
     edge_clearance: Any
@@ -136,7 +139,8 @@ def initial_carry(scenario: Scenario, config: SimConfig | None = None) -> Carry:
         jerk_squared_sum=zero, jerk_count=count, prev_accel_lon=zero, prev_accel_lat=zero,
         max_lateral_deviation=zero, episode_return=zero, reward_goal=zero, reward_collision=zero, reward_time=zero,
         reward_distance=zero, reward_angle=zero, eq1_count=count, eq2_count=count, off_road=false,
-        min_edge_clearance=inf, off_road_steps=count, collision_obstacle=jnp.full((), -1, jnp.int32))
+        min_edge_clearance=inf, off_road_steps=count, collision_obstacle=jnp.full((), -1, jnp.int32),
+        start_overlap=false)
     soft = None if config is None or config.planner_mode == "hard" else initial_soft_stats(scenario)
     return Carry(state=state, stats=stats, soft=soft)
 
@@ -189,6 +193,7 @@ def update_statistics(stats: Statistics, seen: StepObservation, step, dt, termin
         off_road_steps=stats.off_road_steps + seen.off_road,
         # Statistics freeze once the episode is done, so the collision's step keeps its row.
         collision_obstacle=jnp.where(seen.collided, seen.nearest_row, -1).astype(jnp.int32),
+        start_overlap=stats.start_overlap,
     )
 
 
@@ -212,6 +217,6 @@ def finalize(carry: Carry, config: SimConfig | None = None) -> Metrics:
         share_eq1=stats.eq1_count / per_step, share_eq2=stats.eq2_count / per_step, off_road=stats.off_road,
         min_edge_clearance=stats.min_edge_clearance,
         time_off_road=stats.off_road_steps.astype(per_step.dtype) * config.dt,
-        collision_obstacle=stats.collision_obstacle,
+        collision_obstacle=stats.collision_obstacle, start_overlap=stats.start_overlap,
     )
 

@@ -37,6 +37,7 @@ from jaxavoid.core.geometry import safe_norm
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.core.validation import ValidationError, check_int
 from jaxavoid.model.dynamics import Control, VehicleState, bicycle_step, lateral_acceleration
+from jaxavoid.model.footprints import ego_clearances, ego_corners
 from jaxavoid.model.metrics import Metrics
 from jaxavoid.model.obstacles import (
     Obstacles,
@@ -52,6 +53,7 @@ from jaxavoid.model.path import bearing, bearing_rate, control_objectives, dista
 from jaxavoid.model.reward import step_reward
 from jaxavoid.model.road import signed_edge_distance
 from jaxavoid.model.scenarios import Scenario, validate_scenario
+from jaxavoid.model.scene_rules import goal_reached, scene_params
 from jaxavoid.planners import Context, Decision, Situation, get_planner
 from jaxavoid.planners import decide as planner_decision
 from jaxavoid.sim.carry import Carry, LoopState, StepObservation, finalize, initial_carry, update_statistics
@@ -160,27 +162,29 @@ def decide(scenario: Scenario, params: Params, config: SimConfig) -> Decision:
     """The first decision of the closed loop, at the scenario's initial state, with φ_{s−1} the initial heading.
     The unit the decision latency times (traceable; jit it, and vmap it for a batch)."""
     state = scenario.vehicle
+    params = scene_params(params, scenario.limits, state.speed)
     seen = planner_view(scenario.obstacles, state.position, config)
     situation, _ = situation_of(scenario.path, scenario.subtarget_s, state, seen, state.heading, params)
     return plan(situation, context_of(scenario), params, config)
 
 
 def _observe(situation: Situation, decision: Decision, obstacles: Obstacles, new_state: VehicleState,
-             new_obstacles: Obstacles, scenario: Scenario, step, params: Params, config: SimConfig):
+             new_obstacles: Obstacles, scenario: Scenario, step, params: Params, config: SimConfig, row=None):
     """The step's observation for the statistics, and its reward terms and clearance; ``obstacles`` every row
     at the step's start (the threat event is judged on all of them, not on the planner's view)."""
     vehicle, tracking, planner = params.vehicle, params.tracking, params.planner
     state, path = situation.state, scenario.path
     position, new_position = state.position, new_state.position
-    each = clearances(new_obstacles, new_position, vehicle.radius)
+    row = step + 1 if row is None else row  # the recorded step the new obstacles are at
+    each, edge_clearance, off_road = _contact(scenario, new_obstacles, row, new_state, vehicle.radius)
     clearance = jnp.min(each)
-    if scenario.edges is None:
-        edge_clearance, off_road = jnp.full_like(clearance, jnp.inf), None
-    else:
-        edge_clearance = signed_edge_distance(scenario.edges, new_position) - vehicle.radius
-        off_road = edge_clearance < 0.0
     reward = step_reward(position, new_position, state.heading, new_state.heading, path.goal, clearance,
                          params.reward, goal_direction=path.goal_direction, off_road=off_road)
+    reached, missed = reward.reached, jnp.zeros((), bool)
+    if scenario.goal is not None:  # CommonRoad's goal region at t_{n+1}; past the route's end it is missed
+        reached = goal_reached(scenario.goal, new_position, new_state.speed, new_state.heading,
+                               (step + 1).astype(clearance.dtype) * config.dt)
+        missed = ~reached & (jnp.dot(new_position - path.goal, path.goal_direction) > 0.0)
     threat = on_collision_course(obstacles, position, situation.target_direction,
                                  jnp.maximum(state.speed, tracking.min_steer_speed), vehicle.radius,
                                  planner.sensing_range)
@@ -189,7 +193,7 @@ def _observe(situation: Situation, decision: Decision, obstacles: Obstacles, new
     velocity = new_state.speed * jnp.stack([jnp.cos(new_state.heading), jnp.sin(new_state.heading)])
     eq1, eq2 = control_objectives(situation.rho, state.heading, situation.target_direction, tracking)
     return StepObservation(
-        time=step.astype(situation.rho.dtype) * config.dt, reached=reward.reached, collided=clearance < 0.0,
+        time=step.astype(situation.rho.dtype) * config.dt, reached=reached, missed=missed, collided=clearance < 0.0,
         off_road=jnp.zeros((), bool) if off_road is None else off_road, edge_clearance=edge_clearance,
         travelled=safe_norm(new_position - position), clearance=clearance,
         nearest_row=jnp.argmin(each).astype(jnp.int32),
@@ -197,6 +201,26 @@ def _observe(situation: Situation, decision: Decision, obstacles: Obstacles, new
         avoiding=~decision.has_candidate | decision.deviates, steer_side=steer_side,
         accel_lon=decision.control.accel, accel_lat=lateral_acceleration(new_state, vehicle),
         lateral_deviation=distance_to_path(path, new_position), reward=reward, eq1=eq1, eq2=eq2)
+
+
+def _contact(scenario: Scenario, obstacles: Obstacles, index, state: VehicleState, radius):
+    """(each row's clearance (N,), edge clearance, off road or None) after a step, at recorded step ``index``:
+    the vehicle's disc of ``radius`` against discs and the edges; with ``scenario.footprints`` its rectangle
+    against each row's exact shape (:func:`~jaxavoid.model.footprints.ego_clearances`) and its corners against
+    the edges (exact for straight edge segments)."""
+    position = state.position
+    if scenario.footprints is None:
+        each = clearances(obstacles, position, radius)
+    else:
+        each = ego_clearances(scenario.footprints, obstacles, index, position, state.heading)
+    if scenario.edges is None:
+        return each, jnp.full((), jnp.inf, each.dtype), None
+    if scenario.footprints is None:
+        edge_clearance = signed_edge_distance(scenario.edges, position) - radius
+    else:
+        points = ego_corners(scenario.footprints, position, state.heading)
+        edge_clearance = jnp.min(jax.vmap(signed_edge_distance, in_axes=(None, 0))(scenario.edges, points))
+    return each, edge_clearance, edge_clearance < 0.0
 
 
 def sense(state: LoopState, scenario: Scenario, params: Params, config: SimConfig, index=None):
@@ -225,7 +249,7 @@ def advance(state: LoopState, situation: Situation, s_dot, decision: Decision, o
     else:
         new_obstacles = obstacles_at(scenario, None, index + 1)
     seen = _observe(situation, decision, obstacles, new_vehicle, new_obstacles, scenario, state.step, params,
-                    config)
+                    config, index + 1)
     new_state = LoopState(vehicle=new_vehicle, obstacle_position=new_obstacles.position,
                           subtarget_s=state.subtarget_s + config.dt * s_dot, previous_direction=decision.direction,
                           done=_ends(seen, config), step=state.step + 1)
@@ -265,8 +289,9 @@ def step(carry: Carry, scenario: Scenario, params: Params, config: SimConfig, in
 
 
 def _ends(seen: StepObservation, config: SimConfig):
-    """The episode ends at the goal, at a collision, and (``road_departure="terminate"``) off the road."""
-    ended = seen.reached | seen.collided
+    """The episode ends at the goal, at a collision, past the route's end without the goal region (a miss), and
+    (``road_departure="terminate"``) off the road."""
+    ended = seen.reached | seen.collided | seen.missed
     return ended | seen.off_road if config.road_departure == "terminate" else ended
 
 
@@ -306,6 +331,7 @@ def rollout_unchecked(scenario: Scenario, params: Params, config: SimConfig, bac
     default) leaves the scan as it is, the form every evaluation uses. Forward values are the same either way.
     """
     truncation = 0 if backprop is None else backprop.truncation
+    params = scene_params(params, scenario.limits, scenario.vehicle.speed)  # a recorded scene's own speeds
 
     def body(carry, index):
         if truncation:
@@ -322,8 +348,16 @@ def rollout_unchecked(scenario: Scenario, params: Params, config: SimConfig, bac
         body = jax.checkpoint(body)
     # the step index only where truncation or a replay needs it
     steps = jnp.arange(config.horizon) if truncation or scenario.recording is not None else None
-    carry, records = jax.lax.scan(body, initial_carry(scenario, config), steps, length=config.horizon)
+    carry, records = jax.lax.scan(body, _initial(scenario, params, config), steps, length=config.horizon)
     return Episode(metrics=finalize(carry, config), trajectory=records, soft=carry.soft)
+
+
+def _initial(scenario: Scenario, params: Params, config: SimConfig) -> Carry:
+    """The initial carry, with whether the vehicle starts in overlap with some obstacle (at row 0)."""
+    carry = initial_carry(scenario, config)
+    obstacles = obstacles_at(scenario, scenario.obstacles.position, jnp.zeros((), jnp.int32))
+    each, _, _ = _contact(scenario, obstacles, jnp.zeros((), jnp.int32), scenario.vehicle, params.vehicle.radius)
+    return dataclasses.replace(carry, stats=dataclasses.replace(carry.stats, start_overlap=jnp.min(each) < 0.0))
 
 
 _rollout_jit = jax.jit(rollout_unchecked, static_argnames=("config", "backprop"))
