@@ -34,6 +34,9 @@ from jaxavoid.core.pytree import pytree_dataclass
 
 SENSING_MARGIN = 10.0  # m beyond the braking distance at the scene's top speed
 NO_ANGLE, ANGLE_INTERVAL, PLAIN_INTERVAL = 0, 1, 2  # how a goal state's orientation is given
+# Windows are whole file steps (CommonRoad's integer time steps); t = n·Δt in floating point may miss a one-step
+# window [5.2, 5.2] s by a rounding error, so the window is widened by this much, far below any Δt.
+TIME_TOLERANCE = 1e-4  # s
 
 
 @pytree_dataclass
@@ -108,7 +111,7 @@ def inside_polygon(vertices, point):
 
 def goal_reached(goal: GoalRegion, position, speed, heading, time):
     """Whether the state (position (2,), speed, heading, time t s) reaches the goal (module docstring)."""
-    in_time = (time >= goal.time[:, 0]) & (time <= goal.time[:, 1])
+    in_time = (time >= goal.time[:, 0] - TIME_TOLERANCE) & (time <= goal.time[:, 1] + TIME_TOLERANCE)
     in_shape = ~goal.has_shape | inside_polygon(goal.vertices, position)
     in_speed = (speed >= goal.speed[:, 0]) & (speed <= goal.speed[:, 1])
     width = _wrap(goal.angle[:, 1] - goal.angle[:, 0])
@@ -117,5 +120,5 @@ def goal_reached(goal: GoalRegion, position, speed, heading, time):
                          jnp.where(goal.angle_kind == PLAIN_INTERVAL,
                                    (heading >= goal.angle[:, 0]) & (heading <= goal.angle[:, 1]), True))
     positional = jnp.any(goal.valid & in_time & in_shape & in_speed & in_angle)
-    survived = time >= jnp.max(jnp.where(goal.valid, goal.time[:, 1], -jnp.inf))
+    survived = time >= jnp.max(jnp.where(goal.valid, goal.time[:, 1], -jnp.inf)) - TIME_TOLERANCE
     return jnp.where(goal.positional, positional, survived)

@@ -35,20 +35,28 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import warnings
+
 from jaxavoid.core.validation import POSITIVE, ValidationError, check_float
+from jaxavoid.model.footprints import COVERED, DISC, RECTANGLE, Footprints
 from jaxavoid.model.obstacles import Obstacles, Recording
+from jaxavoid.model.params import TrackingParams
+from jaxavoid.model.scene_rules import GoalRegion, SceneLimits
 from jaxavoid.model.road import RoadEdges
 from jaxavoid.model.scenarios import Scenario, from_arrays, stack_scenarios
 from jaxavoid.recorded.discs import MAX_DISCS, place_discs
-from jaxavoid.recorded.extract import Track, ego_of, goal_route, start_lanelets, tracks_of
+from jaxavoid.recorded.extract import Track, check_dt, ego_of, goal_route, is_uncertain, start_lanelets, tracks_at
 from jaxavoid.recorded.files import check_file, open_scenario
 from jaxavoid.recorded.lanelets import route_edges, route_path
 from jaxavoid.recorded.resample import resample_track, simulation_steps
+from jaxavoid.recorded.rules import goal_arrays, goal_rows, goal_sizes, route_speed_limit
 from jaxavoid.recorded.simplify import simplify
 
 PATH_TOLERANCE = 0.02  # m: the thinned path stays this close to the centre lines
 EDGE_TOLERANCE = 0.02  # m: the same for the road edges
 DEFAULT_SUBTARGET_S = 7.0  # m, as for the synthetic roads
+# The ego's footprint: CommonRoad's vehicle type 2 (BMW 320i), the type the solution files name.
+EGO_LENGTH, EGO_WIDTH = 4.508, 1.610  # m
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,10 +91,14 @@ class _Scene:
     valid: np.ndarray  # (T, N)
     persistent: np.ndarray  # (N,)
     radius: np.ndarray  # (N,)
+    shapes: tuple  # (kind (N,), half length (N,), half width (N,), centre (T, N, 2), heading (T, N))
+    speed_limit: float  # m/s, NaN where the map gives none
+    goal: list  # rows of recorded.rules.goal_rows
 
 
 def _discs(tracks: list[Track], dt: float):
-    """(T, N, 2) positions and velocities, (T, N) valid, (N,) persistent, radius and ids of every track's discs."""
+    """(T, N, 2) positions and velocities, (T, N) valid, (N,) persistent, radius and ids of every track's discs,
+    and their exact shapes (the ``_Scene.shapes`` tuple): a rectangle on its obstacle's first row."""
     ends = [track.times[-1] for track in tracks if not track.static]
     steps = simulation_steps(max(ends, default=0.0), dt)
     columns = []
@@ -103,16 +115,34 @@ def _discs(tracks: list[Track], dt: float):
         count = centres.shape[1]
         columns.append((centres, np.repeat(velocity[:, None], count, 1), np.repeat(valid[:, None], count, 1),
                         np.full(count, track.static), np.full(count, track.radius),
-                        np.full(count, track.obstacle_id)))
+                        np.full(count, track.obstacle_id), *_box_columns(track.box, position, heading, count)))
     if not columns:
-        return (np.zeros((steps, 0, 2)), np.zeros((steps, 0, 2)), np.zeros((steps, 0), bool), np.zeros(0, bool),
-                np.zeros(0), np.zeros(0, np.int64))
-    position, velocity, valid, persistent, radius, ids = zip(*columns, strict=True)
-    return (np.concatenate(position, axis=1), np.concatenate(velocity, axis=1), np.concatenate(valid, axis=1),
-            np.concatenate(persistent), np.concatenate(radius), np.concatenate(ids))
+        empty = np.zeros((steps, 0))
+        return (np.zeros((steps, 0, 2)), np.zeros((steps, 0, 2)), empty.astype(bool), np.zeros(0, bool),
+                np.zeros(0), np.zeros(0, np.int64),
+                (np.zeros(0, np.int32), np.zeros(0), np.zeros(0), np.zeros((steps, 0, 2)), empty))
+    joined = [np.concatenate(parts, axis=1 if parts[0].ndim > 1 else 0)
+              for parts in zip(*columns, strict=True)]
+    return (*joined[:6], tuple(joined[6:]))
 
 
-def _scene(path: str | os.PathLike, dt: float, max_discs: int) -> _Scene:
+def _box_columns(box, position, heading, count: int):
+    """A track's shape columns for its ``count`` rows: kind (n,), half length, half width (n,), centre (T, n, 2)
+    and heading (T, n) of its rectangle (the first row; the others are covered), or its discs."""
+    steps = position.shape[0]
+    if box is None:
+        return (np.full(count, DISC, np.int32), np.zeros(count), np.zeros(count), np.zeros((steps, count, 2)),
+                np.zeros((steps, count)))
+    half_length, half_width, offset_x, offset_y, angle = box
+    cos, sin = np.cos(heading), np.sin(heading)
+    centre = position + np.stack([cos * offset_x - sin * offset_y, sin * offset_x + cos * offset_y], axis=-1)
+    kind = np.full(count, COVERED, np.int32)
+    kind[0] = RECTANGLE
+    return (kind, np.full(count, half_length), np.full(count, half_width), np.repeat(centre[:, None], count, 1),
+            np.repeat((heading + angle)[:, None], count, 1))
+
+
+def _scene(path: str | os.PathLike, dt: float, max_discs: int, file_dt: float | None = None) -> _Scene:
     file = check_file(path)
     scenario, problems = open_scenario(file)
     if not problems.planning_problem_dict:
@@ -127,18 +157,24 @@ def _scene(path: str | os.PathLike, dt: float, max_discs: int) -> _Scene:
     if points.shape[0] < 2:
         raise ValidationError(f"{file}: the route from the ego's start to the goal has no length")
     left, right = route_edges(lanelets, route)
-    tracks = tracks_of(file, scenario, ego.time_step, max_discs)
-    position, velocity, valid, persistent, radius, ids = _discs(tracks, dt)
+    step = float(scenario.dt) if file_dt is None else file_dt
+    tracks = tracks_at(file, scenario, step, ego.time_step, max_discs)
+    check_dt(file, tracks, step, file_dt is not None)
+    if is_uncertain(problem.initial_state) or any(track.uncertain for track in tracks):
+        warnings.warn(f"{file}: uncertain states (occupancy sets, intervals) are taken at the centre of the "
+                      "occupancy and the midpoints of the intervals", stacklevel=3)
+    position, velocity, valid, persistent, radius, ids, shapes = _discs(tracks, dt)
     outlines = tuple(np.concatenate([np.asarray(lanelet.left_vertices, float),
                                      np.asarray(lanelet.right_vertices, float)[::-1]])
                      for lanelet in network.lanelets)
     info = RecordedInfo(file=file, scenario_id=str(scenario.scenario_id),
-                        planning_problem_id=int(problem.planning_problem_id), file_dt=float(scenario.dt),
+                        planning_problem_id=int(problem.planning_problem_id), file_dt=step,
                         start_step=ego.time_step, goal="time" if goal_point is None else "position",
                         route=tuple(lanelet_id for lanelet_id, _ in route), obstacle_ids=ids.astype(np.int32),
                         lanelets=outlines)
     return _Scene(info, points, [simplify(p, EDGE_TOLERANCE) for p in left],
-                  [simplify(p, EDGE_TOLERANCE) for p in right], ego, position, velocity, valid, persistent, radius)
+                  [simplify(p, EDGE_TOLERANCE) for p in right], ego, position, velocity, valid, persistent, radius,
+                  shapes, route_speed_limit(network, lanelets, route), goal_rows(problem, ego.time_step, step))
 
 
 def _edges(polylines_by_side, capacity: int, dtype) -> RoadEdges:
@@ -169,10 +205,35 @@ def _pad(array, size: int, axis: int, mode: str = "zero"):
     return np.pad(array, widths, mode="edge" if mode == "edge" and array.shape[axis] else "constant")
 
 
-def _assemble(scene: _Scene, steps: int, capacity: int, points: int, edge_capacity: int,
-              subtarget_s: float) -> Scenario:
-    """One Scenario of a scene at the common sizes: T steps, N discs, M path points, K edge segments."""
-    path = _pad(scene.path, points, 0, "edge")  # repeated last points: zero-length segments change nothing
+@dataclasses.dataclass(frozen=True)
+class _Sizes:
+    """A batch's common sizes: T steps, N disc rows, M path points, K edge segments per side, G goal rows of V
+    vertices."""
+
+    steps: int
+    capacity: int
+    points: int
+    edges: int
+    goal_rows: int
+    goal_vertices: int
+
+
+def _sizes(scenes, capacity: int | None = None) -> _Sizes:
+    count = max(max(scene.radius.shape[0] for scene in scenes), 1)
+    if capacity is not None and capacity < count:
+        raise ValidationError(f"capacity must be >= {count}, the most discs in a scene, got {capacity}")
+    goals = [goal_sizes(scene.goal) for scene in scenes]
+    return _Sizes(steps=max(scene.position.shape[0] for scene in scenes),
+                  capacity=count if capacity is None else capacity,
+                  points=max(scene.path.shape[0] for scene in scenes),
+                  edges=max(max(max(_segments(scene.left), _segments(scene.right)) for scene in scenes), 1),
+                  goal_rows=max(g[0] for g in goals), goal_vertices=max(g[1] for g in goals))
+
+
+def _assemble(scene: _Scene, sizes: _Sizes, subtarget_s: float) -> Scenario:
+    """One Scenario of a scene at the common ``sizes``."""
+    steps, capacity = sizes.steps, sizes.capacity
+    path = _pad(scene.path, sizes.points, 0, "edge")  # repeated last points: zero-length segments change nothing
     # A recording holds its last row after its end (invalid): the rows of later steps repeat it.
     position = _pad(_pad(scene.position, steps, 0, "edge"), capacity, 1)
     velocity = _pad(_pad(scene.velocity, steps, 0, "edge"), capacity, 1)
@@ -182,46 +243,65 @@ def _assemble(scene: _Scene, steps: int, capacity: int, points: int, edge_capaci
     radius = _pad(scene.radius, capacity, 0)
     ids = np.concatenate([scene.info.obstacle_ids, np.full(capacity - scene.radius.shape[0], -1, np.int32)])
     ego = scene.ego
+    # The sub-target starts at least the cruise gap ρ* = v_0 / k_v ahead, so that a fast ego keeps its speed.
+    start_gap = max(subtarget_s, ego.speed / float(TrackingParams().speed_gain))
     base = from_arrays(path, capacity=capacity, start_speed=ego.speed, start_heading=ego.heading,
-                       start_position=ego.position, start_steer=ego.steer, subtarget_s=subtarget_s)
+                       start_position=ego.position, start_steer=ego.steer, subtarget_s=start_gap)
     dtype = base.path.points.dtype
     recording = Recording(position=jnp.asarray(position, dtype), velocity=jnp.asarray(velocity, dtype),
                           valid=jnp.asarray(valid), persistent=jnp.asarray(persistent))
     obstacles = Obstacles(recording.position[0], recording.velocity[0], jnp.asarray(radius, dtype),
                           recording.valid[0])
-    return dataclasses.replace(base, obstacles=obstacles, edges=_edges((scene.left, scene.right), edge_capacity,
-                                                                       dtype),
-                               recording=recording, obstacle_ids=jnp.asarray(ids, jnp.int32))
+    kind, half_length, half_width, centre, heading = scene.shapes
+    footprints = Footprints(
+        kind=jnp.asarray(_pad(kind, capacity, 0)), half_length=jnp.asarray(_pad(half_length, capacity, 0), dtype),
+        half_width=jnp.asarray(_pad(half_width, capacity, 0), dtype),
+        centre=jnp.asarray(_pad(_pad(centre, steps, 0, "edge"), capacity, 1), dtype),
+        heading=jnp.asarray(_pad(_pad(heading, steps, 0, "edge"), capacity, 1), dtype),
+        ego_half_length=jnp.asarray(0.5 * EGO_LENGTH, dtype), ego_half_width=jnp.asarray(0.5 * EGO_WIDTH, dtype))
+    goal = {name: jnp.asarray(value, dtype if value.dtype == np.float64 else None) for name, value in
+            goal_arrays(scene.goal, sizes.goal_rows, sizes.goal_vertices).items()}
+    return dataclasses.replace(base, obstacles=obstacles,
+                               edges=_edges((scene.left, scene.right), sizes.edges, dtype), recording=recording,
+                               obstacle_ids=jnp.asarray(ids, jnp.int32),
+                               limits=SceneLimits(speed_limit=jnp.asarray(scene.speed_limit, dtype)),
+                               goal=GoalRegion(**goal), footprints=footprints)
+
+
+def _batch(scenes, sizes: _Sizes, subtarget_s: float) -> tuple[Scenario, list[RecordedInfo]]:
+    batch = stack_scenarios([_assemble(scene, sizes, subtarget_s) for scene in scenes])
+    infos = [dataclasses.replace(scene.info, obstacle_ids=np.asarray(ids))
+             for scene, ids in zip(scenes, jax.device_get(batch.obstacle_ids), strict=True)]
+    return batch, infos
 
 
 def read_many(paths, *, dt: float, capacity: int | None = None, max_discs: int = MAX_DISCS,
-              subtarget_s: float = DEFAULT_SUBTARGET_S) -> tuple[Scenario, list[RecordedInfo]]:
+              subtarget_s: float = DEFAULT_SUBTARGET_S, file_dt: float | None = None, group: bool = False):
     """Every file of ``paths`` as one batched Scenario (leading axis S, in the given order) and their
     :class:`RecordedInfo`. Scenes are padded to common sizes: the longest recording T, the most discs N (or
-    ``capacity``, at least that), the longest path M and the most edge segments per side K.
+    ``capacity``, at least that), the longest path M, the most edge segments per side K, the largest goal.
 
     Args:
         paths: CommonRoad XML files. dt: the simulation step, s; it must equal the ``SimConfig.dt`` of the run.
         capacity: N, disc rows after padding (default: the largest scene's count). max_discs: discs per rectangle.
-        subtarget_s: the sub-target's initial arc length, m.
+        subtarget_s: the sub-target's initial arc length, m (at least v_0 / k_v, the cruise gap at the ego's
+            speed). file_dt: the recordings' time step, s, instead of the files' own (their stated dt is checked
+            against their motion and refused where it contradicts it, :func:`~jaxavoid.recorded.extract.check_dt`).
+        group: return :class:`~jaxavoid.recorded.groups.Groups` instead, batches of similar sizes
+            (:mod:`jaxavoid.recorded.groups`), so no scene is padded to the largest one.
     """
     check_float("dt", dt, POSITIVE, unit="s")
+    if file_dt is not None:
+        check_float("file_dt", file_dt, POSITIVE, unit="s")
     paths = list(paths)
     if not paths:
         raise ValidationError("commonroad.load_many needs at least one file")
-    scenes = [_scene(path, dt, max_discs) for path in paths]
-    count = max(max(scene.radius.shape[0] for scene in scenes), 1)
-    if capacity is not None and capacity < count:
-        raise ValidationError(f"capacity must be >= {count}, the most discs in a scene, got {capacity}")
-    capacity = count if capacity is None else capacity
-    steps = max(scene.position.shape[0] for scene in scenes)
-    points = max(scene.path.shape[0] for scene in scenes)
-    edge_capacity = max(max(_segments(scene.left), _segments(scene.right)) for scene in scenes)
-    batch = stack_scenarios([_assemble(scene, steps, capacity, points, max(edge_capacity, 1), subtarget_s)
-                             for scene in scenes])
-    infos = [dataclasses.replace(scene.info, obstacle_ids=np.asarray(ids))
-             for scene, ids in zip(scenes, jax.device_get(batch.obstacle_ids), strict=True)]
-    return batch, infos
+    scenes = [_scene(path, dt, max_discs, file_dt) for path in paths]
+    if group:
+        from jaxavoid.recorded.groups import group_scenes
+
+        return group_scenes(scenes, lambda members: _batch(members, _sizes(members, capacity), subtarget_s))
+    return _batch(scenes, _sizes(scenes, capacity), subtarget_s)
 
 
 def read(path: str | os.PathLike, *, dt: float, **options) -> tuple[Scenario, RecordedInfo]:
@@ -236,9 +316,11 @@ def load(path: str | os.PathLike, *, dt: float, **options) -> Scenario:
     return read(path, dt=dt, **options)[0]
 
 
-def load_many(paths, *, dt: float, **options) -> Scenario:
-    """CommonRoad files as one batched Scenario padded to common sizes (:func:`read_many`)."""
-    return read_many(paths, dt=dt, **options)[0]
+def load_many(paths, *, dt: float, group: bool = False, **options):
+    """CommonRoad files as one batched Scenario padded to common sizes (:func:`read_many`), or with
+    ``group=True`` as :class:`~jaxavoid.recorded.groups.Groups` of similar sizes."""
+    loaded = read_many(paths, dt=dt, group=group, **options)
+    return loaded if group else loaded[0]
 
 
 def expand_paths(paths) -> list[FilePath]:

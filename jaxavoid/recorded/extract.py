@@ -42,7 +42,9 @@ def time_of(value) -> int:
 class Track:
     """One obstacle's record: ``times`` (K,) s from the planning problem's start, ``position`` (K, 2) of its
     reference point, ``heading`` (K,), ``speed`` (K,) or None; its disc cover ``centres`` (n, 2) in the body frame
-    and ``radius``; ``static`` (stays for ever)."""
+    and ``radius``; ``static`` (stays for ever); ``box``, its rectangle (half length, half width, centre offset x,
+    y in the body frame, angle) or None for other shapes; ``steps`` (K,) its file time steps; ``uncertain``, some
+    state was an occupancy set or an interval."""
 
     obstacle_id: int
     times: np.ndarray
@@ -52,6 +54,26 @@ class Track:
     centres: np.ndarray
     radius: float
     static: bool
+    box: tuple | None = None
+    steps: np.ndarray | None = None
+    uncertain: bool = False
+
+
+def is_uncertain(state) -> bool:
+    """Whether a state stores a position as an occupancy set or a value as an interval."""
+    values = [getattr(state, name, None) for name in ("position", "orientation", "velocity")]
+    return any(hasattr(v, "shapely_object") or (hasattr(v, "start") and hasattr(v, "end")) for v in values)
+
+
+def shape_box(obstacle):
+    """A rectangle's (half length, half width, centre offset x, y, angle) in the body frame, or None."""
+    shape = obstacle.obstacle_shape
+    if not (hasattr(shape, "length") and hasattr(shape, "width")):
+        return None
+    offset = (np.asarray(shape.center, float) if hasattr(shape, "center")
+              else np.array([-float(getattr(shape, "origin_x_shift", 0.0)), 0.0]))
+    return (0.5 * float(shape.length), 0.5 * float(shape.width), float(offset[0]), float(offset[1]),
+            float(getattr(shape, "orientation", 0.0) or 0.0))
 
 
 def shape_discs(file, obstacle, max_discs: int = MAX_DISCS) -> tuple[np.ndarray, float]:
@@ -82,19 +104,51 @@ def track_of(file, obstacle, dt_file: float, start_step: int, static: bool, max_
         states += [s for s in trajectory.state_list if time_of(s.time_step) > time_of(states[0].time_step)]
     if not states or states[0] is None:
         raise ValidationError(f"{file}: obstacle {obstacle.obstacle_id} has no state")
-    times = np.array([(time_of(s.time_step) - start_step) * dt_file for s in states])
+    steps = np.array([time_of(s.time_step) for s in states])
+    times = (steps - start_step) * dt_file
     position = np.stack([point_of(s.position) for s in states])
     heading = np.array([scalar_of(getattr(s, "orientation", 0.0)) or 0.0 for s in states])
     speeds = [scalar_of(getattr(s, "velocity", None)) for s in states]
     speed = None if any(v is None for v in speeds) else np.array(speeds)
     centres, radius = shape_discs(file, obstacle, max_discs)
-    return Track(int(obstacle.obstacle_id), times, position, heading, speed, centres, radius, static)
+    return Track(int(obstacle.obstacle_id), times, position, heading, speed, centres, radius, static,
+                 shape_box(obstacle), steps, any(is_uncertain(s) for s in states))
+
+
+DT_TOLERANCE = 0.25  # a stated dt within this relative gap of the motion's own is accepted
+
+
+def check_dt(file, tracks: list[Track], dt_file: float, overridden: bool) -> None:
+    """Refuse a stated dt that the recorded motion contradicts: over consecutive states (one time step apart)
+    of the moving dynamic tracks with speeds, the implied step Σ‖Δp‖ / Σ v̄ (v̄ the mean of the two speeds) must be
+    within :data:`DT_TOLERANCE` of ``dt_file``, unless ``file_dt=`` set it (``overridden``)."""
+    moved, speed_sum = 0.0, 0.0
+    for track in tracks:
+        if track.static or track.speed is None or track.steps is None or len(track.steps) < 2:
+            continue
+        one_step = np.diff(track.steps) == 1
+        mean_speed = 0.5 * (track.speed[1:] + track.speed[:-1])
+        use = one_step & (mean_speed > 0.5)  # standing still says nothing about the step
+        moved += float(np.linalg.norm(np.diff(track.position, axis=0), axis=1)[use].sum())
+        speed_sum += float(mean_speed[use].sum())
+    if overridden or speed_sum <= 0.0:
+        return
+    implied = moved / speed_sum
+    if abs(implied / dt_file - 1.0) > DT_TOLERANCE:
+        raise ValidationError(f"{file}: the stated time step {dt_file:g} s contradicts the recorded motion, whose "
+                              f"positions and speeds imply {implied:.3g} s per step; pass file_dt= to override the "
+                              "file's dt")
 
 
 def tracks_of(file, scenario, start_step: int, max_discs: int = MAX_DISCS) -> list[Track]:
     """Every static and dynamic obstacle's :class:`Track`, sorted by id."""
-    tracks = [track_of(file, o, scenario.dt, start_step, True, max_discs) for o in scenario.static_obstacles]
-    tracks += [track_of(file, o, scenario.dt, start_step, False, max_discs) for o in scenario.dynamic_obstacles]
+    return tracks_at(file, scenario, scenario.dt, start_step, max_discs)
+
+
+def tracks_at(file, scenario, dt_file: float, start_step: int, max_discs: int = MAX_DISCS) -> list[Track]:
+    """:func:`tracks_of` with the file's time step ``dt_file`` (s)."""
+    tracks = [track_of(file, o, dt_file, start_step, True, max_discs) for o in scenario.static_obstacles]
+    tracks += [track_of(file, o, dt_file, start_step, False, max_discs) for o in scenario.dynamic_obstacles]
     return sorted(tracks, key=lambda track: track.obstacle_id)
 
 
