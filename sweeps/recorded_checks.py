@@ -1,0 +1,77 @@
+"""The recorded scenes' acceptance checks: no ego starts in overlap, every collision is a true rectangle overlap
+(shapely on commonroad-io's occupancies), and jaxavoid's goal test agrees with ``GoalRegion.is_reached`` at every
+step of the rollouts that reach a positional goal.
+
+    python sweeps/recorded_checks.py ../shared/scenarios/commonroad [--methods paper,apf,dwa,direct]
+
+Each file runs at its own dt (so every step is one of the file's) for 20 s, every method, default ``Params()``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+
+import jax
+import numpy as np
+
+import jaxavoid
+from jaxavoid.recorded import checks
+from jaxavoid.recorded.commonroad import expand_paths, read_many
+
+
+def check_method(batch, infos, method: str, dt: float, horizon: int) -> dict:
+    config = jaxavoid.SimConfig(dt=dt, horizon=horizon, obstacle_capacity=batch.obstacles.capacity, method=method,
+                                record=True)
+    episode = jax.device_get(jaxavoid.evaluate(batch, config=config))
+    metrics, vehicle = episode.metrics, episode.trajectory.vehicle
+    found = {"collisions": 0, "true_overlaps": 0, "goal_rollouts": [], "goal_steps": 0, "goal_differ": 0,
+             "start_overlap": int(np.sum(metrics.start_overlap))}
+    for row, info in enumerate(infos):
+        steps = int(metrics.steps[row])
+        last = steps - 1
+        state = [np.asarray(getattr(vehicle, name))[row] for name in ("x", "y", "heading", "speed")]
+        if metrics.collision[row]:
+            hit = int(info.obstacle_ids[int(metrics.collision_obstacle[row])])
+            found["collisions"] += 1
+            found["true_overlaps"] += checks.collision_is_overlap(info, hit, steps * dt, state[0][last],
+                                                                  state[1][last], state[2][last])
+        if metrics.success[row] and info.goal == "position":
+            times = np.arange(1, steps + 1) * dt
+            goal = jax.tree_util.tree_map(lambda leaf: leaf[row], batch.goal)  # noqa: B023
+            compared, differ = checks.goal_agreement(info, goal, times, *(s[:steps] for s in state))
+            found["goal_rollouts"].append(info.scenario_id)
+            found["goal_steps"] += compared
+            found["goal_differ"] += differ
+    return found
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("paths", nargs="+")
+    parser.add_argument("--methods", default="paper,apf,dwa,direct")
+    parser.add_argument("--seconds", type=float, default=20.0)
+    args = parser.parse_args()
+    warnings.simplefilter("ignore")
+    files = expand_paths(args.paths)
+    _, infos = read_many(files, dt=0.1)
+    by_dt: dict[float, list] = {}
+    for file, info in zip(files, infos, strict=True):
+        by_dt.setdefault(info.file_dt, []).append(file)
+    for file_dt, members in by_dt.items():
+        batch, member_infos = read_many(members, dt=file_dt)
+        overlaps = {info.scenario_id: checks.start_overlaps(info) for info in member_infos}
+        print(f"dt {file_dt:g} s: {[info.scenario_id for info in member_infos]}; ego rectangle overlapping at the "
+              f"start (shapely): {overlaps}")
+        for method in args.methods.split(","):
+            found = check_method(batch, member_infos, method, file_dt, round(args.seconds / file_dt))
+            print(f"  {method:7s} start overlaps {found['start_overlap']}, collisions {found['collisions']} "
+                  f"(true rectangle overlaps {found['true_overlaps']}), positional goals reached "
+                  f"{found['goal_rollouts']}: {found['goal_steps']} steps compared with is_reached, "
+                  f"{found['goal_differ']} differ")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
