@@ -4,7 +4,8 @@ step of the rollouts that reach a positional goal.
 
     python sweeps/recorded_checks.py ../shared/scenarios/commonroad [--methods paper,apf,dwa,direct]
 
-Each file runs at its own dt (so every step is one of the file's) for 20 s, every method, default ``Params()``.
+Each file runs at its own dt (so every step is one of the file's) for 20 s, every method, default ``Params()`` or
+with ``--sweep`` 24 parameter sets of the tracking law (the goals' time windows are narrow).
 """
 
 from __future__ import annotations
@@ -18,32 +19,50 @@ import numpy as np
 
 import jaxavoid
 from jaxavoid.recorded import checks
+from jaxavoid.model.params import stack_params
 from jaxavoid.recorded.commonroad import expand_paths, read_many
 
 
-def check_method(batch, infos, method: str, dt: float, horizon: int) -> dict:
+def sweep_params(count: int = 8) -> jaxavoid.Params:
+    """``count`` × 3 parameter sets: the tracking law's speed gain k_v from 0.3 to 3 /s and the guiding
+    coefficient α in {0.005, 0.02, 0.08} /m, which set when the car arrives (goal windows are narrow)."""
+    base = jaxavoid.Params()
+    sets = [base.replace(**{"tracking.speed_gain": float(gain), "tracking.alpha": alpha})
+            for gain in np.linspace(0.3, 3.0, count) for alpha in (0.005, 0.02, 0.08)]
+    return stack_params(sets)
+
+
+def check_method(batch, infos, method: str, dt: float, horizon: int, params=None) -> dict:
     config = jaxavoid.SimConfig(dt=dt, horizon=horizon, obstacle_capacity=batch.obstacles.capacity, method=method,
                                 record=True)
-    episode = jax.device_get(jaxavoid.evaluate(batch, config=config))
+    episode = jax.device_get(jaxavoid.evaluate(batch, params, config=config))
     metrics, vehicle = episode.metrics, episode.trajectory.vehicle
-    found = {"collisions": 0, "true_overlaps": 0, "goal_rollouts": [], "goal_steps": 0, "goal_differ": 0,
-             "start_overlap": int(np.sum(metrics.start_overlap))}
-    for row, info in enumerate(infos):
-        steps = int(metrics.steps[row])
-        last = steps - 1
-        state = [np.asarray(getattr(vehicle, name))[row] for name in ("x", "y", "heading", "speed")]
-        if metrics.collision[row]:
-            hit = int(info.obstacle_ids[int(metrics.collision_obstacle[row])])
-            found["collisions"] += 1
-            found["true_overlaps"] += checks.collision_is_overlap(info, hit, steps * dt, state[0][last],
-                                                                  state[1][last], state[2][last])
-        if metrics.success[row] and info.goal == "position":
-            times = np.arange(1, steps + 1) * dt
-            goal = jax.tree_util.tree_map(lambda leaf: leaf[row], batch.goal)  # noqa: B023
-            compared, differ = checks.goal_agreement(info, goal, times, *(s[:steps] for s in state))
-            found["goal_rollouts"].append(info.scenario_id)
-            found["goal_steps"] += compared
-            found["goal_differ"] += differ
+    sets = 1 if np.ndim(metrics.steps) == 1 else np.shape(metrics.steps)[0]
+    found = {"collisions": 0, "true_overlaps": 0, "goal_rollouts": set(), "goal_count": 0, "goal_steps": 0,
+             "goal_differ": 0, "start_overlap": int(np.sum(metrics.start_overlap))}
+
+    def pick(leaf, p, row):
+        leaf = np.asarray(leaf)
+        return leaf[row] if np.ndim(metrics.steps) == 1 else leaf[p, row]
+
+    for p in range(sets):
+        for row, info in enumerate(infos):
+            steps = int(pick(metrics.steps, p, row))
+            last = steps - 1
+            state = [pick(getattr(vehicle, name), p, row) for name in ("x", "y", "heading", "speed")]
+            if pick(metrics.collision, p, row):
+                hit = int(info.obstacle_ids[int(pick(metrics.collision_obstacle, p, row))])
+                found["collisions"] += 1
+                found["true_overlaps"] += checks.collision_is_overlap(info, hit, steps * dt, state[0][last],
+                                                                      state[1][last], state[2][last])
+            if pick(metrics.success, p, row) and info.goal == "position":
+                times = np.arange(1, steps + 1) * dt
+                goal = jax.tree_util.tree_map(lambda leaf: leaf[row], batch.goal)  # noqa: B023
+                compared, differ = checks.goal_agreement(info, goal, times, *(s[:steps] for s in state))
+                found["goal_rollouts"].add(info.scenario_id)
+                found["goal_count"] += 1
+                found["goal_steps"] += compared
+                found["goal_differ"] += differ
     return found
 
 
@@ -52,6 +71,7 @@ def main() -> int:
     parser.add_argument("paths", nargs="+")
     parser.add_argument("--methods", default="paper,apf,dwa,direct")
     parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--sweep", action="store_true", help="24 parameter sets (sweep_params) instead of Params()")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     files = expand_paths(args.paths)
@@ -65,11 +85,12 @@ def main() -> int:
         print(f"dt {file_dt:g} s: {[info.scenario_id for info in member_infos]}; ego rectangle overlapping at the "
               f"start (shapely): {overlaps}")
         for method in args.methods.split(","):
-            found = check_method(batch, member_infos, method, file_dt, round(args.seconds / file_dt))
+            found = check_method(batch, member_infos, method, file_dt, round(args.seconds / file_dt),
+                                 sweep_params() if args.sweep else None)
             print(f"  {method:7s} start overlaps {found['start_overlap']}, collisions {found['collisions']} "
-                  f"(true rectangle overlaps {found['true_overlaps']}), positional goals reached "
-                  f"{found['goal_rollouts']}: {found['goal_steps']} steps compared with is_reached, "
-                  f"{found['goal_differ']} differ")
+                  f"(true rectangle overlaps {found['true_overlaps']}), positional goals reached in "
+                  f"{found['goal_count']} rollouts of {sorted(found['goal_rollouts'])}: {found['goal_steps']} steps "
+                  f"compared with is_reached, {found['goal_differ']} differ", flush=True)
     return 0
 
 

@@ -114,3 +114,45 @@ def test_every_method_runs_all_five_in_one_batched_evaluate(commonroad):
         for row, info in enumerate(infos):
             if hit[row] >= 0:
                 assert info.obstacle_ids[hit[row]] >= 0  # a real obstacle, not padding
+
+
+def test_no_ego_starts_in_overlap_and_a9_warns_of_its_uncertain_states(commonroad):
+    from jaxavoid.model.footprints import ego_clearances
+    from jaxavoid.recorded import checks
+
+    with pytest.warns(UserWarning, match="DEU_A9-3_1_T-1.xml: uncertain states"):
+        batch, infos = jaxavoid.commonroad.read_many(FILES, dt=0.1)
+    for row, info in enumerate(infos):
+        assert checks.start_overlaps(info) == [], info.scenario_id  # shapely on commonroad-io's occupancies
+        scene = batch[row]
+        ours = ego_clearances(scene.footprints, scene.obstacles, 0, scene.vehicle.position, scene.vehicle.heading)
+        assert float(np.min(np.asarray(ours))) > 0.0, info.scenario_id
+
+
+def test_collisions_are_true_rectangle_overlaps_and_the_goal_test_agrees_with_is_reached(commonroad):
+    """The four NGSIM files at their own dt 0.1 s (every step one of the files'), the paper's method for 6 s:
+    each collision is checked with shapely on commonroad-io's occupancy of the obstacle hit, and each rollout
+    that reaches a positional goal with ``GoalRegion.is_reached`` at every step."""
+    from jaxavoid.recorded import checks
+
+    files = [f for f in FILES if f.name.startswith("USA_")]
+    batch, infos = jaxavoid.commonroad.read_many(files, dt=0.1)
+    config = jaxavoid.SimConfig(dt=0.1, horizon=60, obstacle_capacity=batch.obstacles.capacity, record=True)
+    import jax
+
+    episode = jax.device_get(jaxavoid.evaluate(batch, config=config))
+    metrics, vehicle = episode.metrics, episode.trajectory.vehicle
+    collisions = reached = 0
+    for row, info in enumerate(infos):
+        steps = int(metrics.steps[row])
+        x, y, heading, speed = (np.asarray(getattr(vehicle, n))[row, :steps] for n in ("x", "y", "heading", "speed"))
+        if metrics.collision[row]:
+            hit = int(info.obstacle_ids[int(metrics.collision_obstacle[row])])
+            assert checks.collision_is_overlap(info, hit, steps * 0.1, x[-1], y[-1], heading[-1]), info.scenario_id
+            collisions += 1
+        if metrics.success[row]:
+            goal = jax.tree_util.tree_map(lambda leaf, r=row: leaf[r], batch.goal)
+            compared, differ = checks.goal_agreement(info, goal, np.arange(1, steps + 1) * 0.1, x, y, heading, speed)
+            assert compared == steps and differ == 0, info.scenario_id
+            reached += 1
+    assert collisions >= 1 and reached >= 1  # both checks ran

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import time
+import warnings
 
 from jaxavoid.cli.options import add_random_road_options, integer_option, positive_float, prepare_out, refuse
 from jaxavoid.core.validation import ValidationError
@@ -86,9 +87,13 @@ def run_recorded(args: argparse.Namespace, parser: argparse.ArgumentParser, fold
     from jaxavoid.viz.recorded_figures import write_recorded_figures
 
     try:
-        comparison = recorded_compare.compare_recorded(args.commonroad, dt=args.dt, horizon=args.horizon)
+        with warnings.catch_warnings(record=True) as caught:  # the loader's notes, one line each
+            warnings.simplefilter("always", UserWarning)
+            comparison = recorded_compare.compare_recorded(args.commonroad, dt=args.dt, horizon=args.horizon)
     except (ValidationError, ImportError) as error:
         return refuse(parser, error)
+    for note in dict.fromkeys(str(w.message) for w in caught if issubclass(w.category, UserWarning)):
+        print(f"note: {note}")
     written = recorded_compare.write_recorded(comparison, folder) | write_recorded_figures(comparison, folder)
     print(recorded_compare.recorded_report(comparison))
     print()
