@@ -18,8 +18,8 @@ import jax
 import numpy as np
 
 import jaxavoid
-from jaxavoid.recorded import checks
 from jaxavoid.model.params import stack_params
+from jaxavoid.recorded import checks
 from jaxavoid.recorded.commonroad import expand_paths, read_many
 
 

@@ -29,21 +29,20 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import warnings
 from pathlib import Path as FilePath
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-import warnings
-
 from jaxavoid.core.validation import POSITIVE, ValidationError, check_float
 from jaxavoid.model.footprints import COVERED, DISC, RECTANGLE, Footprints
 from jaxavoid.model.obstacles import Obstacles, Recording
 from jaxavoid.model.params import TrackingParams
-from jaxavoid.model.scene_rules import GoalRegion, SceneLimits
 from jaxavoid.model.road import RoadEdges
 from jaxavoid.model.scenarios import Scenario, from_arrays, stack_scenarios
+from jaxavoid.model.scene_rules import GoalRegion, SceneLimits
 from jaxavoid.recorded.discs import MAX_DISCS, place_discs
 from jaxavoid.recorded.extract import Track, check_dt, ego_of, goal_route, is_uncertain, start_lanelets, tracks_at
 from jaxavoid.recorded.files import check_file, open_scenario
