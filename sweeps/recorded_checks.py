@@ -5,20 +5,24 @@ step of the rollouts that reach a positional goal.
     python sweeps/recorded_checks.py ../shared/scenarios/commonroad [--methods paper,apf,dwa,direct]
 
 Each file runs at its own dt (so every step is one of the file's) for 20 s, every method, default ``Params()`` or
-with ``--sweep`` 24 parameter sets of the tracking law (the goals' time windows are narrow).
+with ``--sweep`` 24 parameter sets of the tracking law, or with ``--limits`` each scene once per given speed limit
+(the goals' time windows are narrow: arriving too early passes the route's end, a miss).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import warnings
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import jaxavoid
 from jaxavoid.model.params import stack_params
+from jaxavoid.model.scene_rules import SceneLimits
 from jaxavoid.recorded import checks
 from jaxavoid.recorded.commonroad import expand_paths, read_many
 
@@ -30,6 +34,15 @@ def sweep_params(count: int = 8) -> jaxavoid.Params:
     sets = [base.replace(**{"tracking.speed_gain": float(gain), "tracking.alpha": alpha})
             for gain in np.linspace(0.3, 3.0, count) for alpha in (0.005, 0.02, 0.08)]
     return stack_params(sets)
+
+
+def with_limits(batch, infos, limits):
+    """Each scene of ``batch`` once per speed limit of ``limits`` (m/s), as that scene's limit."""
+    count = len(limits)
+    repeated = jax.tree_util.tree_map(lambda leaf: jnp.repeat(leaf, count, axis=0), batch)
+    speed = jnp.tile(jnp.asarray(limits, repeated.limits.speed_limit.dtype), len(infos))
+    repeated = dataclasses.replace(repeated, limits=SceneLimits(speed_limit=speed))
+    return repeated, [info for info in infos for _ in limits]
 
 
 def check_method(batch, infos, method: str, dt: float, horizon: int, params=None) -> dict:
@@ -72,6 +85,8 @@ def main() -> int:
     parser.add_argument("--methods", default="paper,apf,dwa,direct")
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--sweep", action="store_true", help="24 parameter sets (sweep_params) instead of Params()")
+    parser.add_argument("--limits", default="", help="comma-separated speed limits, m/s: each scene run once with "
+                        "each as its limit instead of the map's (arrival times against the goals' windows)")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     files = expand_paths(args.paths)
@@ -81,6 +96,8 @@ def main() -> int:
         by_dt.setdefault(info.file_dt, []).append(file)
     for file_dt, members in by_dt.items():
         batch, member_infos = read_many(members, dt=file_dt)
+        if args.limits:
+            batch, member_infos = with_limits(batch, member_infos, [float(v) for v in args.limits.split(",")])
         overlaps = {info.scenario_id: checks.start_overlaps(info) for info in member_infos}
         print(f"dt {file_dt:g} s: {[info.scenario_id for info in member_infos]}; ego rectangle overlapping at the "
               f"start (shapely): {overlaps}")

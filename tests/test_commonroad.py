@@ -316,7 +316,9 @@ def test_cli_runs_every_method_and_writes_tables_figures_and_solutions(fixture_s
     assert "two_lanes.xml (position goal" in printed and "obstacle hit" in printed
     table = pd.read_parquet(out / "per_scenario.parquet")
     assert set(table["method"]) == set(jaxavoid.planners.METHODS) and set(table["file"]) == {"two_lanes.xml"}
-    assert set(table["outcome"]) <= {"goal", "collision", "off road", "timeout"}
+    outcomes = {"goal", "collision", "off road", "timeout", "start overlap"}
+    assert set(table["outcome"]) <= outcomes and set(table["outcome_synthetic"]) <= outcomes
+    assert "synthetic rule" in printed and "goal rates" in printed
     assert (out / "recorded_ZAM_Tests-1_1_T-1.png").stat().st_size > 10_000
     assert sorted(p.parent.name for p in solutions.glob("*/*.xml")) == sorted(jaxavoid.planners.METHODS)
 
