@@ -20,6 +20,8 @@ FILES = sorted(SHARED.glob("*.xml")) if SHARED.is_dir() else []
 
 pytestmark = [
     pytest.mark.skipif(len(FILES) != 5, reason=f"the five shared CommonRoad scenarios are not in {SHARED}"),
+    # A9 stores uncertain states: the loader says so (checked below), the other tests need not hear it
+    pytest.mark.filterwarnings("ignore:.*uncertain states:UserWarning"),
 ]
 
 
