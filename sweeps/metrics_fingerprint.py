@@ -2,9 +2,12 @@
 
     python sweeps/metrics_fingerprint.py --save before.npz      # on the commit before the change
     python sweeps/metrics_fingerprint.py --against before.npz   # on the commit after it
+    python sweeps/metrics_fingerprint.py --road --save before-road.npz   # the same with road edges on
+
 
 It evaluates ``random_road(key(0), 1024)`` and the paper's road (pedestrians and vehicles at 30, 20 and 10 m) with
-every method in the hard mode, and the paper's method and DWA in the relaxed and straight-through modes, with the
+every method in the hard mode (``--road``: 256 random roads and the paper's road, generated with
+``road=True``), and the paper's method and DWA in the relaxed and straight-through modes, with the
 default parameters and the full horizon. ``--against`` prints, per method and mode, the largest absolute
 difference over every metric (NaN equal to NaN, +inf equal to +inf) and exits 1 when any differs.
 Only public names are used, so the script runs unchanged on both sides of a refactor.
@@ -25,12 +28,13 @@ RUNS = (("paper", "hard"), ("apf", "hard"), ("dwa", "hard"), ("paper", "relaxed"
 METHODS_OF_THIS_VERSION = ("direct",)  # newer methods: saved when present, skipped when the other side lacks them
 
 
-def scenario_sets():
-    paper = jaxavoid.concatenate_scenarios([jaxavoid.paper_road(kind=kind) for kind in ("pedestrian", "vehicle")])
-    return {"random": jaxavoid.random_road(jax.random.key(0), 1024), "paper_road": paper}
+def scenario_sets(road: bool = False):
+    paper = jaxavoid.concatenate_scenarios([jaxavoid.paper_road(kind=kind, road=road)
+                                            for kind in ("pedestrian", "vehicle")])
+    return {"random": jaxavoid.random_road(jax.random.key(0), 256 if road else 1024, road=road), "paper_road": paper}
 
 
-def fingerprint() -> dict[str, np.ndarray]:
+def fingerprint(road: bool = False) -> dict[str, np.ndarray]:
     runs = list(RUNS)
     for method in METHODS_OF_THIS_VERSION:
         try:
@@ -39,12 +43,12 @@ def fingerprint() -> dict[str, np.ndarray]:
         except jaxavoid.ValidationError:
             pass
     arrays = {}
-    for road, scenarios in scenario_sets().items():
+    for kind, scenarios in scenario_sets(road).items():
         for method, mode in runs:
             metrics = jaxavoid.evaluate(scenarios, jaxavoid.Params(),
                                         jaxavoid.SimConfig(method=method, planner_mode=mode)).metrics
             for name in type(metrics).__dataclass_fields__:
-                arrays[f"{road}/{method}/{mode}/{name}"] = np.asarray(getattr(metrics, name))
+                arrays[f"{kind}/{method}/{mode}/{name}"] = np.asarray(getattr(metrics, name))
     return arrays
 
 
@@ -66,8 +70,9 @@ def main() -> int:
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument("--save", metavar="FILE")
     group.add_argument("--against", metavar="FILE")
+    parser.add_argument("--road", action="store_true", help="road edges on (256 random roads and the paper's road)")
     args = parser.parse_args()
-    arrays = fingerprint()
+    arrays = fingerprint(args.road)
     if args.save:
         np.savez_compressed(args.save, **arrays)
         print(f"saved {len(arrays)} metric arrays to {args.save}")

@@ -185,20 +185,22 @@ def reference_comparison(count: int, horizon: int):
     return count * horizon / elapsed, agree, count
 
 
-def profile_step(batch: int = 4096, horizon: int = 100, method: str = "paper") -> list[tuple[str, float, float]]:
+def profile_step(batch: int = 4096, horizon: int = 100, method: str = "paper", road: bool = True
+                 ) -> list[tuple[str, float, float]]:
     """Where the time of one closed-loop step goes: XLA's own trace of every compiled kernel (``jax.profiler``) of
     ``evaluate`` on one CPU device, each kernel attributed to the jaxavoid function of its root operation (from the
     stack frames XLA keeps in the optimised HLO; a kernel also computes the cheap producers XLA fused into it, which
     may come from other functions). Runs in a fresh interpreter, since the HLO dump must be asked for before JAX
     starts. Returns (function, µs per step, share of the step) rows, largest first; the profiler slows every kernel
-    a little, so the shares are the figure to read."""
+    a little, so the shares are the figure to read. ``road``: the roads with their edges (the default, as the main
+    figure)."""
     with tempfile.TemporaryDirectory() as directory:
         env = dict(os.environ, JAXAVOID_CPU_DEVICES="1",
                    XLA_FLAGS=f"--xla_dump_to={directory}/hlo --xla_dump_hlo_as_text "
                              "--xla_dump_hlo_module_re=.*_evaluate_unchecked.*")
         code = textwrap.dedent(f"""
             import jax, jaxavoid
-            scenarios = jaxavoid.random_road(jax.random.key(0), {batch})
+            scenarios = jaxavoid.random_road(jax.random.key(0), {batch}, road={road!r})
             config = jaxavoid.SimConfig(horizon={horizon}, method={method!r})
             jax.block_until_ready(jaxavoid.evaluate(scenarios, jaxavoid.Params(), config))
             with jax.profiler.trace({directory!r} + "/trace"):
@@ -269,7 +271,7 @@ def main(argv=None) -> int:
                         help="also time the CommonRoad files of DIR in the recorded-traffic section")
     args = parser.parse_args(argv)
     if args.profile:
-        print("where one closed-loop step goes: paper method, batch 4096, 8 obstacles, one CPU device, XLA's kernel "
+        print("where one closed-loop step goes: paper method, batch 4096, 8 obstacles, road edges, one CPU device, XLA's kernel "
               "trace attributed to the jaxavoid function of each kernel")
         for name, microseconds, share in profile_step():
             if share >= 0.005:

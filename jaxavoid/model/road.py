@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxavoid.core.geometry import offset_from_segment, safe_atan2, safe_hypot
+from jaxavoid.core.geometry import offset_from_segment, safe_atan2, safe_hypot, safe_sqrt
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.model.params import Params
 
@@ -96,8 +96,12 @@ def segment_offsets(edges: RoadEdges, point):
 def first_nearest(distance):
     """One-hot mask (same shape) of the smallest entry along the last axis, the first one among exact ties: for
     each side, its nearest segment."""
+    # The first tie as the smallest index that holds the minimum: a second min-reduction, where a cumulative sum
+    # (the same mask) made XLA:CPU run a slow scan (13 % of a step with edges, measured).
+    index = jax.lax.broadcasted_iota(jnp.int32, distance.shape, distance.ndim - 1)
     nearest = distance == jnp.min(distance, axis=-1, keepdims=True)
-    return nearest & (jnp.cumsum(nearest, axis=-1) == 1)
+    first = jnp.min(jnp.where(nearest, index, distance.shape[-1]), axis=-1, keepdims=True)
+    return index == first
 
 
 def signed_edge_distance(edges: RoadEdges, point):
@@ -109,12 +113,14 @@ def side_edge_distances(edges: RoadEdges, point):
     """The signed distance to each side's edge (2,), in the order of ``edges`` (left, right): positive on the
     road side, +inf for a side without segments. e(p) is their minimum."""
     qx, qy, cross = segment_offsets(edges, point)
-    distance = jnp.where(edges.valid, safe_hypot(qx, qy), jnp.inf)  # (2, K)
-    nearest = jnp.min(distance, axis=-1, keepdims=True)
-    side_cross = jnp.sum(jnp.where(first_nearest(distance), cross, 0.0), axis=-1)
+    # Nearest by squared distance, one square root per side (√ is monotone): the roots of every segment's distance
+    # were a fifth of a step with edges.
+    squared = jnp.where(edges.valid, qx * qx + qy * qy, jnp.inf)  # (2, K)
+    nearest = safe_sqrt(jnp.min(squared, axis=-1))
+    side_cross = jnp.sum(jnp.where(first_nearest(squared), cross, 0.0), axis=-1)
     sign = jnp.asarray(SIDE_SIGN, side_cross.dtype)
     inside = sign * side_cross >= 0.0
-    return jnp.where(inside, nearest[:, 0], -nearest[:, 0])
+    return jnp.where(inside, nearest, -nearest)
 
 
 def clip_to_disc(edges: RoadEdges, position, radius):
@@ -173,8 +179,19 @@ def passage_stop_distance(edges: RoadEdges, position, offset_x, offset_y, enlarg
     less than ``corridor`` (the width the vehicle needs: its diameter plus the edge margin) between it and the
     edge. Obstacles are judged one at a time; two that close the road only together are not seen as closing it.
     All obstacle arguments are (N,)."""
+    return closed_distance(offset_x, offset_y, obstacle_room(edges, position, offset_x, offset_y, enlarged), enlarged,
+                           sensed, corridor)
+
+
+def obstacle_room(edges: RoadEdges, position, offset_x, offset_y, enlarged):
+    """(N, 2): the room each enlarged obstacle disc (radius R_i, centre p + offset) leaves to the (left, right)
+    edge, m: the signed edge distances of its centre minus R_i."""
     points = jnp.stack([position[0] + offset_x, position[1] + offset_y], axis=-1)
-    room = jax.vmap(lambda point: side_edge_distances(edges, point))(points) - enlarged[:, None]  # (N, 2)
+    return jax.vmap(lambda point: side_edge_distances(edges, point))(points) - enlarged[:, None]
+
+
+def closed_distance(offset_x, offset_y, room, enlarged, sensed, corridor):
+    """:func:`passage_stop_distance` from the obstacles' ``room`` (N, 2) (:func:`obstacle_room`)."""
     closed = sensed & jnp.all(room < corridor, axis=-1)
     distance = safe_hypot(offset_x, offset_y) - enlarged
     return jnp.min(jnp.where(closed, distance, jnp.inf))

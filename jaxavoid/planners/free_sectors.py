@@ -56,7 +56,7 @@ from jaxavoid.core.geometry import (
     arctan2,
     offset_from_segment,
     safe_atan2,
-    safe_hypot,
+    safe_sqrt,
     wrap_angle,
 )
 from jaxavoid.core.pytree import pytree_dataclass
@@ -65,11 +65,11 @@ from jaxavoid.model.params import Params, SimConfig
 from jaxavoid.model.road import (
     RoadEdges,
     clip_to_disc,
+    closed_distance,
     edge_lookahead,
     first_nearest,
-    passage_stop_distance,
+    obstacle_room,
     road_heading,
-    side_edge_distances,
 )
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction, product, soft_argmin
 
@@ -91,6 +91,30 @@ class BlockedIntervals:
     active: Any
     wrap_left_end: Any
     wrap_right_start: Any
+
+
+@pytree_dataclass
+class ObstacleRows:
+    """Step 1's obstacle rows of one decision, computed once and shared by the gap search, the sub-target test
+    and the closed-road speed limit (N rows).
+
+    Attributes:
+        low, high: (N,) blocked interval [β_i − γ_i, β_i + γ_i], vehicle frame, not yet clipped to the view; on a
+            road widened to the view's edge on a side that leaves no corridor (:func:`close_to_edges`).
+        sensed: (N,) bool.
+        offset_x, offset_y: (N,) predicted offsets q̂_i − p, world frame (eq 10).
+        grown: (N,) r_i + d_safe, the obstacle radius grown by the safety margin, m.
+        room: (N, 2) room the disc grown by the safety margin leaves to the (left, right) edge, m
+            (:func:`~jaxavoid.model.road.obstacle_room`); None off road.
+    """
+
+    low: Any
+    high: Any
+    sensed: Any
+    offset_x: Any
+    offset_y: Any
+    grown: Any
+    room: Any = None
 
 
 @pytree_dataclass
@@ -125,9 +149,9 @@ class SectorAnalysis:
     has_candidate: Any
 
 
-def obstacle_intervals(position, heading, speed, obstacles: Obstacles, params: Params, edges=None):
-    """Step 1's obstacle rows for one vehicle at ``position`` (2,) with world ``heading`` and ``speed``:
-    (low, high, sensed), each (N,), vehicle frame, not yet clipped to the view.
+def obstacle_rows(position, heading, speed, obstacles: Obstacles, params: Params, edges=None) -> ObstacleRows:
+    """Step 1's obstacle rows for one vehicle at ``position`` (2,) with world ``heading`` and ``speed``
+    (:class:`ObstacleRows`).
 
     Obstacle i is sensed when valid and ‖q_i − p‖ − r_i ≤ sensing range. It is seen at q_i + τ_i·u_i with
     τ_i = min(max(‖q_i − p‖ − r_i − r_v, 0) / max(v, v_min), prediction horizon) (eq 10), at centre angle β_i and
@@ -151,19 +175,24 @@ def obstacle_intervals(position, heading, speed, obstacles: Obstacles, params: P
     tangent_length = jnp.sqrt(jnp.where(outside, squared - enlarged * enlarged, 1.0))
     half_width = jnp.where(outside, arctan2(enlarged, tangent_length), 0.5 * jnp.pi)
     low, high = centre - half_width, centre + half_width
+    grown, room = obstacles.radius + planner.safety_margin, None
     if edges is not None:
-        low, high = close_to_edges(position, ex, ey, obstacles.radius, low, high, edges, params)
-    return low, high, sensed
+        room = obstacle_room(edges, position, ex, ey, grown)
+        low, high = close_to_edges(low, high, room, params)
+    return ObstacleRows(low=low, high=high, sensed=sensed, offset_x=ex, offset_y=ey, grown=grown, room=room)
 
 
-def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Params, edges=None
-                      ) -> BlockedIntervals:
+def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Params, edges=None,
+                      rows: ObstacleRows | None = None) -> BlockedIntervals:
     """Step 1 for one vehicle: the obstacle rows (:func:`obstacle_intervals`) and, on a road, one row per road
     side (:func:`edge_rows`), clipped to the view. The part of an interval past +π re-enters at −π: inside a view
     of half-width W ≤ π the union of those overhangs is exactly [−W, max_i(β_i + γ_i) − 2π], and symmetrically
-    [min_i(β_i − γ_i) + 2π, W], the same blocked set as a copy of every interval shifted by ∓2π."""
+    [min_i(β_i − γ_i) + 2π, W], the same blocked set as a copy of every interval shifted by ∓2π. ``rows``: step 1's
+    obstacle rows when already computed (:func:`obstacle_rows`)."""
     planner = params.planner
-    low, high, sensed = obstacle_intervals(position, heading, speed, obstacles, params, edges)
+    if rows is None:
+        rows = obstacle_rows(position, heading, speed, obstacles, params, edges)
+    low, high, sensed = rows.low, rows.high, rows.sensed
     if edges is not None:
         edge_centre, edge_half, edge_sensed = edge_rows(position, heading, speed, edges, params)
         low = jnp.concatenate([low, edge_centre - edge_half])
@@ -180,34 +209,32 @@ def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Pa
     )
 
 
-def passage_speed_limit(position, heading, speed, obstacles: Obstacles, params: Params, edges):
+def passage_speed_limit(heading, rows: ObstacleRows, params: Params, edges):
     """The speed from which the vehicle can still stop before a closed road, m/s (+inf when the road ahead is
     open or there are no edges): √(2·a_max·max(D − r_v − ``stop_buffer``, 0)), D the distance of the nearest
     obstacle ahead that leaves no corridor for the vehicle beside it (:func:`~jaxavoid.model.road.
-    passage_stop_distance`, obstacles as the sector analysis sees them). Without it a closed passage is found only
-    when its free sector vanishes, nearer than the braking distance."""
+    passage_stop_distance`, obstacles as the sector analysis sees them: its ``rows``, :func:`obstacle_rows`).
+    Without it a closed passage is found only when its free sector vanishes, nearer
+    than the braking distance."""
     if edges is None:
         return None
     planner, vehicle = params.planner, params.vehicle
-    ex, ey, sensed = sensed_predicted_offsets(position, speed, obstacles, vehicle.radius, planner.sensing_range,
-                                              params.tracking.min_steer_speed, planner.prediction_horizon)
+    ex, ey = rows.offset_x, rows.offset_y
     ahead = jnp.cos(heading) * ex + jnp.sin(heading) * ey > 0.0
-    enlarged = obstacles.radius + planner.safety_margin
     corridor = 2.0 * vehicle.radius + planner.edge_margin
-    distance = passage_stop_distance(edges, position, ex, ey, enlarged, sensed & ahead, corridor)
+    distance = closed_distance(ex, ey, rows.room, rows.grown, rows.sensed & ahead, corridor)
     room = jnp.minimum(distance - vehicle.radius - planner.stop_buffer, 1e6)
     positive = room > 1e-9  # √ has an infinite slope at 0: its gradient would be NaN there
     return jnp.where(positive, jnp.sqrt(2.0 * vehicle.max_accel * jnp.where(positive, room, 1.0)), 0.0)
 
 
-def close_to_edges(position, offset_x, offset_y, radius, low, high, edges: RoadEdges, params: Params):
+def close_to_edges(low, high, room, params: Params):
     """Obstacle intervals [low, high] (N,) widened to the view's edge on each side where the obstacle, grown by the
-    safety margin, leaves less than the vehicle's corridor 2·r_v + ``edge_margin`` to the road's edge: nothing
-    passes there, however free the directions between the obstacle and the edge look within the edges'
-    look-ahead. (The road's left is the vehicle's left while it drives along the road.)"""
+    safety margin, leaves less than the vehicle's corridor 2·r_v + ``edge_margin`` to the road's edge (``room``
+    (N, 2), :func:`~jaxavoid.model.road.obstacle_room`): nothing passes there, however free the directions between
+    the obstacle and the edge look within the edges' look-ahead. (The road's left is the vehicle's left while it
+    drives along the road.)"""
     planner = params.planner
-    points = jnp.stack([position[0] + offset_x, position[1] + offset_y], axis=-1)
-    room = jax.vmap(lambda point: side_edge_distances(edges, point))(points) - (radius + planner.safety_margin)[:, None]
     corridor = 2.0 * params.vehicle.radius + planner.edge_margin
     half_fov = 0.5 * planner.fov
     high = jnp.where(room[:, 0] < corridor, jnp.maximum(high, half_fov), high)
@@ -221,11 +248,16 @@ def edge_rows(position, heading, speed, edges: RoadEdges, params: Params, lookah
 
     A direction is blocked when its ray meets an edge widened by R = r_v + ``edge_margin`` within the look-ahead
     L(v) (:func:`edge_lookahead`). Each segment is clipped to the disc of radius L(v); seen from p, a clipped
-    segment widened by R (a capsule) blocks exactly [min_e(β_e − γ_e), max_e(β_e + γ_e)] over its two end points e
-    (β_e the bearing, γ_e = asin(R/d_e)): the extreme tangents of a convex capsule touch its end caps. From inside
-    the capsule (nearest point q within R) it blocks the half-plane [β_q − π/2, β_q + π/2]. The segments of one
-    side form a connected chain, whose angular image is connected, so their union is one interval, taken relative
-    to the bearing of the side's nearest point so that it does not wrap.
+    segment widened by R (a capsule) blocks exactly the directions between the extreme tangents to its two end
+    caps (end point e at distance d_e: the directions e rotated by ±γ_e, sin γ_e = R/d_e): the extreme tangents of a
+    convex capsule touch its end caps. From inside the capsule (nearest point q within R) it blocks the half-plane
+    of directions within π/2 of q. The segments of one side form a connected chain, whose angular image is
+    connected, so their union is one interval, measured from the direction of the side's nearest point q* so that
+    it does not wrap.
+
+    The tangent directions are kept as vectors, c·e ± R·e⊥ with c = √(d_e² − R²), and compared by a pseudo-angle
+    (monotone in the angle from q*, no transcendental); only each side's two extremes and q* become angles, so a
+    side costs three atan2 whatever its segment count (the per-segment atan2 were half of a step with edges).
     """
     reach = params.vehicle.radius + params.planner.edge_margin
     lookahead = edge_lookahead(speed, params) if lookahead is None else lookahead
@@ -237,41 +269,68 @@ def edge_rows(position, heading, speed, edges: RoadEdges, params: Params, lookah
 
     (f0, l0), (f1, l1) = frame(x0, y0), frame(x1, y1)
     gx, gy = offset_from_segment(-f0, -l0, f1 - f0, l1 - l0)  # −q: origin minus the nearest point
-    nearest_distance = safe_hypot(gx, gy)
-    nearest_bearing = safe_atan2(-gy, -gx)
+    qx, qy = -gx, -gy
+    squared = jnp.where(active, qx * qx + qy * qy, jnp.inf)
+    nearest = first_nearest(squared) & active
+    # The direction of q (straight ahead where the vehicle is on the segment itself, q = 0).
+    apart = qx * qx + qy * qy > 1e-12
+    dx, dy = jnp.where(apart, qx, 1.0), jnp.where(apart, qy, 0.0)
+    ux = jnp.sum(jnp.where(nearest, dx, 0.0), axis=-1)
+    uy = jnp.sum(jnp.where(nearest, dy, 0.0), axis=-1)
+    # Pseudo-angles measured from the reference's, modulo the full turn 4: the same cyclic order as the angles.
+    reference_pseudo = pseudo_angle(ux, uy)[:, None]
 
-    def relative_cone(forward, leftward):
-        distance = safe_hypot(forward, leftward)
-        bearing = wrap_angle(safe_atan2(leftward, forward) - nearest_bearing)
-        outside = distance > reach
-        half = jnp.where(outside, arctan2(reach, jnp.sqrt(jnp.where(outside, distance * distance - reach * reach,
-                                                                       1.0))), 0.5 * jnp.pi)
-        return bearing - half, bearing + half
+    def from_reference(x, y):
+        turn = pseudo_angle(x, y) - reference_pseudo
+        return turn - 4.0 * jnp.round(turn / 4.0)
 
-    (low0, high0), (low1, high1) = relative_cone(f0, l0), relative_cone(f1, l1)
-    inside = nearest_distance <= reach
-    low = jnp.where(inside, -0.5 * jnp.pi, jnp.minimum(low0, low1))
-    high = jnp.where(inside, 0.5 * jnp.pi, jnp.maximum(high0, high1))
-    centre, half = nearest_bearing + 0.5 * (low + high), 0.5 * (high - low)
-    masked = jnp.where(active, nearest_distance, jnp.inf)
-    reference = jnp.sum(jnp.where(first_nearest(masked) & active, nearest_bearing, 0.0), axis=-1, keepdims=True)
-    relative = wrap_angle(centre - reference)
-    side_low = reference[:, 0] + jnp.min(jnp.where(active, relative - half, jnp.inf), axis=-1)
-    side_high = reference[:, 0] + jnp.max(jnp.where(active, relative + half, -jnp.inf), axis=-1)
+    def cone(x, y):  # from the reference: the right and left tangent directions of the end cap at (x, y)
+        c = safe_sqrt(x * x + y * y - reach * reach)  # 0 (unused) for a cap around the vehicle
+        right = from_reference(c * x + reach * y, c * y - reach * x)
+        return right, from_reference(c * x - reach * y, c * y + reach * x)
+
+    (right0, left0), (right1, left1) = cone(f0, l0), cone(f1, l1)
+    inside = squared <= reach * reach
+    lows = jnp.where(inside, from_reference(dy, -dx), jnp.minimum(right0, right1))
+    highs = jnp.where(inside, from_reference(-dy, dx), jnp.maximum(left0, left1))
     sensed = jnp.any(active, axis=-1)
-    side_low, side_high = jnp.where(sensed, side_low, 0.0), jnp.where(sensed, side_high, 0.0)
+    low = jnp.min(jnp.where(active, lows, jnp.inf), axis=-1)
+    high = jnp.max(jnp.where(active, highs, -jnp.inf), axis=-1)
+    reference = arctan2(uy, ux)
+
+    def side_angle(turn):
+        absolute = from_pseudo_angle(reference_pseudo[:, 0] + jnp.where(sensed, turn, 0.0))
+        return jnp.where(sensed, reference + wrap_angle(absolute - reference), 0.0)
+
+    side_low, side_high = side_angle(low), side_angle(high)
     return 0.5 * (side_low + side_high), 0.5 * (side_high - side_low), sensed
 
 
-def target_reachable(position, heading, speed, obstacles: Obstacles, target, target_distance, params: Params,
-                     edges):
+def pseudo_angle(x, y):
+    """A monotone stand-in for atan2(y, x) on (−π, π], in (−2, 2]: the position of (x, y)'s direction along the
+    unit diamond |x| + |y| = 1, counter-clockwise from (1, 0). One division, no transcendental; (0, 0) gives 0."""
+    norm = jnp.abs(x) + jnp.abs(y)
+    a = y / jnp.where(norm > 0.0, norm, 1.0)
+    return jnp.where(x >= 0.0, a, jnp.where(y >= 0.0, 2.0 - a, -2.0 - a))
+
+
+def from_pseudo_angle(p):
+    """The angle of :func:`pseudo_angle` value ``p`` (any real: taken modulo 4), rad: atan2 of the diamond point it
+    names."""
+    p = p - 4.0 * jnp.round(p / 4.0)
+    a = jnp.where(p > 1.0, 2.0 - p, jnp.where(p < -1.0, -2.0 - p, p))
+    x = jnp.where(jnp.abs(p) > 1.0, jnp.abs(a) - 1.0, 1.0 - jnp.abs(a))
+    return arctan2(a, x)
+
+
+def target_reachable(position, heading, speed, rows: ObstacleRows, target, target_distance, params: Params, edges):
     """Whether the ray toward the sub-target (vehicle-frame angle ``target``) is clear as far as the sub-target: no
     sensed obstacle interval of step 1 holds it, and neither road side within min(L(v), ρ) does. The gap search
     looks for the edges up to L(v) in every direction, so the ray toward a sub-target nearer than L(v) is judged
     beyond it: after an avoidance on a straight road, the way back to the lane meets the far edge past the
     sub-target and is refused, and the car stays in the oncoming lane. The relaxed planner has no
-    counterpart: its sub-target weight comes from the gaps alone."""
-    low, high, sensed = obstacle_intervals(position, heading, speed, obstacles, params, edges)
+    counterpart: its sub-target weight comes from the gaps alone. ``rows``: step 1's (:func:`obstacle_rows`)."""
+    low, high, sensed = rows.low, rows.high, rows.sensed
     lookahead = jnp.minimum(edge_lookahead(speed, params), target_distance)
     centre, half, edge_sensed = edge_rows(position, heading, speed, edges, params, lookahead)
     low = jnp.concatenate([low, centre - half])
@@ -334,12 +393,16 @@ def candidate_cost(angle, target, previous, planner):
 
 
 def analyse_sectors(position, heading, speed, obstacles: Obstacles, target_direction, previous_direction,
-                    params: Params, *, candidates: str = "nearest", edges=None, target_distance=None
-                    ) -> SectorAnalysis:
+                    params: Params, *, candidates: str = "nearest", edges=None, target_distance=None,
+                    rows: ObstacleRows | None = None) -> SectorAnalysis:
     """Steps 1–4 for one vehicle. Directions ``target_direction`` (φ_T) and ``previous_direction`` (φ_{s−1})
-    are world angles; see the module docstring for the rules."""
+    are world angles; see the module docstring for the rules. ``rows``: step 1's obstacle rows when the caller
+    has them (:func:`obstacle_rows`)."""
     planner = params.planner
-    right, left = free_gaps(blocked_intervals(position, heading, speed, obstacles, params, edges), 0.5 * planner.fov)
+    if rows is None:
+        rows = obstacle_rows(position, heading, speed, obstacles, params, edges)
+    right, left = free_gaps(blocked_intervals(position, heading, speed, obstacles, params, edges, rows),
+                            0.5 * planner.fov)
     width = left - right
     free = width > planner.theta_min
     narrow = free & (width < planner.theta_mid)
@@ -348,7 +411,7 @@ def analyse_sectors(position, heading, speed, obstacles: Obstacles, target_direc
     target = wrap_angle(target_direction - heading)
     target_free = jnp.any(free & (right <= target) & (target <= left))
     if edges is not None and target_distance is not None:
-        target_free = target_free | target_reachable(position, heading, speed, obstacles, target, target_distance,
+        target_free = target_free | target_reachable(position, heading, speed, rows, target, target_distance,
                                                      params, edges)
     if candidates == "all":
         selected = free
@@ -423,10 +486,11 @@ def _unshadowed(free, distance):
 
 
 def soft_sector_choice(position, heading, speed, obstacles: Obstacles, target_direction, previous_direction,
-                       params: Params, *, candidates: str = "nearest", edges=None) -> SoftChoice:
+                       params: Params, *, candidates: str = "nearest", edges=None,
+                       rows: ObstacleRows | None = None) -> SoftChoice:
     """The relaxed eq 18–20 for one vehicle (module docstring); arguments as :func:`analyse_sectors`."""
     planner, relax = params.planner, params.relaxation
-    right, left = free_gaps(blocked_intervals(position, heading, speed, obstacles, params, edges),
+    right, left = free_gaps(blocked_intervals(position, heading, speed, obstacles, params, edges, rows),
                             0.5 * planner.fov, unroll=False)
     width = left - right
     exists = width > 0.0  # empty slots (width 0) are no gaps at all, whatever the temperature
@@ -467,12 +531,13 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
     free φ_T is a candidate, and eq 20 gives every other candidate a cost at least (k1 − k2 − k3)·Δ(φ_c, φ_T)
     higher, so φ_T is the unobstructed choice whenever k1 ≥ k2 + k3, as in the defaults and VFH+."""
     state = situation.state
+    rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, context.edges)
     sectors = analyse_sectors(state.position, state.heading, state.speed, situation.obstacles,
                               situation.target_direction, situation.previous_direction, params,
-                              candidates=config.candidates, edges=context.edges, target_distance=situation.rho)
+                              candidates=config.candidates, edges=context.edges, target_distance=situation.rho,
+                              rows=rows)
     deviates = angle_difference(sectors.direction, situation.target_direction) > config.avoid_tolerance
-    limit = passage_speed_limit(state.position, state.heading, state.speed, situation.obstacles, params,
-                                context.edges)
+    limit = passage_speed_limit(state.heading, rows, params, context.edges)
     control = follow_direction(situation, sectors.direction, sectors.has_candidate, params, speed_limit=limit)
     return Decision(control=control, direction=sectors.direction, has_candidate=sectors.has_candidate,
                     deviates=deviates, diagnostics=sectors)
@@ -482,11 +547,11 @@ def relaxed_decision(situation: Situation, own, params: Params, context: Context
     """The relaxed decision: the soft argmin direction, V_ref·h; has_candidate is h > ½, and deviates compares φ_s
     with φ_T (a diagnostic: the relaxed metrics judge nothing)."""
     state = situation.state
+    rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, context.edges)
     soft = soft_sector_choice(state.position, state.heading, state.speed, situation.obstacles,
                               situation.target_direction, situation.previous_direction, params,
-                              candidates=config.candidates, edges=context.edges)
-    limit = passage_speed_limit(state.position, state.heading, state.speed, situation.obstacles, params,
-                                context.edges)
+                              candidates=config.candidates, edges=context.edges, rows=rows)
+    limit = passage_speed_limit(state.heading, rows, params, context.edges)
     control = follow_direction(situation, soft.direction, True, params, speed_weight=soft.has_weight,
                                speed_limit=limit)
     deviates = angle_difference(soft.direction, situation.target_direction) > config.avoid_tolerance
