@@ -1,10 +1,15 @@
-"""Gradient-based tuning with optax through the relaxed, differentiable rollout.
+"""Gradient-based tuning with optax: pathwise gradients through the relaxed rollout, zeroth-order gradients of the
+smoothed hard objective, or their blend.
 
-:func:`tune` minimises a relaxed objective (:mod:`jaxavoid.experiments.objectives`) over a chosen subset of dotted
+:func:`tune` minimises an objective (:mod:`jaxavoid.experiments.objectives`) over a chosen subset of dotted
 parameter names, on minibatches of training scenarios, with several starts in parallel (``vmap``), and every few
 steps judges the *hard* planner on held-out scenarios; it returns the best parameters by that held-out score, with
 the whole history. ``jaxavoid tune`` (:mod:`jaxavoid.cli.tune`) and ``sweeps/tune.py`` wrap it with a before/after
 table (:mod:`jaxavoid.experiments.tuning_report`).
+
+**Estimator.** ``estimator=`` "pathwise" (autodiff of the relaxed objective), "smoothed" (antithetic Gaussian
+perturbations of the raw values, the hard objective rolled out for 2K parameter sets × S roads in one call) or
+"blended" (the α-order blend of both with a bias guard): :mod:`jaxavoid.experiments.estimators`.
 
 **Reparametrisation.** Adam works on unconstrained raw values, mapped into each field's allowed range so that every
 iterate is valid by construction (:mod:`jaxavoid.experiments.reparametrisation`).
@@ -39,6 +44,7 @@ import optax
 
 from jaxavoid.core.devices import replicate, shard_leading
 from jaxavoid.core.validation import NON_NEGATIVE, POSITIVE, ValidationError, check_choice, check_float, check_int
+from jaxavoid.experiments.estimators import ESTIMATORS, EstimatorSettings, make_estimates
 from jaxavoid.experiments.objectives import Objective, as_objective, hard_scores, relaxed_objective
 from jaxavoid.experiments.reparametrisation import Reparametrisation
 from jaxavoid.experiments.stats import timed_calls
@@ -47,28 +53,19 @@ from jaxavoid.model.scenarios import Scenario, validate_scenario
 
 TUNED_MODES = ("relaxed", "straight_through")
 
-# What tune() tunes when no names are given. Every name of the paper's planner and tracking law can be tuned
-# (``names=``), but by default only those whose relaxed gradient agrees with the hard objective, measured on
-# 1,024 training roads over 400 steps (per-scenario gradients in log-parameters, against ±20–25 % finite
-# differences of the hard objective on 1,024 other roads):
-# - safety_margin: the clipped mean gradient says "larger" on every one of 200 minibatches of 256, as the hard
-#   objective does (optimum near 1.4 m);
-# - k1, k2, k3: the plain mean flips sign between halves of the set (a handful of chaotic episodes carry it; the
-#   largest per-scenario norm is ~6,000 times the median), and the clipped mean is consistently of the wrong sign
-#   (increase k1, decrease k2, k3; the hard objective wants the opposite). Tuned with the others they drove the
-#   validation score up (worse) in every run;
-# - tracking.alpha: autodiff d(loss)/d(log α) = −7.4 while central differences of the relaxed objective itself at
-#   ±10 % give +0.24 (exploding backpropagation through the closed loop); tracking.k sits at a minimum of the hard
-#   objective that the relaxed one misplaces.
-# - θ_min, θ_mid: small gradients; θ_mid drifts down (0.60 → 0.49) against the hard objective's slight preference
-#   for larger values, and tuned with the margin it cost about a third of the held-out gain.
+# What tune() tunes when no names are given. For the paper's planner: the eight fields of its cost, thresholds,
+# margin and tracking law, tuned with DEFAULT_ESTIMATOR, the estimator that passed the gradient-quality report
+# (docs/tuning.md, ``jaxavoid tune --diagnose``). The pathwise gradient alone fails for k1–k3, θ_min/θ_mid and α
+# (wrong signs against central differences of the hard objective, exploding backpropagation for α).
 DEFAULT_NAMES = {
-    "paper": ("planner.safety_margin",),
+    "paper": ("planner.k1", "planner.k2", "planner.k3", "planner.theta_min", "planner.theta_mid",
+              "planner.safety_margin", "tracking.k", "tracking.alpha"),
     "apf": ("apf.attraction_gain", "apf.repulsion_gain", "apf.influence_distance", "apf.vortex_gain",
             "apf.smoothing", "tracking.k", "tracking.alpha"),
     "dwa": ("dwa.heading_weight", "dwa.clearance_weight", "dwa.speed_weight", "dwa.clearance_cap",
             "dwa.prediction_time", "dwa.safety_margin"),
 }
+DEFAULT_ESTIMATOR = "smoothed"
 # planner fields that only the paper's free-sector method reads (APF and DWA use sensing range and prediction)
 _PAPER_ONLY = frozenset({"planner.k1", "planner.k2", "planner.k3", "planner.theta_min", "planner.theta_mid",
                          "planner.safety_margin", "planner.fov", "planner.side_bias"})
@@ -105,7 +102,6 @@ class OptimiserSettings:
     warmup: int = 5
     max_grad_norm: float = 1.0
     max_consecutive_errors: int = 1000
-    scenario_clip: float = 10.0
 
 
 def learning_rate_schedule(settings: OptimiserSettings):
@@ -125,35 +121,27 @@ def make_optimizer(settings: OptimiserSettings) -> optax.GradientTransformation:
 
 @functools.lru_cache(maxsize=16)
 def make_train_step(reparam: Reparametrisation, config: SimConfig, objective: Objective, truncation: int,
-                    settings: OptimiserSettings):
-    """The jitted step for P starts: (raw (P, D), optimiser state, base Params, batch) → (raw, state, loss (P,),
-    gradient norm (P,), finite (P,)). Cached on its static settings, so repeated :func:`tune` calls reuse it.
+                    settings: OptimiserSettings, estimator: EstimatorSettings = EstimatorSettings()):
+    """The jitted step for P starts: (raw (P, D), optimiser state, base Params, batch, key) → (raw, state, loss
+    (P,), gradient norm (P,), finite (P,), pathwise share (P,)). Cached on its static settings, so repeated
+    :func:`tune` calls reuse it.
 
-    The gradient is the mean of the per-scenario gradients, each clipped to ``scenario_clip`` times their median
-    norm (0: plain mean). Pathwise gradients of a closed loop are heavy-tailed: on 1,024 random roads the largest
-    per-scenario norm was about 6,000 times the median, the 99th percentile 130 times, and the plain mean of a
-    minibatch of 256 had the safety margin's sign right in 84 % of 200 draws, the clipped mean (×10) in all of
-    them."""
+    The gradient is the ``estimator``'s (:mod:`jaxavoid.experiments.estimators`); every start draws the same
+    perturbations from ``key`` (common random numbers). ``config`` is the simulation in the mode of the pathwise
+    term ("relaxed" or "straight_through"); the smoothed term always rolls out the hard planner."""
     optimizer = make_optimizer(settings)
+    estimates = make_estimates(reparam, config, objective, truncation, estimator)
 
-    def scenario_loss(raw, base, scenario):
-        params = reparam.to_params(raw, base)
-        return relaxed_objective(jax.tree_util.tree_map(lambda x: x[None], scenario), params, config, objective,
-                                 truncation=truncation)
+    def one_start(raw, base, batch, key):
+        estimate = estimates(raw, base, batch, key)[estimator.name]
+        return estimate.loss, estimate.mean, jnp.mean(estimate.weight)
 
-    def value_and_robust_grad(raw, base, batch):
-        values, grads = jax.vmap(jax.value_and_grad(scenario_loss), in_axes=(None, None, 0))(raw, base, batch)
-        if settings.scenario_clip > 0.0:
-            norms = jnp.sqrt(jnp.sum(grads * grads, axis=1))
-            limit = settings.scenario_clip * jnp.median(norms)
-            grads = grads * jnp.minimum(1.0, limit / jnp.maximum(norms, 1e-30))[:, None]
-        return jnp.mean(values), jnp.mean(grads, axis=0)
-
-    def step(raw, state, base, batch):
-        value, grads = jax.vmap(value_and_robust_grad, in_axes=(0, None, None))(raw, base, batch)
+    def step(raw, state, base, batch, key):
+        value, grads, share = jax.vmap(one_start, in_axes=(0, None, None, None))(raw, base, batch, key)
         updates, state = jax.vmap(optimizer.update)(grads, state, raw)
         finite = jnp.isfinite(value) & jnp.all(jnp.isfinite(grads), axis=1)
-        return optax.apply_updates(raw, updates), state, value, jnp.sqrt(jnp.sum(grads * grads, axis=1)), finite
+        return (optax.apply_updates(raw, updates), state, value, jnp.sqrt(jnp.sum(grads * grads, axis=1)), finite,
+                share)
 
     return jax.jit(step), optimizer
 
@@ -209,10 +197,11 @@ def shard_batch(batch, devices):
 
 
 def tune(train: Scenario, heldout: Scenario, *, names=None, params: Params | None = None,
-         config: SimConfig | None = None, objective="safety", mode: str = "relaxed", steps: int = 30,
-         batch_size: int = 256, learning_rate: float = 0.05, warmup: int = 5, max_grad_norm: float = 1.0,
-         truncation: int = 0, starts: int = 1, start_spread: float = 0.3, init=None, eval_every: int = 3,
-         scenario_clip: float = 10.0, seed: int = 0, progress: bool = True) -> TuneResult:
+         config: SimConfig | None = None, objective="safety", mode: str = "relaxed", estimator: str | None = None,
+         sigma: float = 0.15, pairs: int = 16, steps: int = 30, batch_size: int = 256, learning_rate: float = 0.05,
+         warmup: int = 5, max_grad_norm: float = 1.0, truncation: int = 0, starts: int = 1,
+         start_spread: float = 0.3, init=None, eval_every: int = 3, scenario_clip: float = 10.0, seed: int = 0,
+         progress: bool = True) -> TuneResult:
     """Tune ``names`` (default: :data:`DEFAULT_NAMES` of ``config.method``) from ``params`` (default ``Params()``).
 
     Args:
@@ -221,21 +210,25 @@ def tune(train: Scenario, heldout: Scenario, *, names=None, params: Params | Non
         config: the simulation (horizon, method, …); the gradient uses ``planner_mode=mode`` ("relaxed" or
             "straight_through"), the judging the hard planner.
         objective: "safety", "reward" or an :class:`~jaxavoid.experiments.objectives.Objective`.
+        estimator: "pathwise", "smoothed" or "blended" (:mod:`jaxavoid.experiments.estimators`); default
+            :data:`DEFAULT_ESTIMATOR` for the paper's planner with its default names, "pathwise" otherwise.
+        sigma, pairs: the smoothed term's perturbation (raw units) and number of antithetic pairs.
         steps, learning_rate, warmup, max_grad_norm: the optimiser (module docstring).
         scenario_clip: per-scenario gradients are clipped to this many times their median norm (0: off).
         truncation: K > 0 cuts the gradient every K steps of the rollout (truncated BPTT), 0 keeps all of it.
         starts, start_spread, init: P parallel starts; ``init`` a list of Params overrides both.
         eval_every: held-out evaluations every this many steps (and after the last one).
-        seed: the minibatch order and the perturbed starts.
+        seed: the minibatch order, the perturbed starts and the smoothed estimator's perturbations.
         progress: a tqdm bar with the step, the loss and the best held-out score.
     """
     started = time.perf_counter()
     config = SimConfig() if config is None else config
     params = Params() if params is None else params
     objective = as_objective(objective)
+    estimator = _estimator_for(estimator, names, config)
     names = _names_to_tune(names, mode, config)
-    _check_numbers(steps=steps, batch_size=batch_size, truncation=truncation, starts=starts, eval_every=eval_every,
-                   warmup=warmup, seed=seed, learning_rate=learning_rate, max_grad_norm=max_grad_norm,
+    _check_numbers(pairs=pairs, sigma=sigma, steps=steps, batch_size=batch_size, truncation=truncation,
+                   starts=starts, eval_every=eval_every, warmup=warmup, seed=seed, learning_rate=learning_rate, max_grad_norm=max_grad_norm,
                    start_spread=start_spread, scenario_clip=scenario_clip)
     train_count = _check_data(train, heldout, params, config, batch_size)
     rng = np.random.default_rng(seed)
@@ -244,10 +237,11 @@ def tune(train: Scenario, heldout: Scenario, *, names=None, params: Params | Non
     starts = raw.shape[0]
     dtype = jnp.result_type(train.vehicle.x)  # raw values and parameters in the scenarios' float type
     raw, base = jnp.asarray(raw, dtype), jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
-    settings = OptimiserSettings(float(learning_rate), int(steps), int(warmup), float(max_grad_norm),
-                                 scenario_clip=float(scenario_clip))
+    settings = OptimiserSettings(float(learning_rate), int(steps), int(warmup), float(max_grad_norm))
+    estimator = EstimatorSettings(estimator, float(sigma), int(pairs), float(scenario_clip))
     step_fn, optimizer = make_train_step(reparam, config.replace(planner_mode=mode, record=False), objective,
-                                         int(truncation), settings)
+                                         int(truncation), settings, estimator)
+    noise = jax.random.key(seed)
     devices = jax.devices()
     raw, state, base = place_replicated((raw, jax.vmap(optimizer.init)(raw), base), devices)
     schedule_values = _schedule_values(settings)
@@ -263,21 +257,23 @@ def tune(train: Scenario, heldout: Scenario, *, names=None, params: Params | Non
     initial_scores = scores.copy()
     best = (float(scores.min()), 0, int(scores.argmin()), _host_params(stacked, int(scores.argmin())))
     _record(history, 0, stacked, names, np.full(starts, np.nan), np.full(starts, np.nan), np.zeros(starts, bool),
-            math.nan, scores)
+            math.nan, scores, np.full(starts, np.nan))
     batches = _minibatches(rng, train_count, batch_size)
     bar = _progress_bar(steps, progress)
     skipped = 0
     try:
         for step in range(1, steps + 1):
             batch = shard_batch(train[jnp.asarray(next(batches))], devices)
-            raw, state, loss, grad_norm, finite = step_fn(raw, state, base, batch)
+            raw, state, loss, grad_norm, finite, share = step_fn(raw, state, base, batch,
+                                                                 jax.random.fold_in(noise, step))
             loss, grad_norm, finite = np.asarray(loss), np.asarray(grad_norm), np.asarray(finite)
             skipped += int(np.sum(~finite))
             scores, stacked = np.full(starts, np.nan), to_params(raw, base)
             if step % eval_every == 0 or step == steps:
                 scores, stacked = judge(raw)
                 best = _better(best, scores, stacked, step)
-            _record(history, step, stacked, names, loss, grad_norm, ~finite, schedule_values[step - 1], scores)
+            _record(history, step, stacked, names, loss, grad_norm, ~finite, schedule_values[step - 1], scores,
+                    np.asarray(share))
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(loss=f"{np.nanmin(loss):.4g}", heldout=f"{best[0]:.4g}", skipped=skipped)
@@ -290,6 +286,16 @@ def tune(train: Scenario, heldout: Scenario, *, names=None, params: Params | Non
                       objective=objective, seconds=time.perf_counter() - started)
 
 
+def _estimator_for(estimator, names, config: SimConfig) -> str:
+    """The estimator's name: the given one (checked), else :data:`DEFAULT_ESTIMATOR` for the paper's planner on
+    its default names and "pathwise" otherwise (APF and DWA were measured with it)."""
+    if estimator is not None:
+        check_choice("estimator", estimator, ESTIMATORS)
+        return estimator
+    default = names is None or tuple(names) == DEFAULT_NAMES["paper"]
+    return DEFAULT_ESTIMATOR if config.method == "paper" and default else "pathwise"
+
+
 def _names_to_tune(names, mode: str, config: SimConfig) -> tuple[str, ...]:
     """The checked names to tune (default: :data:`DEFAULT_NAMES` of the method; none for a method without
     parameters, which is refused), after refusing a mode that cannot be tuned."""
@@ -297,10 +303,10 @@ def _names_to_tune(names, mode: str, config: SimConfig) -> tuple[str, ...]:
     return check_names(DEFAULT_NAMES.get(config.method, ()) if names is None else names, config.method)
 
 
-_INTEGER_SETTINGS = (("steps", 1), ("batch_size", 1), ("truncation", 0), ("starts", 1), ("eval_every", 1),
-                     ("warmup", 0), ("seed", 0))
-_FLOAT_SETTINGS = (("learning_rate", POSITIVE), ("max_grad_norm", POSITIVE), ("start_spread", POSITIVE),
-                   ("scenario_clip", NON_NEGATIVE))
+_INTEGER_SETTINGS = (("pairs", 1), ("steps", 1), ("batch_size", 1), ("truncation", 0), ("starts", 1),
+                     ("eval_every", 1), ("warmup", 0), ("seed", 0))
+_FLOAT_SETTINGS = (("sigma", POSITIVE), ("learning_rate", POSITIVE), ("max_grad_norm", POSITIVE),
+                   ("start_spread", POSITIVE), ("scenario_clip", NON_NEGATIVE))
 
 
 def _check_numbers(**settings) -> None:
@@ -394,12 +400,12 @@ def _schedule_values(settings: OptimiserSettings) -> np.ndarray:
     return np.asarray([float(schedule(i)) for i in range(settings.steps)])
 
 
-def _record(history, step, stacked, names, loss, grad_norm, skipped, learning_rate, scores):
+def _record(history, step, stacked, names, loss, grad_norm, skipped, learning_rate, scores, share):
     flat = stacked.flat()
     for start in range(len(loss)):
         row = {"step": step, "start": start, "loss": float(loss[start]), "grad_norm": float(grad_norm[start]),
                "skipped": bool(skipped[start]), "learning_rate": float(learning_rate),
-               "heldout": float(scores[start])}
+               "heldout": float(scores[start]), "pathwise_share": float(share[start])}
         row.update({name: float(np.asarray(flat[name])[start]) for name in names})
         history.append(row)
 
