@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import jaxavoid as ja
-from jaxavoid.experiments.gradcheck import FD_RTOL, finite_difference_check, perturbation_check
+from jaxavoid.experiments.gradcheck import FD_RTOL, finite_difference_check, perturbation_check, smoothed_check
 
 NAMES = ("planner.k1", "planner.k2", "planner.k3", "planner.theta_mid", "planner.safety_margin", "tracking.k",
          "tracking.alpha")
@@ -69,3 +69,29 @@ def test_checks_refuse_the_hard_mode_and_unknown_names():
     with pytest.raises(ja.ValidationError, match="unknown parameter 'planner.k7'"):
         finite_difference_check(scenarios, ja.Params(), ("planner.k7",),
                                 ja.SimConfig(horizon=5, obstacle_capacity=4, planner_mode="relaxed"))
+
+
+def test_smoothed_estimator_agrees_with_autodiff_of_the_relaxed_objective():
+    """The zeroth-order estimators, on the relaxed objective of the smooth case (the parked car in view all along),
+    agree with autodiff within their Monte Carlo error; and the error is small enough that the check has teeth:
+    z standard errors are under a fifth of |∇J| (a gradient 20 % off in its largest component, or of the wrong
+    sign in any component that matters, would fail)."""
+    scenarios = ja.stack_scenarios([_smooth_case()])
+    config = ja.SimConfig(horizon=40, obstacle_capacity=4, planner_mode="relaxed")
+    report = smoothed_check(scenarios, WARM, NAMES, config, "safety", key=jax.random.key(2), pairs=1024)
+    assert report.ok, "\n" + report.table()
+    norm = np.linalg.norm(report.autodiff)
+    assert np.all(report.z * report.smoothed_error < 0.2 * norm), "\n" + report.table()
+    flipped = np.abs(-report.autodiff - report.smoothed) <= report.z * report.smoothed_error
+    big = np.abs(report.autodiff) > 0.2 * norm
+    assert big.any() and not flipped[big].any(), "\n" + report.table()
+
+
+def test_smoothed_check_fails_for_a_straight_through_gradient():
+    """A straight-through rollout's autodiff gradient is not the derivative of its (hard) forward pass: the
+    smoothed estimate of that forward pass says so."""
+    scenarios = ja.stack_scenarios([_smooth_case()])
+    config = ja.SimConfig(horizon=40, obstacle_capacity=4, planner_mode="straight_through")
+    report = smoothed_check(scenarios, ja.Params(), ("planner.safety_margin", "tracking.alpha", "tracking.k"),
+                            config, "safety", key=jax.random.key(2), pairs=1024)
+    assert not report.ok, "\n" + report.table()

@@ -14,6 +14,7 @@ import pytest
 
 import jaxavoid as ja
 from jaxavoid import cli
+from jaxavoid.experiments.estimators import EstimatorSettings
 from jaxavoid.experiments.objectives import Objective
 from jaxavoid.experiments.reparametrisation import Reparametrisation
 from jaxavoid.experiments.tuning import (
@@ -27,6 +28,7 @@ from jaxavoid.experiments.tuning import (
 )
 
 HORIZON = 40
+KEY = jax.random.key(0)
 CONFIG = ja.SimConfig(horizon=HORIZON)
 NAMES = ("planner.k1", "planner.k2", "planner.theta_min", "planner.theta_mid", "planner.safety_margin",
          "tracking.k", "tracking.alpha")
@@ -76,7 +78,8 @@ def test_multi_start_equals_separate_runs_and_compiles_once(roads):
     common = dict(names=NAMES, config=CONFIG, steps=3, batch_size=8, eval_every=2, seed=3, progress=False)
     settings = OptimiserSettings(learning_rate=0.05, steps=3)
     reparam = Reparametrisation.around(NAMES, ja.Params())
-    step, _ = make_train_step(reparam, CONFIG.replace(planner_mode="relaxed"), Objective("safety"), 0, settings)
+    step, _ = make_train_step(reparam, CONFIG.replace(planner_mode="relaxed"), Objective("safety"), 0, settings,
+                              EstimatorSettings())
     compiled = step._cache_size()
     both = tune(train, heldout, init=[ja.Params(), other], **common)
     first = tune(train, heldout, init=[ja.Params()], **common)
@@ -110,17 +113,17 @@ def test_nan_batch_leaves_the_optimiser_untouched(roads):
     reparam = Reparametrisation.around(NAMES, ja.Params())
     settings = OptimiserSettings(learning_rate=0.05, steps=3)
     step, optimizer = make_train_step(reparam, CONFIG.replace(planner_mode="relaxed"), Objective("safety"), 0,
-                                      settings)
+                                      settings, EstimatorSettings())
     base = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), ja.Params())
     raw = jnp.asarray(reparam.to_raw(ja.Params()), jnp.float32)[None, :]
     devices = jax.devices()  # placed as tune() places them, so the step compiled by the test above is reused
     raw, state, base = place_replicated((raw, jax.vmap(optimizer.init)(raw), base), devices)
     batch = train[jnp.arange(8)]
-    raw, state, _, _, finite = step(raw, state, base, shard_batch(batch, devices))  # Adam's moments nonzero now
+    raw, state, _, _, finite, _ = step(raw, state, base, shard_batch(batch, devices), KEY)  # Adam's moments nonzero now
     assert bool(finite[0])
     vehicle = dataclasses.replace(batch.vehicle, speed=batch.vehicle.speed.at[2].set(jnp.nan))
     poisoned = dataclasses.replace(batch, vehicle=vehicle)  # one scenario of eight with a NaN start speed
-    new_raw, new_state, loss, _, finite = step(raw, state, base, shard_batch(poisoned, devices))
+    new_raw, new_state, loss, _, finite, _ = step(raw, state, base, shard_batch(poisoned, devices), KEY)
     assert not bool(finite[0]) and not np.isfinite(float(loss[0]))
     np.testing.assert_array_equal(np.asarray(new_raw), np.asarray(raw))
     inner, new_inner = state.inner_state, new_state.inner_state
@@ -128,7 +131,7 @@ def test_nan_batch_leaves_the_optimiser_untouched(roads):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
         assert np.all(np.isfinite(np.asarray(b)))
     assert int(new_state.notfinite_count[0]) == 1
-    recovered, _, _, _, finite = step(new_raw, new_state, base, shard_batch(batch, devices))  # it goes on
+    recovered, _, _, _, finite, _ = step(new_raw, new_state, base, shard_batch(batch, devices), KEY)  # it goes on
     assert bool(finite[0]) and not np.array_equal(np.asarray(recovered), np.asarray(raw))
 
 

@@ -12,9 +12,9 @@ import jax
 
 from jaxavoid.cli.options import integer_option, positive_float, prepare_out
 from jaxavoid.core.validation import MAX_SEED, ValidationError
+from jaxavoid.experiments.estimators import ESTIMATORS
 from jaxavoid.experiments.objectives import OBJECTIVE_NAMES
 from jaxavoid.experiments.storage import atomic_csv
-from jaxavoid.experiments.estimators import ESTIMATORS
 from jaxavoid.experiments.tuning import DEFAULT_ESTIMATOR, DEFAULT_NAMES, TUNED_MODES, check_names, tune
 from jaxavoid.experiments.tuning_report import before_after, format_table
 from jaxavoid.model.params import Params, SimConfig

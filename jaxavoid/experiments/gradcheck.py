@@ -1,5 +1,5 @@
 """Gradient checks for tuning: is the relaxed rollout's autodiff gradient the gradient of what it computes, and
-does it point where the hard planner's objective goes?
+does it point where the hard planner's objective goes? And do the zeroth-order estimators estimate it?
 
 :func:`finite_difference_check` — autodiff of the relaxed objective
 (:func:`jaxavoid.experiments.objectives.relaxed_objective`)
@@ -161,3 +161,79 @@ def perturbation_check(scenarios: Scenario, params: Params, names, config: SimCo
     cosine = float(relaxed_grad @ perturbed / norm) if norm > 0 else float("nan")
     return PerturbationReport(names=names, relaxed=relaxed_grad, perturbed=perturbed, perturbed_error=error,
                               cosine=cosine, sign_agreement=np.sign(relaxed_grad) == np.sign(perturbed))
+
+
+@dataclasses.dataclass
+class SmoothedReport:
+    """Relative-coordinate gradients (d/du at x = x₀(1 + u), u = 0) of the relaxed objective: autodiff, the
+    smoothed (zeroth-order) estimate with its Monte Carlo standard error, and the blended estimate with its error
+    and pathwise share; ``passed`` per name: both estimates within ``z`` standard errors of autodiff."""
+
+    names: tuple
+    autodiff: np.ndarray
+    smoothed: np.ndarray
+    smoothed_error: np.ndarray
+    blended: np.ndarray
+    blended_error: np.ndarray
+    blended_share: np.ndarray
+    z: float
+    passed: np.ndarray
+
+    @property
+    def ok(self) -> bool:
+        return bool(np.all(self.passed))
+
+    def table(self) -> str:
+        lines = [f"{'parameter':26s} {'autodiff':>12s} {'smoothed':>12s} {'± s.e.':>9s} {'blended':>12s} "
+                 f"{'± s.e.':>9s} {'share':>6s}  ok"]
+        for i, name in enumerate(self.names):
+            lines.append(f"{name:26s} {self.autodiff[i]:12.4e} {self.smoothed[i]:12.4e} {self.smoothed_error[i]:9.2e} "
+                         f"{self.blended[i]:12.4e} {self.blended_error[i]:9.2e} {self.blended_share[i]:6.2f}  "
+                         f"{'yes' if self.passed[i] else 'NO'}")
+        return "\n".join(lines)
+
+
+def smoothed_check(scenarios: Scenario, params: Params, names, config: SimConfig, objective="safety", *, key,
+                   sigma: float = 0.01, pairs: int = 2048, z: float = 4.0) -> SmoothedReport:
+    """The zeroth-order estimators of :mod:`jaxavoid.experiments.estimators` applied to the *relaxed* objective,
+    against its autodiff gradient, in relative coordinates.
+
+    On a smooth case both estimate the same thing: the smoothed estimator is unbiased for ∇J_σ = ∇J + O(σ²), so
+    with plain Gaussian directions (K = ``pairs`` antithetic pairs) its error is Monte Carlo error, of standard
+    deviation about |∇J|/√K per coordinate, and must lie within ``z`` of its estimated standard errors; the blend
+    of the per-scenario autodiff gradients with it (α-order, bias guard ``z``) likewise. The 2K perturbed sets × S
+    scenarios are one vmapped call."""
+    from jaxavoid.experiments.estimators import antithetic_estimate, blend, clipped_mean
+
+    names = _check_inputs(scenarios, params, names, config)
+    check_float("sigma", sigma, POSITIVE)
+    check_int("pairs", pairs, 2)
+    check_float("z", z, POSITIVE)
+    objective = as_objective(objective)
+    x0 = jnp.asarray([float(params.flat()[name]) for name in names], jnp.result_type(scenarios.vehicle.x))
+
+    def at(u):
+        return params.replace(**{name: x0[i] * (1.0 + u[i]) for i, name in enumerate(names)})
+
+    def one_loss(u, scenario):
+        return relaxed_objective(jax.tree_util.tree_map(lambda x: x[None], scenario), at(u), config, objective)
+
+    def per_road(u):
+        return jax.vmap(one_loss, in_axes=(None, 0))(u, scenarios)
+
+    @jax.jit
+    def estimates(key):
+        zero = jnp.zeros_like(x0)
+        values, grads = jax.vmap(jax.value_and_grad(one_loss), in_axes=(None, 0))(zero, scenarios)
+        directions = jax.random.normal(key, (pairs, len(names)), x0.dtype)
+        losses = jax.vmap(per_road)(jnp.concatenate([sigma * directions, -sigma * directions]))
+        smoothed = antithetic_estimate(losses[:pairs], losses[pairs:], directions, sigma)
+        pathwise = clipped_mean(values, grads, 0.0)
+        return pathwise.mean, smoothed, blend(pathwise, smoothed, z)
+
+    autodiff, smoothed, blended = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), estimates(key))
+    passed = ((np.abs(smoothed.mean - autodiff) <= z * smoothed.error)
+              & (np.abs(blended.mean - autodiff) <= z * np.maximum(blended.error, smoothed.error)))
+    return SmoothedReport(names=names, autodiff=autodiff, smoothed=smoothed.mean, smoothed_error=smoothed.error,
+                          blended=blended.mean, blended_error=blended.error, blended_share=blended.weight, z=z,
+                          passed=passed)

@@ -27,6 +27,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+
 from jaxavoid.core.validation import POSITIVE, ValidationError, check_float, check_int
 from jaxavoid.experiments.estimators import ESTIMATORS, EstimatorSettings, make_estimates
 from jaxavoid.experiments.objectives import as_objective, hard_scores

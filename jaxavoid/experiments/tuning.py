@@ -121,7 +121,7 @@ def make_optimizer(settings: OptimiserSettings) -> optax.GradientTransformation:
 
 @functools.lru_cache(maxsize=16)
 def make_train_step(reparam: Reparametrisation, config: SimConfig, objective: Objective, truncation: int,
-                    settings: OptimiserSettings, estimator: EstimatorSettings = EstimatorSettings()):
+                    settings: OptimiserSettings, estimator: EstimatorSettings | None = None):
     """The jitted step for P starts: (raw (P, D), optimiser state, base Params, batch, key) → (raw, state, loss
     (P,), gradient norm (P,), finite (P,), pathwise share (P,)). Cached on its static settings, so repeated
     :func:`tune` calls reuse it.
@@ -130,6 +130,7 @@ def make_train_step(reparam: Reparametrisation, config: SimConfig, objective: Ob
     perturbations from ``key`` (common random numbers). ``config`` is the simulation in the mode of the pathwise
     term ("relaxed" or "straight_through"); the smoothed term always rolls out the hard planner."""
     optimizer = make_optimizer(settings)
+    estimator = EstimatorSettings() if estimator is None else estimator
     estimates = make_estimates(reparam, config, objective, truncation, estimator)
 
     def one_start(raw, base, batch, key):
@@ -228,23 +229,20 @@ def tune(train: Scenario, heldout: Scenario, *, names=None, params: Params | Non
     estimator = _estimator_for(estimator, names, config)
     names = _names_to_tune(names, mode, config)
     _check_numbers(pairs=pairs, sigma=sigma, steps=steps, batch_size=batch_size, truncation=truncation,
-                   starts=starts, eval_every=eval_every, warmup=warmup, seed=seed, learning_rate=learning_rate, max_grad_norm=max_grad_norm,
-                   start_spread=start_spread, scenario_clip=scenario_clip)
+                   starts=starts, eval_every=eval_every, warmup=warmup, seed=seed, learning_rate=learning_rate,
+                   max_grad_norm=max_grad_norm, start_spread=start_spread, scenario_clip=scenario_clip)
     train_count = _check_data(train, heldout, params, config, batch_size)
     rng = np.random.default_rng(seed)
     reparam = Reparametrisation.around(names, params)
     raw = _starting_raw(reparam, params, init, starts, start_spread, rng)
-    starts = raw.shape[0]
     dtype = jnp.result_type(train.vehicle.x)  # raw values and parameters in the scenarios' float type
     raw, base = jnp.asarray(raw, dtype), jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
     settings = OptimiserSettings(float(learning_rate), int(steps), int(warmup), float(max_grad_norm))
     estimator = EstimatorSettings(estimator, float(sigma), int(pairs), float(scenario_clip))
     step_fn, optimizer = make_train_step(reparam, config.replace(planner_mode=mode, record=False), objective,
                                          int(truncation), settings, estimator)
-    noise = jax.random.key(seed)
     devices = jax.devices()
     raw, state, base = place_replicated((raw, jax.vmap(optimizer.init)(raw), base), devices)
-    schedule_values = _schedule_values(settings)
     to_params = jax.jit(jax.vmap(reparam.to_params, in_axes=(0, None)))
 
     def judge(raw_now):
@@ -252,23 +250,39 @@ def tune(train: Scenario, heldout: Scenario, *, names=None, params: Params | Non
         scores, _ = hard_scores(heldout, stacked, config, objective)
         return scores.mean(axis=1), stacked
 
+    def step_on(raw_now, state_now, indices, key):
+        return step_fn(raw_now, state_now, base, shard_batch(train[jnp.asarray(indices)], devices), key)
+
+    history, initial_scores, best, raw = _optimise(
+        step_on, raw, state, judge, lambda raw_now: to_params(raw_now, base),
+        _minibatches(rng, train_count, batch_size), names, settings, eval_every, jax.random.key(seed), progress)
+    final = to_params(raw, base)
+    return TuneResult(params=best[3], score=best[0], step=best[1], start=best[2], initial_scores=initial_scores,
+                      final_params=[_host_params(final, i) for i in range(raw.shape[0])], history=history,
+                      names=names, objective=objective, seconds=time.perf_counter() - started)
+
+
+def _optimise(step_fn, raw, state, judge, parameters, batches, names, settings: OptimiserSettings,
+              eval_every: int, noise, progress: bool):
+    """The optimisation loop of :func:`tune`: ``settings.steps`` steps, the held-out judge every ``eval_every``;
+    returns (history, initial scores, best (score, step, start, Params), final raw values)."""
+    starts, steps = raw.shape[0], settings.steps
+    schedule_values = _schedule_values(settings)
     history = []
     scores, stacked = judge(raw)
     initial_scores = scores.copy()
     best = (float(scores.min()), 0, int(scores.argmin()), _host_params(stacked, int(scores.argmin())))
     _record(history, 0, stacked, names, np.full(starts, np.nan), np.full(starts, np.nan), np.zeros(starts, bool),
             math.nan, scores, np.full(starts, np.nan))
-    batches = _minibatches(rng, train_count, batch_size)
     bar = _progress_bar(steps, progress)
     skipped = 0
     try:
         for step in range(1, steps + 1):
-            batch = shard_batch(train[jnp.asarray(next(batches))], devices)
-            raw, state, loss, grad_norm, finite, share = step_fn(raw, state, base, batch,
+            raw, state, loss, grad_norm, finite, share = step_fn(raw, state, next(batches),
                                                                  jax.random.fold_in(noise, step))
             loss, grad_norm, finite = np.asarray(loss), np.asarray(grad_norm), np.asarray(finite)
             skipped += int(np.sum(~finite))
-            scores, stacked = np.full(starts, np.nan), to_params(raw, base)
+            scores, stacked = np.full(starts, np.nan), parameters(raw)
             if step % eval_every == 0 or step == steps:
                 scores, stacked = judge(raw)
                 best = _better(best, scores, stacked, step)
@@ -280,10 +294,7 @@ def tune(train: Scenario, heldout: Scenario, *, names=None, params: Params | Non
     finally:
         if bar is not None:
             bar.close()
-    final = to_params(raw, base)
-    return TuneResult(params=best[3], score=best[0], step=best[1], start=best[2], initial_scores=initial_scores,
-                      final_params=[_host_params(final, i) for i in range(starts)], history=history, names=names,
-                      objective=objective, seconds=time.perf_counter() - started)
+    return history, initial_scores, best, raw
 
 
 def _estimator_for(estimator, names, config: SimConfig) -> str:
