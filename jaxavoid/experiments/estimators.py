@@ -123,7 +123,7 @@ def smoothed_gradient(per_road_losses, raw, key, settings: EstimatorSettings) ->
     """Zeroth-order estimate at ``raw`` (D,) of the smoothed loss; ``per_road_losses`` maps raw values (2K, D) to
     per-road losses (2K, S) in one batched call."""
     directions = orthogonal_directions(key, settings.pairs, raw.shape[0], raw.dtype)
-    shifted = jnp.concatenate([raw + settings.sigma * directions, raw - settings.sigma * directions])
+    shifted = jnp.concatenate([raw[None, :] + settings.sigma * directions, raw[None, :] - settings.sigma * directions])
     losses = per_road_losses(shifted)
     return antithetic_estimate(losses[:settings.pairs], losses[settings.pairs:], directions, settings.sigma)
 

@@ -46,7 +46,7 @@ def gradient_report_figure(report) -> Figure:
         axes.legend(fontsize=7)
     left.set(xlabel="dJ / d(relative change), scaled per parameter (95 % intervals)",
              title="estimates against hard central differences (* interval excludes 0)")
-    right.set(xlabel="sign agreement with the central difference, % of minibatches", xlim=(0, 100))
+    right.set(xlabel="sign agreement, % of minibatches", xlim=(0, 100), title="sign as the central difference")
     return figure
 
 
