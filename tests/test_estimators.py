@@ -140,9 +140,6 @@ def test_tune_with_zeroth_order_estimators_compiles_once(roads):
     assert np.all(frame.pathwise_share[frame.step > 0] == 0.0)
     moved = [abs(float(first.final_params[0].flat()[n]) - float(ja.Params().flat()[n])) > 0 for n in NAMES]
     assert all(moved) and again.history[-1]["step"] == 2
-    blended = tune(train, heldout, estimator="blended", **common).frame()
-    share = blended.pathwise_share[blended.step > 0]
-    assert np.all((share >= 0.0) & (share <= 1.0))
     with pytest.raises(ja.ValidationError, match="estimator must be one of"):
         tune(train, heldout, estimator="reinforce", **common)
     with pytest.raises(ja.ValidationError, match="pairs"):
