@@ -54,9 +54,10 @@ from jaxavoid.model.scenarios import Scenario, validate_scenario
 TUNED_MODES = ("relaxed", "straight_through")
 
 # What tune() tunes when no names are given. For the paper's planner: the eight fields of its cost, thresholds,
-# margin and tracking law, tuned with DEFAULT_ESTIMATOR, the estimator that passed the gradient-quality report
-# (docs/tuning.md, ``jaxavoid tune --diagnose``). The pathwise gradient alone fails for k1–k3, θ_min/θ_mid and α
-# (wrong signs against central differences of the hard objective, exploding backpropagation for α).
+# margin and tracking law, with DEFAULT_ESTIMATOR, the estimator with the best gradient-quality report
+# (``jaxavoid tune --diagnose``, docs/tuning.md; edges on, 20 minibatches of 32 roads: cosine with the hard central
+# differences +0.92 against the pathwise −0.54, the margin's sign right on 90 % of the minibatches, θ_min's on 70 %:
+# none of the three passed the 90 % rule there). The pathwise gradient alone fails for k1–k3, θ_min/θ_mid and α.
 DEFAULT_NAMES = {
     "paper": ("planner.k1", "planner.k2", "planner.k3", "planner.theta_min", "planner.theta_mid",
               "planner.safety_margin", "tracking.k", "tracking.alpha"),
