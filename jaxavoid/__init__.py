@@ -68,7 +68,7 @@ _LAZY_MODULES = {
     "compare": "jaxavoid.experiments.compare", "gradcheck": "jaxavoid.experiments.gradcheck",
     "objectives": "jaxavoid.experiments.objectives", "samplers": "jaxavoid.experiments.samplers",
     "sensitivity": "jaxavoid.experiments.sensitivity", "sweep": "jaxavoid.experiments.sweep",
-    "tuning": "jaxavoid.experiments.tuning", "viz": "jaxavoid.viz",
+    "tuning": "jaxavoid.experiments.tuning", "viz": "jaxavoid.viz", "suites": "jaxavoid.suites",
     "commonroad": "jaxavoid.recorded.commonroad",  # needs the extra: pip install 'jaxavoid[commonroad]'
 }
 _LAZY_FUNCTIONS = {
@@ -76,6 +76,7 @@ _LAZY_FUNCTIONS = {
     "run_sweep": ("jaxavoid.experiments.sweep", "run_sweep"),
     "tune": ("jaxavoid.experiments.tuning", "tune"),
     "load_policy": ("jaxavoid.rl.policy_file", "load_policy"),
+    "suite": ("jaxavoid.suites.registry", "suite"),
 }
 
 
@@ -102,5 +103,5 @@ __all__ = [
     "from_arrays", "geometry", "gradcheck", "load_policy", "load_results", "loop", "make_path", "objectives",
     "obstacles",
     "paper_road", "parameter_names", "path", "random_road", "relaxed", "reward", "rollout", "run_sweep", "samplers",
-    "scenarios", "sectors", "sensitivity", "stack_params", "stack_scenarios", "tune", "tuning",
+    "scenarios", "sectors", "sensitivity", "stack_params", "stack_scenarios", "suite", "suites", "tune", "tuning",
 ]

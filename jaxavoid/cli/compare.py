@@ -1,6 +1,8 @@
 """``jaxavoid compare``: the paper's comparison (:mod:`jaxavoid.experiments.compare`), printed, with its tables
 and figures written to one folder; with ``--commonroad PATH...`` every method on recorded CommonRoad scenarios
-instead (:mod:`jaxavoid.experiments.recorded_compare`), and ``--solutions DIR`` their CommonRoad solution files."""
+instead (:mod:`jaxavoid.experiments.recorded_compare`), and ``--solutions DIR`` their CommonRoad solution files; with
+``--suite NAME [--levels 1,3,5]`` every method on a named suite against its difficulty level, and with ``--suites
+[--level L]`` the leaderboard of every method over every suite (:mod:`jaxavoid.experiments.suite_compare`)."""
 
 from __future__ import annotations
 
@@ -49,6 +51,20 @@ def add_compare_command(commands) -> None:
     recorded.add_argument("--dt", metavar="DT", type=positive_float, default=SimConfig().dt,
                           help=f"with --commonroad: the simulation step the recordings are resampled to, s "
                                f"(default: {SimConfig().dt:g})")
+    suites = parser.add_argument_group("named suites (jaxavoid.suite)")
+    suites.add_argument("--suite", metavar="NAME", default=None,
+                        help="every method on the suite NAME (narrow-v1, ...) at each of --levels; writes "
+                             "DIR/suite_summary.csv, suite_episodes.csv and suite_levels.png")
+    suites.add_argument("--levels", metavar="L,L,...", default="1,2,3,4,5",
+                        help="with --suite: comma-separated difficulty levels in [1, 5] (default: all)")
+    suites.add_argument("--suites", action="store_true",
+                        help="the leaderboard: every method over every suite at --level; writes "
+                             "DIR/leaderboard_summary.csv, leaderboard.csv and leaderboard.png")
+    suites.add_argument("--level", metavar="L", type=integer_option(1, 5), default=3,
+                        help="with --suites: the difficulty level, in [1, 5] (default: 3)")
+    suites.add_argument("--suite-roads", metavar="N", type=integer_option(1, 1024), default=None,
+                        help="scenes per suite and level, the first N of its 1,024 keys (default: 1024 with "
+                             "--suite, 128 with --suites)")
     parser.set_defaults(handler=run_compare, command_parser=parser)
 
 
@@ -62,6 +78,10 @@ def run_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     start = time.perf_counter()
     if args.commonroad is not None:
         return run_recorded(args, parser, folder, start)
+    if args.suite is not None or args.suites:
+        from jaxavoid.cli.suite_compare import run_suites
+
+        return run_suites(args, parser, folder, start)
     try:
         params, methods = Params(), compare.COMPARED_METHODS
         if args.policy is not None:

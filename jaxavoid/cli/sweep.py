@@ -122,12 +122,13 @@ def indices_lines(indices: pd.DataFrame) -> list[str]:
 
 
 def run_example(spec_path, quick: dict[tuple[str, str], object], quick_help: str, *, description: str,
-                argv=None) -> tuple[SweepResults, Path]:
+                argv=None, tables: dict[str, dict] | None = None) -> tuple[SweepResults, Path]:
     """The command line shared by the example studies in ``sweeps/``: ``[--out DIR] [--quick] [--resume]``.
 
     Loads the TOML spec at ``spec_path``; with ``--quick`` sets each ``(table, key)`` of ``quick`` to its value
-    (smaller sizes); runs the sweep into DIR (default ``sweeps-out/<spec name>[-quick]``), prints its size and wall
-    time, and returns the results and the folder. A malformed spec or folder exits with status 2 and a one-line message.
+    (smaller sizes), after replacing each table of ``tables`` whole (``{"scenarios": {...}}``); runs the sweep
+    into DIR (default ``sweeps-out/<spec name>[-quick]``), prints its size and wall time, and returns the
+    results and the folder. A malformed spec or folder exits with status 2 and a one-line message.
     """
     spec_path = Path(spec_path)
     parser = argparse.ArgumentParser(description=description)
@@ -136,7 +137,7 @@ def run_example(spec_path, quick: dict[tuple[str, str], object], quick_help: str
     parser.add_argument("--quick", action="store_true", help=quick_help)
     parser.add_argument("--resume", action="store_true", help="finish an interrupted run in DIR")
     args = parser.parse_args(argv)
-    spec = tomllib.loads(spec_path.read_text())
+    spec = tomllib.loads(spec_path.read_text()) | dict(tables or {})
     if args.quick:
         for (table, key), value in quick.items():
             spec[table][key] = value

@@ -23,7 +23,8 @@ Example (every key but ``parameters`` and ``sampler.samples`` — for the sample
     "tracking.speed_gain" = 1.5
 
     [scenarios]
-    generator = "random_road"         # or "paper_road" (distances = [30, 20, 10], kinds = ["static", ...])
+    generator = "random_road"         # or "paper_road" (distances = [30, 20, 10], kinds = ["static", ...]), or
+                                      # "suite" (name = "narrow-v1", level = 3, count: its first scenes)
     count = 256
     seed = 0
     num_obstacles = [4, 8]            # any other random_road option: road_length, curvature_amplitude, ...
@@ -52,6 +53,7 @@ from jaxavoid.experiments.aggregates import DEFAULT_OUTPUTS, OUTPUTS
 from jaxavoid.model.params import Params, SimConfig, split_name, validate_params
 from jaxavoid.model.scenarios import OBSTACLE_KINDS, Scenario, concatenate_scenarios, paper_road, random_road
 from jaxavoid.planners import METHODS
+from jaxavoid.suites import KEYS_PER_LEVEL, SUITES, suite
 
 TOP_LEVEL_KEYS = ("method", "chunk_size", "keep_scenarios", "outputs", "sampler", "parameters", "fixed", "scenarios",
                   "config")
@@ -116,6 +118,8 @@ class SweepSpec:
         generator = options.pop("generator")
         capacity = self.build_config().obstacle_capacity
         try:
+            if generator == "suite":
+                return suite(options["name"], options["level"], options["count"])
             if generator == "random_road":
                 count, seed = options.pop("count"), options.pop("seed")
                 options = {key: tuple(value) if isinstance(value, list) else value for key, value in options.items()}
@@ -252,7 +256,15 @@ def _scenarios(table: dict) -> dict:
         if not isinstance(kinds, list) or not kinds or any(kind not in OBSTACLE_KINDS for kind in kinds):
             raise ValidationError(f"scenarios.kinds must be a non-empty list of {list(OBSTACLE_KINDS)}, got {kinds!r}")
         return {"generator": generator, **{key: table[key] for key in PAPER_ROAD_OPTIONS if key in table}}
-    raise ValidationError(f"scenarios.generator must be one of ['paper_road', 'random_road'], got {generator!r}")
+    if generator == "suite":  # a named suite's level: its first `count` scenes (jaxavoid.suite)
+        _known_keys("scenarios (suite)", table, ("generator", "name", "level", "count"))
+        name = table.get("name")
+        if name not in SUITES:
+            raise ValidationError(f"scenarios.name must be one of {list(SUITES)}, got {name!r}")
+        return {"generator": generator, "name": name, "level": _integer("scenarios.level", table.get("level"), 1, 5),
+                "count": _integer("scenarios.count", table.get("count", 256), 1, KEYS_PER_LEVEL)}
+    raise ValidationError(f"scenarios.generator must be one of ['paper_road', 'random_road', 'suite'], "
+                          f"got {generator!r}")
 
 
 def _outputs(value) -> tuple[str, ...]:
