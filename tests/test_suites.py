@@ -104,3 +104,40 @@ def test_the_knob_lowers_the_papers_success():
     assert list(check["suite"]) == list(SUITES)
     assert check["holds"].all(), check.to_string()
     assert (check["n_low"] == FIRST).all()
+
+
+def test_the_knob_check_by_hand():
+    """p̂ = 0.5 → 0.3 on 100 scenes each: d = 0.2, SE = √(0.25/100 + 0.21/100) = 0.067823, bound d − 1.6449·SE."""
+    import pandas as pd
+
+    from jaxavoid.experiments.suite_compare import knob_check
+
+    summary = pd.DataFrame([
+        {"method": "paper", "suite": "s", "level": 5, "metric": "success_rate", "mean": 0.3, "n": 100},
+        {"method": "paper", "suite": "s", "level": 1, "metric": "success_rate", "mean": 0.5, "n": 100},
+        {"method": "paper", "suite": "t", "level": 1, "metric": "success_rate", "mean": 0.5, "n": 100},
+        {"method": "paper", "suite": "t", "level": 5, "metric": "success_rate", "mean": 0.45, "n": 100},
+        {"method": "dwa", "suite": "s", "level": 1, "metric": "success_rate", "mean": 0.0, "n": 100}])
+    check = knob_check(summary).set_index("suite")
+    assert check.loc["s", "difference"] == pytest.approx(0.2)
+    assert check.loc["s", "lower_bound_95"] == pytest.approx(0.2 - 1.6449 * 0.0678233, abs=1e-6)
+    assert bool(check.loc["s", "holds"]) and not bool(check.loc["t", "holds"])
+
+
+def test_levels_are_parsed_and_refused():
+    from jaxavoid.experiments.suite_compare import parse_levels
+
+    assert parse_levels("1,3,5") == (1, 3, 5)
+    for text in ("0,1", "1,6", "1,1", "a", ""):
+        with pytest.raises(jaxavoid.ValidationError, match="levels"):
+            parse_levels(text)
+
+
+@pytest.mark.parametrize("argv, field", [(["--suite", "nope-v1"], "suite"),
+                                         (["--suite", "narrow-v1", "--levels", "0,2"], "levels")])
+def test_the_command_refuses_bad_suites_in_one_line(argv, field, capsys, tmp_path):
+    from jaxavoid.cli import main
+
+    assert main(["compare", "--out", str(tmp_path), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert field in err and "\n" not in err and "Traceback" not in err
