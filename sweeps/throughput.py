@@ -271,8 +271,8 @@ def main(argv=None) -> int:
                         help="also time the CommonRoad files of DIR in the recorded-traffic section")
     args = parser.parse_args(argv)
     if args.profile:
-        print("where one closed-loop step goes: paper method, batch 4096, 8 obstacles, road edges, one CPU device, XLA's kernel "
-              "trace attributed to the jaxavoid function of each kernel")
+        print("where one closed-loop step goes: paper method, batch 4096, 8 obstacles, road edges, one CPU device, "
+              "XLA's kernel trace attributed to the jaxavoid function of each kernel")
         for name, microseconds, share in profile_step():
             if share >= 0.005:
                 print(f"  {name:<40} {microseconds:8.1f} us/step {100 * share:5.1f} %")

@@ -12,12 +12,12 @@ import jaxavoid as ja
 from jaxavoid.model.road import (
     clip_to_disc,
     closed_by_parked,
+    edge_rows,
     edges_from_polylines,
     passage_stop_distance,
     road_heading,
     signed_edge_distance,
 )
-from jaxavoid.planners.free_sectors import edge_rows
 
 STRAIGHT = np.array([[0.0, 0.0], [150.0, 0.0]])
 LEFT = STRAIGHT + [0.0, 5.25]

@@ -118,3 +118,20 @@ def point_segment_distance(point, start, end):
     segment, relative = end - start, point - start
     gx, gy = offset_from_segment(relative[..., 0], relative[..., 1], segment[..., 0], segment[..., 1])
     return safe_norm(jnp.stack([gx, gy], axis=-1))
+
+
+def pseudo_angle(x, y):
+    """A monotone stand-in for atan2(y, x) on (−π, π], in (−2, 2]: the position of (x, y)'s direction along the
+    unit diamond |x| + |y| = 1, counter-clockwise from (1, 0). One division, no transcendental; (0, 0) gives 0."""
+    norm = jnp.abs(x) + jnp.abs(y)
+    a = y / jnp.where(norm > 0.0, norm, 1.0)
+    return jnp.where(x >= 0.0, a, jnp.where(y >= 0.0, 2.0 - a, -2.0 - a))
+
+
+def from_pseudo_angle(p):
+    """The angle of :func:`pseudo_angle` value ``p`` (any real: taken modulo 4), rad: atan2 of the diamond point it
+    names."""
+    p = p - 4.0 * jnp.round(p / 4.0)
+    a = jnp.where(p > 1.0, 2.0 - p, jnp.where(p < -1.0, -2.0 - p, p))
+    x = jnp.where(jnp.abs(p) > 1.0, jnp.abs(a) - 1.0, 1.0 - jnp.abs(a))
+    return arctan2(a, x)

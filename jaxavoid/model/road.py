@@ -19,7 +19,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxavoid.core.geometry import offset_from_segment, safe_atan2, safe_hypot, safe_sqrt
+from jaxavoid.core.geometry import (
+    arctan2,
+    from_pseudo_angle,
+    offset_from_segment,
+    pseudo_angle,
+    safe_atan2,
+    safe_hypot,
+    safe_sqrt,
+    wrap_angle,
+)
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.model.params import Params
 
@@ -155,6 +164,70 @@ def edge_lookahead(speed, params: Params):
     long before it would have to stop (the braking case follows the road, :func:`road_heading`)."""
     planner = params.planner
     return jnp.minimum(speed * planner.edge_preview + planner.edge_lookahead, planner.sensing_range)
+
+
+def edge_rows(position, heading, speed, edges: RoadEdges, params: Params, lookahead=None):
+    """The road's blocked directions as one row per side (``tests/closed_loop_spec.md``, "Road edges"):
+    (centre, half_width, sensed), each (2,), vehicle frame.
+
+    A direction is blocked when its ray meets an edge widened by R = r_v + ``edge_margin`` within the look-ahead
+    L(v) (:func:`edge_lookahead`). Each segment is clipped to the disc of radius L(v); seen from p, a clipped
+    segment widened by R (a capsule) blocks exactly the directions between the extreme tangents to its two end
+    caps (end point e at distance d_e: the directions e rotated by ±γ_e, sin γ_e = R/d_e): the extreme tangents of a
+    convex capsule touch its end caps. From inside the capsule (nearest point q within R) it blocks the half-plane
+    of directions within π/2 of q. The segments of one side form a connected chain, whose angular image is
+    connected, so their union is one interval, measured from the direction of the side's nearest point q* so that
+    it does not wrap.
+
+    The tangent directions are kept as vectors, c·e ± R·e⊥ with c = √(d_e² − R²), and compared by a pseudo-angle
+    (monotone in the angle from q*, no transcendental); only each side's two extremes and q* become angles, so a
+    side costs three atan2 whatever its segment count (the per-segment atan2 were half of a step with edges).
+    """
+    reach = params.vehicle.radius + params.planner.edge_margin
+    lookahead = edge_lookahead(speed, params) if lookahead is None else lookahead
+    x0, y0, x1, y1, active = clip_to_disc(edges, position, lookahead)
+    cos_h, sin_h = jnp.cos(heading), jnp.sin(heading)
+
+    def frame(x, y):
+        return cos_h * x + sin_h * y, cos_h * y - sin_h * x
+
+    (f0, l0), (f1, l1) = frame(x0, y0), frame(x1, y1)
+    gx, gy = offset_from_segment(-f0, -l0, f1 - f0, l1 - l0)  # −q: origin minus the nearest point
+    qx, qy = -gx, -gy
+    squared = jnp.where(active, qx * qx + qy * qy, jnp.inf)
+    nearest = first_nearest(squared) & active
+    # The direction of q (straight ahead where the vehicle is on the segment itself, q = 0).
+    apart = qx * qx + qy * qy > 1e-12
+    dx, dy = jnp.where(apart, qx, 1.0), jnp.where(apart, qy, 0.0)
+    ux = jnp.sum(jnp.where(nearest, dx, 0.0), axis=-1)
+    uy = jnp.sum(jnp.where(nearest, dy, 0.0), axis=-1)
+    # Pseudo-angles measured from the reference's, modulo the full turn 4: the same cyclic order as the angles.
+    reference_pseudo = pseudo_angle(ux, uy)[:, None]
+
+    def from_reference(x, y):
+        turn = pseudo_angle(x, y) - reference_pseudo
+        return turn - 4.0 * jnp.round(turn / 4.0)
+
+    def cone(x, y):  # from the reference: the right and left tangent directions of the end cap at (x, y)
+        c = safe_sqrt(x * x + y * y - reach * reach)  # 0 (unused) for a cap around the vehicle
+        right = from_reference(c * x + reach * y, c * y - reach * x)
+        return right, from_reference(c * x - reach * y, c * y + reach * x)
+
+    (right0, left0), (right1, left1) = cone(f0, l0), cone(f1, l1)
+    inside = squared <= reach * reach
+    lows = jnp.where(inside, from_reference(dy, -dx), jnp.minimum(right0, right1))
+    highs = jnp.where(inside, from_reference(-dy, dx), jnp.maximum(left0, left1))
+    sensed = jnp.any(active, axis=-1)
+    low = jnp.min(jnp.where(active, lows, jnp.inf), axis=-1)
+    high = jnp.max(jnp.where(active, highs, -jnp.inf), axis=-1)
+    reference = arctan2(uy, ux)
+
+    def side_angle(turn):
+        absolute = from_pseudo_angle(reference_pseudo[:, 0] + jnp.where(sensed, turn, 0.0))
+        return jnp.where(sensed, reference + wrap_angle(absolute - reference), 0.0)
+
+    side_low, side_high = side_angle(low), side_angle(high)
+    return 0.5 * (side_low + side_high), 0.5 * (side_high - side_low), sensed
 
 
 def road_heading(edges: RoadEdges, position, fallback):

@@ -42,6 +42,7 @@ from jaxavoid.model.obstacles import Obstacles, Recording
 from jaxavoid.model.params import SimConfig
 from jaxavoid.model.path import Path, make_path, point_at
 from jaxavoid.model.road import RoadEdges, edges_from_polylines, offset_edges
+from jaxavoid.model.scenario_checks import shape_text, validate_edges, validate_recording
 from jaxavoid.model.scene_rules import GoalRegion, SceneLimits
 
 ROAD_LENGTH = 150.0  # m, the paper's test section
@@ -120,7 +121,7 @@ def validate_scenario(scenario: Scenario, config: SimConfig, *, batched: bool) -
     capacity = config.obstacle_capacity
     points = scenario.path.points
     if np.ndim(points) != len(lead) + 2 or np.shape(points)[-1] != 2:
-        raise ValidationError(f"path.points must have shape {_shape_text(lead + ('M', 2))}, got {np.shape(points)}")
+        raise ValidationError(f"path.points must have shape {shape_text(lead + ('M', 2))}, got {np.shape(points)}")
     m = np.shape(points)[-2]
     if m < 2:
         raise ValidationError(f"path.points must hold at least 2 points (M >= 2), got M = {m}")
@@ -141,67 +142,27 @@ def validate_scenario(scenario: Scenario, config: SimConfig, *, batched: bool) -
     for name, value, shape, allowed in checks:
         if np.shape(value) != shape:
             hint = f" (config.obstacle_capacity is {capacity})" if name.startswith("obstacles") else ""
-            raise ValidationError(f"{name} must have shape {_shape_text(shape)}, got {np.shape(value)}{hint}")
+            raise ValidationError(f"{name} must have shape {shape_text(shape)}, got {np.shape(value)}{hint}")
         unit = {"vehicle.speed": "m/s", "vehicle.steer": "rad", "vehicle.heading": "rad"}.get(
             name, "m" if "radius" in name or name == "subtarget_s" else "")
         check_values(name, value, allowed, unit=unit)
     if np.shape(scenario.obstacles.valid) != lead + (capacity,):
-        raise ValidationError(f"obstacles.valid must have shape {_shape_text(lead + (capacity,))}, "
+        raise ValidationError(f"obstacles.valid must have shape {shape_text(lead + (capacity,))}, "
                               f"got {np.shape(scenario.obstacles.valid)}")
     valid = host_array("obstacles.valid", scenario.obstacles.valid, dtype=None)
     if valid is not None and valid.dtype != np.bool_:
         raise ValidationError(f"obstacles.valid must be boolean, got dtype {valid.dtype}")
     if scenario.edges is not None:
-        _validate_edges(scenario.edges, lead)
+        validate_edges(scenario.edges, lead)
     if scenario.recording is not None:
-        _validate_recording(scenario.recording, lead, capacity)
+        validate_recording(scenario.recording, lead, capacity)
     if scenario.obstacle_ids is not None and np.shape(scenario.obstacle_ids) != lead + (capacity,):
-        raise ValidationError(f"obstacle_ids must have shape {_shape_text(lead + (capacity,))}, "
+        raise ValidationError(f"obstacle_ids must have shape {shape_text(lead + (capacity,))}, "
                               f"got {np.shape(scenario.obstacle_ids)}")
     length = host_array("path.arc_length", scenario.path.arc_length)
     if length is not None and np.any(length[..., -1] <= 0.0):
         raise ValidationError("path.points must hold at least 2 distinct points (path length > 0 m)")
     return count
-
-
-def _validate_edges(edges: RoadEdges, lead: tuple) -> None:
-    if not isinstance(edges, RoadEdges):
-        raise ValidationError(f"edges must be a jaxavoid RoadEdges or None, got {type(edges).__name__}")
-    shape = np.shape(edges.start)
-    if len(shape) != len(lead) + 3 or shape[len(lead)] != 2 or shape[-1] != 2:
-        raise ValidationError(f"edges.start must have shape {_shape_text(lead + (2, 'K', 2))}, got {shape}")
-    capacity = shape[-2]
-    for name, value, expected in (("edges.start", edges.start, lead + (2, capacity, 2)),
-                                  ("edges.end", edges.end, lead + (2, capacity, 2)),
-                                  ("edges.valid", edges.valid, lead + (2, capacity))):
-        if np.shape(value) != expected:
-            raise ValidationError(f"{name} must have shape {_shape_text(expected)}, got {np.shape(value)}")
-    check_values("edges.start", edges.start, ANY, unit="m")
-    check_values("edges.end", edges.end, ANY, unit="m")
-    valid = host_array("edges.valid", edges.valid, dtype=None)
-    if valid is not None and valid.dtype != np.bool_:
-        raise ValidationError(f"edges.valid must be boolean, got dtype {valid.dtype}")
-
-
-def _validate_recording(recording: Recording, lead: tuple, capacity: int) -> None:
-    if not isinstance(recording, Recording):
-        raise ValidationError(f"recording must be a jaxavoid Recording or None, got {type(recording).__name__}")
-    shape = np.shape(recording.valid)
-    if len(shape) != len(lead) + 2 or shape[-1] != capacity or shape[-2] < 1:
-        raise ValidationError(f"recording.valid must have shape {_shape_text(lead + ('T', capacity))} with T >= 1, "
-                              f"got {shape} (config.obstacle_capacity is {capacity})")
-    steps = shape[-2]
-    for name, value, expected in (("recording.position", recording.position, lead + (steps, capacity, 2)),
-                                  ("recording.velocity", recording.velocity, lead + (steps, capacity, 2)),
-                                  ("recording.persistent", recording.persistent, lead + (capacity,))):
-        if np.shape(value) != expected:
-            raise ValidationError(f"{name} must have shape {_shape_text(expected)}, got {np.shape(value)}")
-    check_values("recording.position", recording.position, ANY, unit="m")
-    check_values("recording.velocity", recording.velocity, ANY, unit="m/s")
-    for name, value in (("recording.valid", recording.valid), ("recording.persistent", recording.persistent)):
-        array = host_array(name, value, dtype=None)
-        if array is not None and array.dtype != np.bool_:
-            raise ValidationError(f"{name} must be boolean, got dtype {array.dtype}")
 
 
 def _road_offsets(lane_width: float, lanes: tuple[int, int]) -> tuple[float, float]:
@@ -213,11 +174,6 @@ def _road_offsets(lane_width: float, lanes: tuple[int, int]) -> tuple[float, flo
     check_int("lanes (left)", lanes[0], 0)
     check_int("lanes (right)", lanes[1], 0)
     return lane_width * (0.5 + lanes[0]), lane_width * (0.5 + lanes[1])
-
-
-def _shape_text(shape) -> str:
-    inner = ", ".join("S" if s is None else str(s) for s in shape)
-    return f"({inner},)" if len(shape) == 1 else f"({inner})"
 
 
 def _float_dtype():
