@@ -418,3 +418,39 @@ def test_two_dimensional_parameter_leaf(untraced):
     params = jaxavoid.stack_params([Params(), Params()]).replace(**{"reward.beta": jnp.ones((2, 2))})
     with pytest.raises(ValidationError, match=r"all have shape \(P,\).*reward\.beta\(2, 2\)"):
         jaxavoid.evaluate(good_batch(), params, config=CONFIG)
+
+
+def _recorded_like():
+    """A one-row scene with a scene limit, a goal region and footprints, built by hand."""
+    from jaxavoid.model.footprints import RECTANGLE, Footprints
+    from jaxavoid.model.scene_rules import NO_ANGLE, GoalRegion, SceneLimits
+
+    scenario = jaxavoid.from_arrays([[0.0, 0.0], [100.0, 0.0]], [[30.0, 0.0]], [[0.0, 0.0]], [1.0], capacity=1)
+    goal = GoalRegion(vertices=np.array([[[90.0, -2.0], [95.0, -2.0], [95.0, 2.0], [90.0, 2.0]]]),
+                      has_shape=np.array([True]), time=np.array([[0.0, 20.0]]), speed=np.array([[-np.inf, np.inf]]),
+                      angle=np.zeros((1, 2)), angle_kind=np.array([NO_ANGLE], np.int32), valid=np.array([True]),
+                      positional=np.array(True))
+    footprints = Footprints(kind=np.array([RECTANGLE], np.int32), half_length=np.array([2.2]),
+                            half_width=np.array([0.9]), centre=np.array([[[30.0, 0.0]]]), heading=np.zeros((1, 1)),
+                            ego_half_length=np.array(2.254), ego_half_width=np.array(0.805))
+    return dataclasses.replace(scenario, limits=SceneLimits(speed_limit=np.array(13.9)), goal=goal,
+                               footprints=footprints)
+
+
+@pytest.mark.parametrize("field, change", [
+    ("limits.speed_limit", lambda s: s.limits.__class__(speed_limit=np.array(-1.0))),
+    ("goal.time", lambda s: s.goal.__class__(**{**vars(s.goal), "time": np.array([[5.0, 1.0]])})),
+    ("goal.vertices", lambda s: s.goal.__class__(**{**vars(s.goal), "vertices": np.full((1, 4, 2), np.nan)})),
+    ("footprints.half_width", lambda s: s.footprints.__class__(**{**vars(s.footprints),
+                                                                  "half_width": np.array([-0.5])})),
+    ("footprints.kind", lambda s: s.footprints.__class__(**{**vars(s.footprints), "kind": np.array([7], np.int32)})),
+    ("footprints.centre", lambda s: s.footprints.__class__(**{**vars(s.footprints), "centre": np.zeros((1, 2, 2))})),
+])
+def test_recorded_fields_are_checked_naming_the_field(field, change):
+    scenario = _recorded_like()
+    config = SimConfig(obstacle_capacity=1, horizon=2)
+    assert validate_scenario(scenario, config, batched=False) == 1  # the hand-made scene itself is accepted
+    group = field.split(".")[0]
+    broken = dataclasses.replace(scenario, **{group: change(scenario)})
+    with pytest.raises(ValidationError, match=field.replace(".", r"\.")):
+        validate_scenario(broken, config, batched=False)

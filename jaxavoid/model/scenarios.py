@@ -42,7 +42,14 @@ from jaxavoid.model.obstacles import Obstacles, Recording
 from jaxavoid.model.params import SimConfig
 from jaxavoid.model.path import Path, make_path, point_at
 from jaxavoid.model.road import RoadEdges, edges_from_polylines, offset_edges
-from jaxavoid.model.scenario_checks import shape_text, validate_edges, validate_recording
+from jaxavoid.model.scenario_checks import (
+    shape_text,
+    validate_edges,
+    validate_footprints,
+    validate_goal,
+    validate_limits,
+    validate_recording,
+)
 from jaxavoid.model.scene_rules import GoalRegion, SceneLimits
 
 ROAD_LENGTH = 150.0  # m, the paper's test section
@@ -156,6 +163,12 @@ def validate_scenario(scenario: Scenario, config: SimConfig, *, batched: bool) -
         validate_edges(scenario.edges, lead)
     if scenario.recording is not None:
         validate_recording(scenario.recording, lead, capacity)
+    if scenario.limits is not None:
+        validate_limits(scenario.limits, lead)
+    if scenario.goal is not None:
+        validate_goal(scenario.goal, lead)
+    if scenario.footprints is not None:
+        validate_footprints(scenario.footprints, lead, capacity)
     if scenario.obstacle_ids is not None and np.shape(scenario.obstacle_ids) != lead + (capacity,):
         raise ValidationError(f"obstacle_ids must have shape {shape_text(lead + (capacity,))}, "
                               f"got {np.shape(scenario.obstacle_ids)}")
