@@ -180,11 +180,11 @@ def obstacle_rows(position, heading, speed, obstacles: Obstacles, params: Params
 
 def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Params, edges=None,
                       rows: ObstacleRows | None = None) -> BlockedIntervals:
-    """Step 1 for one vehicle: the obstacle rows (:func:`obstacle_intervals`) and, on a road, one row per road
-    side (:func:`edge_rows`), clipped to the view. The part of an interval past +π re-enters at −π: inside a view
-    of half-width W ≤ π the union of those overhangs is exactly [−W, max_i(β_i + γ_i) − 2π], and symmetrically
-    [min_i(β_i − γ_i) + 2π, W], the same blocked set as a copy of every interval shifted by ∓2π. ``rows``: step 1's
-    obstacle rows when already computed (:func:`obstacle_rows`)."""
+    """Step 1 for one vehicle: the obstacle rows (:func:`obstacle_rows`) and, on a road, one row per road
+    side (:func:`~jaxavoid.model.road.edge_rows`), clipped to the view. The part of an interval past +π re-enters at
+    −π: inside a view of half-width W ≤ π the union of those overhangs is exactly [−W, max_i(β_i + γ_i) − 2π], and
+    symmetrically [min_i(β_i − γ_i) + 2π, W], the same blocked set as a copy of every interval shifted by ∓2π.
+    ``rows``: step 1's obstacle rows when already computed (:func:`obstacle_rows`)."""
     planner = params.planner
     if rows is None:
         rows = obstacle_rows(position, heading, speed, obstacles, params, edges)
