@@ -194,10 +194,11 @@ def edge_rows(position, heading, speed, edges: RoadEdges, params: Params, lookah
     (f0, l0), (f1, l1) = frame(x0, y0), frame(x1, y1)
     gx, gy = offset_from_segment(-f0, -l0, f1 - f0, l1 - l0)  # −q: origin minus the nearest point
     qx, qy = -gx, -gy
-    squared = jnp.where(active, qx * qx + qy * qy, jnp.inf)
+    length_squared = qx * qx + qy * qy
+    squared = jnp.where(active, length_squared, jnp.inf)
     nearest = first_nearest(squared) & active
     # The direction of q (straight ahead where the vehicle is on the segment itself, q = 0).
-    apart = qx * qx + qy * qy > 1e-12
+    apart = length_squared > 1e-12
     dx, dy = jnp.where(apart, qx, 1.0), jnp.where(apart, qy, 0.0)
     ux = jnp.sum(jnp.where(nearest, dx, 0.0), axis=-1)
     uy = jnp.sum(jnp.where(nearest, dy, 0.0), axis=-1)
@@ -246,21 +247,21 @@ def road_heading(edges: RoadEdges, position, fallback):
     y = jnp.sum(jnp.where(nearest, uy / length, 0.0) / count)
     return safe_atan2(y, x, fallback=fallback)
 
+
 def passage_stop_distance(edges: RoadEdges, position, offset_x, offset_y, enlarged, sensed, corridor):
     """How far ahead the road is closed, m (+inf when it is open): the smallest surface distance ‖q̂_i − p‖ − R_i
     over the sensed obstacles ahead whose enlarged disc (radius R_i, centre p + offset) leaves, on both sides,
     less than ``corridor`` (the width the vehicle needs: its diameter plus the edge margin) between it and the
     edge. Obstacles are judged one at a time; two that close the road only together are not seen as closing it.
     All obstacle arguments are (N,)."""
-    return closed_distance(offset_x, offset_y, obstacle_room(edges, position, offset_x, offset_y, enlarged), enlarged,
-                           sensed, corridor)
-
-
-def obstacle_room(edges: RoadEdges, position, offset_x, offset_y, enlarged):
-    """(N, 2): the room each enlarged obstacle disc (radius R_i, centre p + offset) leaves to the (left, right)
-    edge, m: the signed edge distances of its centre minus R_i."""
     points = jnp.stack([position[0] + offset_x, position[1] + offset_y], axis=-1)
-    return jax.vmap(lambda point: side_edge_distances(edges, point))(points) - enlarged[:, None]
+    return closed_distance(offset_x, offset_y, obstacle_room(edges, points, enlarged), enlarged, sensed, corridor)
+
+
+def obstacle_room(edges: RoadEdges, points, radius):
+    """(N, 2): the room each disc (centre ``points`` (N, 2), ``radius`` (N,)) leaves to the (left, right) edge, m:
+    the signed edge distances of its centre minus its radius."""
+    return jax.vmap(lambda point: side_edge_distances(edges, point))(points) - radius[:, None]
 
 
 def closed_distance(offset_x, offset_y, room, enlarged, sensed, corridor):
@@ -278,7 +279,7 @@ def closed_by_parked(edges: RoadEdges, position, radius, static, vehicle_radius)
     obstacles are left out. ``position`` (N, 2), ``radius`` (N,), ``static`` (N,) bool (valid and at rest).
     Traceable; scalar bool."""
     width = 2.0 * vehicle_radius
-    rooms = jax.vmap(lambda point: side_edge_distances(edges, point))(position) - radius[:, None]  # (N, 2)
+    rooms = obstacle_room(edges, position, radius)
     left, right = static & (rooms[:, 0] < width), static & (rooms[:, 1] < width)
     apart = safe_hypot(position[:, None, 0] - position[None, :, 0], position[:, None, 1] - position[None, :, 1])
     linked = static[:, None] & static[None, :] & (apart - radius[:, None] - radius[None, :] < width)

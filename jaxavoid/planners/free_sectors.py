@@ -173,7 +173,7 @@ def obstacle_rows(position, heading, speed, obstacles: Obstacles, params: Params
     low, high = centre - half_width, centre + half_width
     grown, room = obstacles.radius + planner.safety_margin, None
     if edges is not None:
-        room = obstacle_room(edges, position, ex, ey, grown)
+        room = obstacle_room(edges, jnp.stack([position[0] + ex, position[1] + ey], axis=-1), grown)
         low, high = close_to_edges(low, high, room, params)
     return ObstacleRows(low=low, high=high, sensed=sensed, offset_x=ex, offset_y=ey, grown=grown, room=room)
 
@@ -207,11 +207,10 @@ def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Pa
 
 def passage_speed_limit(heading, rows: ObstacleRows, params: Params, edges):
     """The speed from which the vehicle can still stop before a closed road, m/s (+inf when the road ahead is
-    open or there are no edges): √(2·a_max·max(D − r_v − ``stop_buffer``, 0)), D the distance of the nearest
+    open; None without edges): √(2·a_max·max(D − r_v − ``stop_buffer``, 0)), D the distance of the nearest
     obstacle ahead that leaves no corridor for the vehicle beside it (:func:`~jaxavoid.model.road.
     passage_stop_distance`, obstacles as the sector analysis sees them: its ``rows``, :func:`obstacle_rows`).
-    Without it a closed passage is found only when its free sector vanishes, nearer
-    than the braking distance."""
+    Without it a closed passage is found only when its free sector vanishes, nearer than the braking distance."""
     if edges is None:
         return None
     planner, vehicle = params.planner, params.vehicle
