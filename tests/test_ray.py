@@ -13,10 +13,16 @@ from __future__ import annotations
 
 import os
 
+import jax
 import pandas as pd
 import pytest
 
 ray = pytest.importorskip("ray", reason="the ray extra is not installed (pip install 'jaxavoid[ray]')")
+
+# ray.init starts its processes with subprocess and a preexec function, which runs the interpreter's fork hooks:
+# JAX's hook warns of a fork in a multithreaded process, but the child execs at once, so nothing inherits JAX's
+# threads. The warning fires only when JAX started before the cluster (another test file on the same worker).
+pytestmark = pytest.mark.filterwarnings(r"ignore:os\.fork\(\) was called:RuntimeWarning")
 
 from jaxavoid.cli import main  # noqa: E402
 from jaxavoid.experiments.sweep import run_sweep  # noqa: E402
@@ -74,6 +80,15 @@ def test_a_ray_sweep_equals_the_single_process_sweep(cluster, reference, tmp_pat
     assert results.manifest["sweep"] == reference.manifest["sweep"]
     driver = os.getpid()
     assert all(pid != driver for _, pid in attempts(cluster)), "a chunk ran in the driver, not in a task"
+
+
+def test_the_tasks_shard_over_as_many_devices_as_the_driver(cluster, tmp_path):
+    """The rows' last float32 digits depend on the per-device batch shape, so a task uses the driver's device
+    count, not its worker's: a driver on one device gets the rows of a one-device sweep (the workers have two
+    devices, as the driver does unless JAX started before jaxavoid configured it)."""
+    one = jax.devices()[:1]
+    results = run_sweep(SPEC, tmp_path / "ray", progress=False, ray=True, devices=one)
+    assert_same_rows(results, run_sweep(SPEC, tmp_path / "here", progress=False, devices=one))
 
 
 def test_a_killed_worker_is_retried_and_no_row_is_lost_or_duplicated(cluster, reference, tmp_path):

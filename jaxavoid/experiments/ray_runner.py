@@ -36,9 +36,13 @@ def import_ray():
     return ray
 
 
-def run_chunks(job, todo, *, address: str | None, retries: int, stored) -> None:
+def run_chunks(job, todo, *, address: str | None, retries: int, stored, device_count: int = 1) -> None:
     """Run chunk k of ``job`` (a :class:`jaxavoid.experiments.sweep.ChunkJob`) as one Ray task for each k in
     ``todo``, calling ``stored(k, sets)`` in this process as each part is on disk.
+
+    Each task shards its chunk over the first ``device_count`` devices of its worker (all of them where it has
+    fewer). The driver passes its own count: the per-device batch shape then matches the single-process sweep's,
+    and XLA's CPU code, whose float32 rounding depends on that shape, gives the same rows bit for bit.
 
     Connects to the cluster at ``address`` unless this process is connected to one already (then it is used as
     it is); with neither, starts a local one (and shuts it down at the end)."""
@@ -55,7 +59,7 @@ def run_chunks(job, todo, *, address: str | None, retries: int, stored) -> None:
     try:
         task = ray.remote(max_retries=retries, retry_exceptions=False)(_run_task)
         shared = ray.put(_portable(job))
-        pending = {task.remote(shared, k): k for k in todo}
+        pending = {task.remote(shared, k, device_count): k for k in todo}
         failures = []  # the other tasks go on: their parts are kept, and a resume computes only the failed chunks
         while pending:
             finished, _ = ray.wait(list(pending), num_returns=1)
@@ -84,9 +88,10 @@ def _failure(ray, k: int, error, retries: int) -> ValidationError:
     return RayTaskError(f"chunk {k} failed on Ray after {retries} retries: {_first_line(error)}; rerun with --resume")
 
 
-def _run_task(job, k: int) -> int:
-    """One chunk, in a Ray worker: evaluate, write the part and its checksum; returns the number of sets."""
-    return job.store(k, job.evaluate(k))
+def _run_task(job, k: int, device_count: int) -> int:
+    """One chunk, in a Ray worker, on its first ``device_count`` devices: evaluate, write the part and its
+    checksum; returns the number of sets."""
+    return job.store(k, job.evaluate(k, jax.devices()[:device_count]))
 
 
 def _portable(job):

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from jaxavoid.core.devices import device_list
 from jaxavoid.core.validation import ValidationError
 from jaxavoid.experiments import samplers
 from jaxavoid.experiments.aggregates import DEFAULT_OUTPUTS, OUTPUTS, aggregate_metrics, output_column
@@ -100,7 +101,9 @@ def run_design(design: Design, scenarios: Scenario, out_dir, *, config: SimConfi
             manifest: a sweep may be resumed on other devices, whose results agree to float32 rounding (sharding
             changes no value beyond that; tested for 1 and 2 devices).
         progress: a tqdm progress bar (on stderr) with the chunk count, ETA and vehicle-steps per second.
-        devices: passed to :func:`jaxavoid.evaluate` (default: all of ``jax.devices()``; Ray tasks use their own).
+        devices: passed to :func:`jaxavoid.evaluate` (default: all of ``jax.devices()``). A Ray task shards over
+            as many of its own devices as this process would (fewer where it has fewer), so that its rows are
+            this process's bit for bit on like machines.
         on_chunk: called as ``on_chunk(k, part)`` after chunk k's part is safely stored.
         shard: (I, N), 0 ≤ I < N: run only the chunks k with k mod N = I (default (0, 1): all). Not in the
             manifest, so the N shards share one folder; each holds a lock on its chunks while it runs.
@@ -141,7 +144,8 @@ def run_design(design: Design, scenarios: Scenario, out_dir, *, config: SimConfi
         rate = _Rate(scenario_count * config.horizon)
         try:
             if ray:
-                _run_on_ray(job, todo, on_chunk, lambda sets: rate.stored(sets, bar), ray_address, ray_retries)
+                _run_on_ray(job, todo, on_chunk, lambda sets: rate.stored(sets, bar), ray_address, ray_retries,
+                            len(device_list(devices)))
             else:
                 _run_here(job, todo, devices, on_chunk, lambda sets: rate.stored(sets, bar))
         finally:
@@ -200,8 +204,9 @@ def _run_here(job: ChunkJob, todo, devices, on_chunk, stored) -> None:
         stored(job.store(*pending, on_chunk))
 
 
-def _run_on_ray(job: ChunkJob, todo, on_chunk, stored, address, retries) -> None:
-    """The chunks as Ray tasks; ``on_chunk`` gets each part as read back from its file."""
+def _run_on_ray(job: ChunkJob, todo, on_chunk, stored, address, retries, device_count: int) -> None:
+    """The chunks as Ray tasks, each on ``device_count`` of its worker's devices; ``on_chunk`` gets each part as
+    read back from its file."""
     from jaxavoid.experiments import ray_runner  # ray only when asked for
 
     def done(k: int, sets: int) -> None:
@@ -209,7 +214,7 @@ def _run_on_ray(job: ChunkJob, todo, on_chunk, stored, address, retries) -> None
             on_chunk(k, pd.read_parquet(job.out / "parts" / PART_PATTERN.format(k)))
         stored(sets)
 
-    ray_runner.run_chunks(job, todo, address=address, retries=retries, stored=done)
+    ray_runner.run_chunks(job, todo, address=address, retries=retries, stored=done, device_count=device_count)
 
 
 def _checked_design(design, base: Params) -> Design:
