@@ -18,9 +18,10 @@ def add_train_command(commands) -> None:
     """Register ``jaxavoid train --out DIR [--config FILE.toml] [--seeds N] [--timesteps N] ...``."""
     parser = commands.add_parser(
         "train", help="PPO on the paper's reward (eq 12-17): a policy for SimConfig(method='policy')",
-        description="Train PPO policies (R reward settings x S seeds in one vmapped call) on random roads with "
-                    "edges; resumes from DIR/checkpoint.npz. Writes DIR/policy.npz (the first setting's best seed), "
-                    "learning_curves.png, metrics.csv (one row per setting x seed x update) and heldout.csv.")
+        description="Train PPO policies (R reward settings x S seeds in one vmapped call) on a scenario bank "
+                    "(random roads with edges by default; --bank); resumes from DIR/checkpoint.npz. Writes "
+                    "DIR/policy.npz (the first setting's best seed), learning_curves.png, metrics.csv (one row "
+                    "per setting x seed x update) and heldout.csv.")
     parser.add_argument("--out", metavar="DIR", required=True, help="folder for the outputs and the checkpoint")
     parser.add_argument("--config", metavar="FILE", default=None,
                         help="TOML file: seeds, chunk, [ppo], [ppo.layout], [[reward]] (see jaxavoid.rl.training)")
@@ -28,6 +29,10 @@ def add_train_command(commands) -> None:
                         help="seeds per reward setting (default: the config's, else 2)")
     parser.add_argument("--timesteps", metavar="N", type=integer_option(1), default=None,
                         help="environment steps per run (default: the config's, else 4194304)")
+    parser.add_argument("--bank", metavar="SOURCES", default=None,
+                        help="the training scenario bank, comma-separated sources: random[:N], paper[:KIND], "
+                             "suite:NAME:LEVEL[:COUNT] (default: the config's, else random, the bank_size random "
+                             "roads; see jaxavoid.rl.bank)")
     parser.add_argument("--heldout", metavar="N", type=integer_option(1), default=1024,
                         help="held-out random roads the policy is measured on (default: 1024)")
     parser.add_argument("--heldout-seed", metavar="S", type=integer_option(0, MAX_SEED), default=1,
@@ -44,6 +49,8 @@ def _spec(args):
         spec = dataclasses.replace(spec, seeds=args.seeds)
     if args.timesteps is not None:
         spec = dataclasses.replace(spec, ppo=spec.ppo.replace(total_timesteps=args.timesteps))
+    if args.bank is not None:
+        spec = dataclasses.replace(spec, ppo=spec.ppo.replace(bank=tuple(args.bank.split(","))))
     return spec
 
 

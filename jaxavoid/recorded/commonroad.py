@@ -39,6 +39,7 @@ import numpy as np
 from jaxavoid.core.validation import POSITIVE, ValidationError, check_float
 from jaxavoid.model.footprints import COVERED, DISC, RECTANGLE, Footprints
 from jaxavoid.model.obstacles import Obstacles, Recording
+from jaxavoid.model.padding import pad_axis
 from jaxavoid.model.params import TrackingParams
 from jaxavoid.model.road import RoadEdges
 from jaxavoid.model.scenarios import Scenario, from_arrays, stack_scenarios
@@ -194,16 +195,6 @@ def _segments(polylines) -> int:
     return sum(p.shape[0] - 1 for p in polylines)
 
 
-def _pad(array, size: int, axis: int, mode: str = "zero"):
-    """``array`` padded along ``axis`` to ``size``: zeros (False), or repeats of its last entry (``"edge"``)."""
-    missing = size - array.shape[axis]
-    if missing <= 0:
-        return array
-    widths = [(0, 0)] * array.ndim
-    widths[axis] = (0, missing)
-    return np.pad(array, widths, mode="edge" if mode == "edge" and array.shape[axis] else "constant")
-
-
 @dataclasses.dataclass(frozen=True)
 class _Sizes:
     """A batch's common sizes: T steps, N disc rows, M path points, K edge segments per side, G goal rows of V
@@ -232,14 +223,14 @@ def _sizes(scenes, capacity: int | None = None) -> _Sizes:
 def _assemble(scene: _Scene, sizes: _Sizes, subtarget_s: float) -> Scenario:
     """One Scenario of a scene at the common ``sizes``."""
     steps, capacity = sizes.steps, sizes.capacity
-    path = _pad(scene.path, sizes.points, 0, "edge")  # repeated last points: zero-length segments change nothing
+    path = pad_axis(scene.path, sizes.points, 0, "edge")  # zero-length segments at the goal change nothing
     # A recording holds its last row after its end (invalid): the rows of later steps repeat it.
-    position = _pad(_pad(scene.position, steps, 0, "edge"), capacity, 1)
-    velocity = _pad(_pad(scene.velocity, steps, 0, "edge"), capacity, 1)
-    valid = _pad(_pad(scene.valid, steps, 0), capacity, 1).copy()
+    position = pad_axis(pad_axis(scene.position, steps, 0, "edge"), capacity, 1)
+    velocity = pad_axis(pad_axis(scene.velocity, steps, 0, "edge"), capacity, 1)
+    valid = pad_axis(pad_axis(scene.valid, steps, 0), capacity, 1).copy()
     valid[scene.valid.shape[0]:, :scene.persistent.shape[0]] |= scene.persistent  # static rows stay
-    persistent = _pad(scene.persistent, capacity, 0)
-    radius = _pad(scene.radius, capacity, 0)
+    persistent = pad_axis(scene.persistent, capacity, 0)
+    radius = pad_axis(scene.radius, capacity, 0)
     ids = np.concatenate([scene.info.obstacle_ids, np.full(capacity - scene.radius.shape[0], -1, np.int32)])
     ego = scene.ego
     # The sub-target starts at least the cruise gap ρ* = v_0 / k_v ahead, so that a fast ego keeps its speed.
@@ -253,10 +244,11 @@ def _assemble(scene: _Scene, sizes: _Sizes, subtarget_s: float) -> Scenario:
                           recording.valid[0])
     kind, half_length, half_width, centre, heading = scene.shapes
     footprints = Footprints(
-        kind=jnp.asarray(_pad(kind, capacity, 0)), half_length=jnp.asarray(_pad(half_length, capacity, 0), dtype),
-        half_width=jnp.asarray(_pad(half_width, capacity, 0), dtype),
-        centre=jnp.asarray(_pad(_pad(centre, steps, 0, "edge"), capacity, 1), dtype),
-        heading=jnp.asarray(_pad(_pad(heading, steps, 0, "edge"), capacity, 1), dtype),
+        kind=jnp.asarray(pad_axis(kind, capacity, 0)),
+        half_length=jnp.asarray(pad_axis(half_length, capacity, 0), dtype),
+        half_width=jnp.asarray(pad_axis(half_width, capacity, 0), dtype),
+        centre=jnp.asarray(pad_axis(pad_axis(centre, steps, 0, "edge"), capacity, 1), dtype),
+        heading=jnp.asarray(pad_axis(pad_axis(heading, steps, 0, "edge"), capacity, 1), dtype),
         ego_half_length=jnp.asarray(0.5 * EGO_LENGTH, dtype), ego_half_width=jnp.asarray(0.5 * EGO_WIDTH, dtype))
     goal = {name: jnp.asarray(value, dtype if value.dtype == np.float64 else None) for name, value in
             goal_arrays(scene.goal, sizes.goal_rows, sizes.goal_vertices).items()}

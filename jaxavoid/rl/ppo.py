@@ -33,9 +33,10 @@ import optax
 
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.core.validation import NON_NEGATIVE, POSITIVE, Interval, ValidationError, check_float, check_int
+from jaxavoid.model.padding import scene_sizes
 from jaxavoid.model.params import Params, RewardParams, SimConfig
-from jaxavoid.model.scenarios import random_road
 from jaxavoid.planners.policy import PolicyLayout, PolicyWeights, mlp
+from jaxavoid.rl.bank import DEFAULT_BANK, build_bank, parse_bank
 from jaxavoid.rl.env import AvoidEnv
 
 UNIT = Interval(0.0, 1.0)
@@ -53,7 +54,10 @@ class PPOConfig:
         learning_rate, anneal_lr: adam's rate, decayed linearly to 0 when ``anneal_lr``.  max_grad_norm: global norm.
         reward_scale: rewards are multiplied by this before GAE (the guided return is O(100)).
         init_log_std: the policy's initial log σ.  layout: :class:`~jaxavoid.planners.policy.PolicyLayout`.
-        bank_size, bank_seed: the training scenario bank, ``random_road(key(bank_seed), bank_size, road=True)``.
+        bank: the training scenario bank, a tuple of sources (:mod:`jaxavoid.rl.bank`: ``"random[:N]"``,
+            ``"paper[:KIND]"``, ``"suite:NAME:LEVEL[:COUNT]"``; a list is taken as a tuple), padded to one size and
+            drawn row by row. Default ``("random",)``: ``random_road(key(bank_seed), bank_size, road=True)``.
+        bank_size, bank_seed: the random roads' count (for ``"random"``) and key (every random source).
         horizon: steps before truncation (``SimConfig.horizon``).
     """
 
@@ -73,11 +77,14 @@ class PPOConfig:
     reward_scale: float = 0.1
     init_log_std: float = -1.0
     layout: PolicyLayout = dataclasses.field(default_factory=PolicyLayout)
+    bank: tuple = DEFAULT_BANK
     bank_size: int = 2048
     bank_seed: int = 0
     horizon: int = 400
 
     def __post_init__(self):
+        parse_bank(self.bank, "ppo.bank")
+        object.__setattr__(self, "bank", tuple(self.bank))
         for name in ("num_envs", "num_steps", "update_epochs", "num_minibatches", "bank_size", "horizon"):
             check_int(f"ppo.{name}", getattr(self, name), 1)
         check_int("ppo.bank_seed", self.bank_seed, 0)
@@ -127,9 +134,11 @@ class Runner:
 
 
 def build_env(config: PPOConfig, params: Params | None = None) -> AvoidEnv:
-    """The training environment: a bank of ``bank_size`` random roads with edges (key ``bank_seed``)."""
-    bank = random_road(jax.random.key(config.bank_seed), config.bank_size, road=True)
-    return AvoidEnv(bank, SimConfig(horizon=config.horizon), config.layout, params)
+    """The training environment on ``config.bank`` (:func:`jaxavoid.rl.bank.build_bank`; by default
+    ``bank_size`` random roads with edges, key ``bank_seed``), its obstacle capacity the bank's."""
+    bank, _ = build_bank(config.bank, config.bank_seed, config.bank_size)
+    sim = SimConfig(horizon=config.horizon, obstacle_capacity=scene_sizes(bank)[1])
+    return AvoidEnv(bank, sim, config.layout, params)
 
 
 def _dense(key, fan_in, fan_out, scale):

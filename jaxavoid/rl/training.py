@@ -222,15 +222,23 @@ def heldout_metrics(weights, count: int, seed: int, spec: TrainingSpec) -> dict[
     """The deterministic policy (``weights``) on ``count`` held-out random roads with edges,
     ``random_road(key(seed), count, road=True)``, through :func:`jaxavoid.sim.loop.evaluate` as the ``"policy"``
     planner: host metrics (S,). ``seed`` must differ from the training bank's."""
-    from jaxavoid.model.params import Params, SimConfig
+    from jaxavoid.model.params import SimConfig
     from jaxavoid.model.scenarios import random_road
-    from jaxavoid.sim.loop import evaluate
 
     check_int("held-out roads", count, 1)
     check_int("held-out seed", seed, 0)
     if seed == spec.ppo.bank_seed:
         raise ValidationError(f"the held-out seed ({seed}) is the training bank's: choose another")
     roads = random_road(jax.random.key(seed), count, road=True)
-    episode = evaluate(roads, Params(policy=weights), SimConfig(method="policy", horizon=spec.ppo.horizon))
+    return policy_metrics(weights, roads, SimConfig(method="policy", horizon=spec.ppo.horizon))
+
+
+def policy_metrics(weights, scenes, config) -> dict[str, np.ndarray]:
+    """The deterministic policy (``weights``) on the batched ``scenes`` under ``config`` (``method="policy"``),
+    through :func:`jaxavoid.sim.loop.evaluate`: host metrics (S,)."""
+    from jaxavoid.model.params import Params
+    from jaxavoid.sim.loop import evaluate
+
+    episode = evaluate(scenes, Params(policy=weights), config)
     return {field.name: np.asarray(getattr(episode.metrics, field.name))
             for field in dataclasses.fields(episode.metrics)}
