@@ -23,7 +23,7 @@ from jaxavoid.rl.ppo import PPOConfig, build_env  # noqa: E402
 from jaxavoid.rl.training import spec_from_toml  # noqa: E402
 from jaxavoid.sim.carry import initial_carry  # noqa: E402
 
-MIXED = ("random:4", "paper", "suite:narrow-v1:3:2", "suite:dense-v1:1:2")
+MIXED = ("random:4", "paper", "suite:narrow-v1:3:3")  # the same 3 suite scenes as the padding test: one compile
 LAYOUT = PolicyLayout(obstacles=3, hidden=(8,))
 STEPS = 120
 
@@ -31,7 +31,7 @@ STEPS = 120
 def test_the_bank_parses_from_the_config_and_toml(tmp_path):
     config = PPOConfig(bank=list(MIXED), layout=LAYOUT)
     assert config.bank == MIXED and hash(config)  # a list becomes a tuple: the config stays hashable
-    assert [s.kind for s in parse_bank(MIXED)] == ["random", "paper", "suite", "suite"]
+    assert [s.kind for s in parse_bank(MIXED)] == ["random", "paper", "suite"]
     assert PPOConfig().bank == ("random",)
     path = tmp_path / "bank.toml"
     path.write_text('[ppo]\nbank = ["random:8", "paper:static", "suite:cutin-v1:5"]\n')
@@ -70,9 +70,8 @@ def test_the_cli_refuses_a_bad_bank_in_one_line(tmp_path, capsys):
 
 def test_a_mixed_bank_holds_every_source_padded_and_draws_each():
     bank, rows = build_bank(MIXED, bank_seed=3)
-    assert rows == ((0, 4), (4, 7), (7, 9), (9, 11))
-    sources = [random_road(jax.random.key(3), 4, road=True), paper_road(road=True), suite("narrow-v1", 3, 2),
-               suite("dense-v1", 1, 2)]
+    assert rows == ((0, 4), (4, 7), (7, 10))
+    sources = [random_road(jax.random.key(3), 4, road=True), paper_road(road=True), suite("narrow-v1", 3, 3)]
     assert scene_sizes(bank) == (16, 8, 15)  # the random roads' M and K, every source's N
     for source, (start, stop) in zip(sources, rows, strict=True):
         m, _, k = scene_sizes(source)
@@ -92,9 +91,9 @@ def test_a_mixed_bank_holds_every_source_padded_and_draws_each():
     drawn = signature(states.scenario)
     table = signature(bank)
     index = np.array([np.flatnonzero(np.all(table == row, axis=1))[0] for row in drawn])
-    assert set(index) == set(range(bank.count))  # 256 draws over 11 rows: every row, so every source
+    assert set(index) == set(range(bank.count))  # 256 draws over 10 rows: every row, so every source
     counts = np.bincount(index, minlength=bank.count)
-    assert counts.min() >= 8  # uniform over rows (expected 23 each; P(any row < 8) < 1e-4)
+    assert counts.min() >= 10  # uniform over rows (expected 25.6 each; P(any row < 10) < 1e-3)
     chosen = jax.tree_util.tree_map(lambda leaf: leaf[int(np.argmax(index == 5))], states)
     for x, y in zip(jax.tree_util.tree_leaves(chosen.loop), jax.tree_util.tree_leaves(initial_carry(bank[5]).state),
                     strict=True):
@@ -102,11 +101,12 @@ def test_a_mixed_bank_holds_every_source_padded_and_draws_each():
 
 
 def _rollouts(env: AvoidEnv, batch, actions):
-    """Every row of ``batch`` stepped with ``actions`` (T, A) through ``step_env`` (no auto-reset): the
-    observations, rewards, ends, reward terms and loop states (rows, T, ...)."""
+    """Every row of ``batch`` stepped with each action sequence of ``actions`` (C, T, A) through ``step_env`` (no
+    auto-reset), in one compiled call: the observations, rewards, ends, reward terms and loop states
+    (C, rows, T, ...)."""
     params = env.default_params
 
-    def one(scenario):
+    def one(scenario, actions):
         state = EnvState(time=jnp.zeros((), jnp.int32), loop=initial_carry(scenario).state, scenario=scenario)
 
         def body(state, action):
@@ -115,7 +115,7 @@ def _rollouts(env: AvoidEnv, batch, actions):
 
         return jax.lax.scan(body, state, actions)[1]
 
-    return jax.jit(jax.vmap(one))(batch)
+    return jax.jit(jax.vmap(jax.vmap(one, in_axes=(0, None)), in_axes=(None, 0)))(batch, actions)
 
 
 @pytest.mark.parametrize("name", ["paper", "narrow"])
@@ -133,18 +133,18 @@ def test_padding_a_scene_changes_no_step(name):
     assert scene_sizes(padded) == (m + 7, n + 4, k + 7)
     plain = AvoidEnv(batch, SimConfig(), LAYOUT)
     wide = AvoidEnv(padded, SimConfig(obstacle_capacity=n + 4), LAYOUT)
-    for actions in (jnp.zeros((STEPS, 1)), 0.6 * jax.random.normal(jax.random.key(4), (STEPS, 1))):
-        expected, got = _rollouts(plain, batch, actions), _rollouts(wide, padded, actions)
-        done = np.asarray(expected[2])
-        assert np.array_equal(done, np.asarray(got[2]))
-        alive = np.cumsum(np.cumsum(done, axis=1), axis=1) <= 1  # every step up to and including the first end
-        assert alive.sum() > 2 * batch.count  # the episodes run a while
-        for x, y in zip(jax.tree_util.tree_leaves(expected), jax.tree_util.tree_leaves(got), strict=True):
-            x, y = np.asarray(x), np.asarray(y)
-            if x.shape != y.shape:  # a leaf with obstacle rows: the padded rows are extra
-                axis = next(i for i, (a, b) in enumerate(zip(x.shape, y.shape, strict=True)) if a != b)
-                y = np.take(y, np.arange(x.shape[axis]), axis=axis)
-            np.testing.assert_array_equal(x[alive], y[alive])
+    actions = jnp.stack([jnp.zeros((STEPS, 1)), 0.6 * jax.random.normal(jax.random.key(4), (STEPS, 1))])
+    expected, got = _rollouts(plain, batch, actions), _rollouts(wide, padded, actions)
+    done = np.asarray(expected[2])
+    assert np.array_equal(done, np.asarray(got[2]))
+    alive = np.cumsum(np.cumsum(done, axis=2), axis=2) <= 1  # every step up to and including the first end
+    assert np.all(alive.sum(axis=2) > 10)  # every episode runs a while
+    for x, y in zip(jax.tree_util.tree_leaves(expected), jax.tree_util.tree_leaves(got), strict=True):
+        x, y = np.asarray(x), np.asarray(y)
+        if x.shape != y.shape:  # a leaf with obstacle rows: the padded rows are extra
+            axis = next(i for i, (a, b) in enumerate(zip(x.shape, y.shape, strict=True)) if a != b)
+            y = np.take(y, np.arange(x.shape[axis]), axis=axis)
+        np.testing.assert_array_equal(x[alive], y[alive])
 
 
 def test_recorded_scenes_are_not_padded_into_a_bank():
