@@ -85,7 +85,7 @@ def test_a_mixed_bank_holds_every_source_padded_and_draws_each():
     env = build_env(PPOConfig(bank=MIXED, bank_seed=3, layout=LAYOUT))
     _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.random.split(jax.random.PRNGKey(0), 256),
                                                                 env.default_params)
-    # which bank row each reset drew: its start state and path identify it
+    # which bank row each reset drew: its path and obstacles identify it
     signature = lambda s: np.concatenate([np.asarray(s.path.points).reshape(s.count, -1),  # noqa: E731
                                           np.asarray(s.obstacles.position).reshape(s.count, -1)], axis=1)
     drawn = signature(states.scenario)
