@@ -12,6 +12,7 @@ pytest.importorskip("gymnax")
 
 from jaxavoid import Params, SimConfig, evaluate, random_road  # noqa: E402
 from jaxavoid.model.scenarios import paper_road  # noqa: E402
+from jaxavoid.model.scene_rules import SceneLimits, scene_params  # noqa: E402
 from jaxavoid.planners import decide as planner_decide  # noqa: E402
 from jaxavoid.planners import get_planner  # noqa: E402
 from jaxavoid.planners.policy import PolicyLayout, PolicyWeights, observe, policy_action  # noqa: E402
@@ -58,6 +59,26 @@ def test_env_step_equals_the_loop_step(roads):
         step_value = float(getattr(expected.stats, f"reward_{term}")) - float(getattr(carry.stats, f"reward_{term}"))
         assert float(info[f"reward_{term}"]) == pytest.approx(step_value, abs=1e-5)
     assert float(info["reward_distance"]) != 0.0  # the term is live here, not trivially equal
+
+
+def test_a_scene_speed_limit_rules_the_env_step_as_it_rules_the_loop(roads):
+    """A recorded scene's speed limit sets v_max, v_n and the sensing range in the env as in ``evaluate``
+    (scene_params from the start speed): one env step equals the loop's step under those parameters, and differs
+    from a step under plain Params (a 4 m/s limit against a 8-12 m/s start)."""
+    limited = dataclasses.replace(roads, limits=SceneLimits(speed_limit=jnp.full((roads.vehicle.speed.shape[0],),
+                                                                                  4.0, jnp.float32)))
+    config = SimConfig(method="direct", record=True)
+    env = AvoidEnv(limited, SimConfig())
+    scenario = _row(limited, 2)
+    params = scene_params(Params(), scenario.limits, scenario.vehicle.speed)
+    carry = initial_carry(scenario)
+    expected, _ = jax.jit(lambda c, p: step(c, scenario, p, config))(carry, params)
+    unlimited, _ = jax.jit(lambda c, p: step(c, scenario, p, config))(carry, Params())
+    state = EnvState(time=jnp.asarray(0, jnp.int32), loop=carry.state, scenario=scenario)
+    _, new, _, _, _ = jax.jit(env.step_env)(jax.random.PRNGKey(0), state, jnp.zeros(1), env.default_params)
+    for got, want in zip(jax.tree_util.tree_leaves(new.loop), jax.tree_util.tree_leaves(expected.state), strict=True):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    assert float(new.loop.vehicle.speed) != float(unlimited.state.vehicle.speed)
 
 
 def _through_env(env, scenarios, choose, memory0):

@@ -31,6 +31,7 @@ from gymnax.environments import environment, spaces
 from jaxavoid.core.validation import ValidationError
 from jaxavoid.model.params import Params, SimConfig, validate_params
 from jaxavoid.model.scenarios import Scenario, validate_scenario
+from jaxavoid.model.scene_rules import scene_params
 from jaxavoid.planners.policy import PolicyLayout, act, observe
 from jaxavoid.sim.carry import LoopState, initial_carry
 from jaxavoid.sim.loop import advance, context_of, sense
@@ -99,7 +100,7 @@ class AvoidEnv(environment.Environment[EnvState, EnvParams]):
     def step_env(self, key, state: EnvState, action, params: EnvParams):
         """One step of the loop with the decision of ``action`` (A,): (obs, state, reward, terminated, info)."""
         del key  # the dynamics are deterministic
-        sim = params.params
+        sim = self.scene_params(state, params)
         situation, s_dot, obstacles = sense(state.loop, state.scenario, sim, self.config)
         decision = act(action, situation, sim, self.layout)
         loop, seen = advance(state.loop, situation, s_dot, decision, obstacles, state.scenario, sim, self.config)
@@ -113,8 +114,16 @@ class AvoidEnv(environment.Environment[EnvState, EnvParams]):
     def get_obs(self, state: EnvState, params: EnvParams = None, key=None):
         """:func:`jaxavoid.planners.policy.observe` at ``state`` (D,)."""
         params = self.default_params if params is None else params
-        situation, _, _ = sense(state.loop, state.scenario, params.params, self.config)
-        return observe(situation, context_of(state.scenario), params.params, self.layout)
+        sim = self.scene_params(state, params)
+        situation, _, _ = sense(state.loop, state.scenario, sim, self.config)
+        return observe(situation, context_of(state.scenario), sim, self.layout)
+
+    @staticmethod
+    def scene_params(state: EnvState, params: EnvParams) -> Params:
+        """The loop's parameters for the scenario being driven: a recorded scene's own top speed, nominal speed and
+        sensing range (:func:`~jaxavoid.model.scene_rules.scene_params`, from its start speed, as ``evaluate``
+        does); ``params.params`` unchanged for a synthetic one."""
+        return scene_params(params.params, state.scenario.limits, state.scenario.vehicle.speed)
 
     def is_terminated(self, state: EnvState, params: EnvParams):
         return state.loop.done
