@@ -205,6 +205,30 @@ class _Path:
         return min(float(np.min(_norm(q - (a + lam[:, None] * ab)))), float(_norm(ray)))
 
 
+class _Lanes:
+    """Lane traffic (spec "Lane traffic"): row i with follows_i drives along its lane polyline at a signed speed."""
+
+    def __init__(self, points, start, speed, follows):
+        points = np.asarray(points, dtype=np.float64)
+        self.follows = np.asarray(follows, dtype=bool).reshape(-1)
+        self.lanes = [_Path(points[i]) for i in range(points.shape[0])]
+        self.start = np.asarray(start, dtype=np.float64).reshape(-1)
+        self.speed = np.asarray(speed, dtype=np.float64).reshape(-1)
+
+    def apply(self, q, u, t):
+        """(q, u) with the following rows replaced by their lane position and velocity at time t."""
+        q, u = q.copy(), u.copy()
+        for i in np.flatnonzero(self.follows):
+            lane = self.lanes[i]
+            sigma = self.start[i] + self.speed[i] * t
+            # no clip of sigma: straight on along the first / last tangent beyond either end
+            j = int(np.clip(np.searchsorted(lane.cum, sigma, side="right") - 1, 0, lane.points.shape[0] - 2))
+            tangent = lane.tangents[j]
+            q[i] = lane.points[j] + (sigma - lane.cum[j]) * tangent
+            u[i] = self.speed[i] * tangent
+        return q, u
+
+
 def _obstacles(position, velocity, radius, valid):
     q = np.asarray(position, dtype=np.float64).reshape(-1, 2)
     u = np.asarray(velocity, dtype=np.float64).reshape(-1, 2)
@@ -729,6 +753,10 @@ def simulate(
     edge_end=None,
     edge_valid=None,
     road_departure="terminate",
+    lane_points=None,
+    lane_start=None,
+    lane_speed=None,
+    lane_follows=None,
 ):
     """Roll the closed loop of the spec out for ``horizon`` steps of ``dt`` (spec "One step", 1-11).
 
@@ -742,6 +770,8 @@ def simulate(
       edge_start, edge_end: (2, K, 2), edge_valid: (2, K) bool: the road edges (spec "Road edges"; side 0 left,
         side 1 right, segments in the driving direction); None: no road, exactly the loop without edges.
       road_departure: "terminate" (leaving the road ends the episode) or "record" (spec "Leaving the road").
+      lane_points (N, M, 2), lane_start (N,), lane_speed (N,), lane_follows (N,) bool: lane traffic (spec "Lane
+        traffic"); None: every obstacle moves at constant velocity.
 
     Returns (trajectory, metrics).  trajectory holds the POST-step values, one row per step (rows
     repeat the frozen state once done): x, y, heading, speed, steer, subtarget_s, direction (phi_s),
@@ -762,6 +792,9 @@ def simulate(
     terminate = road_departure == "terminate"
     edges = _edges(edge_start, edge_end, edge_valid)
     has_road = edges is not None and bool(np.any(edges[2]))  # all segments invalid: the road is skipped
+    lanes = None if lane_points is None else _Lanes(lane_points, lane_start, lane_speed, lane_follows)
+    if lanes is not None:
+        q, u = lanes.apply(q, u, 0.0)
 
     # loop state
     x, y = float(initial_state["x"]), float(initial_state["y"])
@@ -858,7 +891,9 @@ def simulate(
         p1 = np.array([x1, y1])
 
         # 6. obstacles; 7. sub-target; 8. previous direction
-        q1 = q + dt * u
+        q1, u1 = q + dt * u, u
+        if lanes is not None:
+            q1, u1 = lanes.apply(q1, u1, (n + 1) * dt)
         s1 = s + dt * s_dot
 
         # 9. clearance after the step
@@ -894,7 +929,7 @@ def simulate(
         if n_obs:
             w_v = v1 * np.array([math.cos(theta1), math.sin(theta1)])
             with np.errstate(all="ignore"):
-                ttc = np.where(ok, _ttc(q1 - p1, u - w_v, r + r_v), np.inf)
+                ttc = np.where(ok, _ttc(q1 - p1, u1 - w_v, r + r_v), np.inf)
             min_ttc = min(min_ttc, float(np.min(ttc)))
         # threat: a collision course with a vehicle driving straight at the sub-target (pre-step state)
         v_c = max(v, trk["min_steer_speed"])
@@ -928,7 +963,7 @@ def simulate(
         n_eq2 += abs(float(wrap(theta - phi_d))) <= trk["d_theta"]
 
         # commit the new state
-        x, y, theta, v, delta, s, q, phi_prev = x1, y1, theta1, v1, delta1, s1, q1, phi_s
+        x, y, theta, v, delta, s, q, u, phi_prev = x1, y1, theta1, v1, delta1, s1, q1, u1, phi_s
         done = reached or collided or (terminate and off_now)
         last = {
             "x": x,

@@ -34,6 +34,15 @@ def _edge_arrays(scenario):
             "edge_valid": np.asarray(edges.valid)}
 
 
+def _lane_arrays(scenario):
+    """The scenario's lane traffic as the reference's keyword arguments ({} for constant-velocity obstacles)."""
+    lanes = getattr(scenario, "lanes", None)
+    if lanes is None:
+        return {}
+    return {"lane_points": np.asarray(lanes.lane.points), "lane_start": np.asarray(lanes.start),
+            "lane_speed": np.asarray(lanes.speed), "lane_follows": np.asarray(lanes.follows)}
+
+
 def _reference_run(scenario, params_dict, config):
     """The reference on the same scenario, the road included when the scenario has one (both sides see it)."""
     return numpy_reference.simulate(
@@ -45,6 +54,7 @@ def _reference_run(scenario, params_dict, config):
         candidates=config.candidates, avoid_tolerance=config.avoid_tolerance,
         reversal_deadband=config.reversal_deadband,
         road_departure=getattr(config, "road_departure", "terminate"), **_edge_arrays(scenario),
+        **_lane_arrays(scenario),
     )
 
 
@@ -378,9 +388,10 @@ def test_leaving_the_road_terminate_and_record():
 WEAK_EDGES = {"planner.edge_margin": 0.0, "planner.edge_lookahead": 0.0, "planner.edge_preview": 0.2}
 
 
-def _road_scenarios(seed, count):
-    """random_road scenarios with a road (call under float64); skip while jaxavoid has no road edges."""
-    scenarios = jaxavoid.random_road(jax.random.key(seed), count)
+def _road_scenarios(seed, count, **options):
+    """random_road scenarios with a road (call under float64); skip while jaxavoid has no road edges. ``options``
+    go to random_road (with road=True)."""
+    scenarios = jaxavoid.random_road(jax.random.key(seed), count, **({"road": True} | options if options else {}))
     if getattr(scenarios, "edges", None) is None and "road" in inspect.signature(jaxavoid.random_road).parameters:
         scenarios = jaxavoid.random_road(jax.random.key(seed), count, road=True)  # a road not (yet) the default
     if getattr(scenarios, "edges", None) is None:
@@ -390,9 +401,9 @@ def _road_scenarios(seed, count):
     return scenarios
 
 
-def _road_comparison(seed, count, changes, road_departure):
+def _road_comparison(seed, count, changes, road_departure, **options):
     with jax.enable_x64(True):
-        scenarios = _road_scenarios(seed, count)
+        scenarios = _road_scenarios(seed, count, **options)
         params = jaxavoid.Params().replace(**changes)
         config = jaxavoid.SimConfig(horizon=HORIZON, record=True, road_departure=road_departure)
         episode = jaxavoid.evaluate(scenarios, params, config)
@@ -416,8 +427,10 @@ def test_road_rollout_matches_numpy_reference():
 
 def test_road_record_mode_matches_numpy_reference():
     """record mode, the weak edge setting, a handful of roads: vehicles leave the road and drive on, and both loops
-    agree on every step and every metric."""
-    metrics, config = _road_comparison(11, 8, WEAK_EDGES, "record")
+    agree on every step and every metric. The obstacles move at constant velocity (lane_traffic=False): on these
+    roads it is the oncoming cars drifting out of their lane on the bends that push the vehicles over the edge;
+    lane traffic is compared in test_road_rollout_matches_numpy_reference."""
+    metrics, config = _road_comparison(11, 8, WEAK_EDGES, "record", lane_traffic=False)
     off = [m for m in metrics if m["off_road"]]
     assert off, "no vehicle left the road: the edges are not exercised"
     assert any(m["time_off_road"] > 10 * config.dt for m in off)  # record mode does not stop at the edge

@@ -19,6 +19,7 @@ from jaxavoid.model.footprints import COVERED, DISC, Footprints
 from jaxavoid.model.obstacles import Recording
 from jaxavoid.model.road import RoadEdges
 from jaxavoid.model.scene_rules import NO_ANGLE, PLAIN_INTERVAL, GoalRegion, SceneLimits
+from jaxavoid.model.traffic import LaneTraffic
 
 
 def validate_edges(edges: RoadEdges, lead: tuple) -> None:
@@ -61,6 +62,31 @@ def validate_recording(recording: Recording, lead: tuple, capacity: int) -> None
         array = host_array(name, value, dtype=None)
         if array is not None and array.dtype != np.bool_:
             raise ValidationError(f"{name} must be boolean, got dtype {array.dtype}")
+
+
+def validate_lanes(lanes: LaneTraffic, lead: tuple, capacity: int) -> None:
+    """Refuse lane traffic of the wrong type, shape (``lead`` + (``capacity``, …)), dtype or values."""
+    if not isinstance(lanes, LaneTraffic):
+        raise ValidationError(f"lanes must be a jaxavoid LaneTraffic or None, got {type(lanes).__name__}")
+    shape = np.shape(lanes.lane.points)
+    if len(shape) != len(lead) + 3 or shape[len(lead)] != capacity or shape[-2] < 2 or shape[-1] != 2:
+        raise ValidationError(f"lanes.lane.points must have shape {shape_text(lead + (capacity, 'M', 2))} with "
+                              f"M >= 2, got {shape} (config.obstacle_capacity is {capacity})")
+    points = shape[-2]
+    for name, value, expected in (("lanes.lane.arc_length", lanes.lane.arc_length, lead + (capacity, points)),
+                                  ("lanes.lane.tangent", lanes.lane.tangent, lead + (capacity, points - 1, 2)),
+                                  ("lanes.start", lanes.start, lead + (capacity,)),
+                                  ("lanes.speed", lanes.speed, lead + (capacity,)),
+                                  ("lanes.follows", lanes.follows, lead + (capacity,))):
+        if np.shape(value) != expected:
+            raise ValidationError(f"{name} must have shape {shape_text(expected)}, got {np.shape(value)}")
+    check_values("lanes.lane.points", lanes.lane.points, ANY, unit="m")
+    check_values("lanes.lane.arc_length", lanes.lane.arc_length, NON_NEGATIVE, unit="m")
+    check_values("lanes.start", lanes.start, ANY, unit="m")
+    check_values("lanes.speed", lanes.speed, ANY, unit="m/s")
+    follows = host_array("lanes.follows", lanes.follows, dtype=None)
+    if follows is not None and follows.dtype != np.bool_:
+        raise ValidationError(f"lanes.follows must be boolean, got dtype {follows.dtype}")
 
 
 def shape_text(shape) -> str:

@@ -47,10 +47,12 @@ from jaxavoid.model.scenario_checks import (
     validate_edges,
     validate_footprints,
     validate_goal,
+    validate_lanes,
     validate_limits,
     validate_recording,
 )
 from jaxavoid.model.scene_rules import GoalRegion, SceneLimits
+from jaxavoid.model.traffic import LaneTraffic, follow_lanes, lane_obstacles
 
 ROAD_LENGTH = 150.0  # m, the paper's test section
 # tan δ must stay finite: the bicycle step clips δ to ±max_steer only after using the initial one.
@@ -77,6 +79,8 @@ class Scenario:
         limits, goal, footprints: a recorded scene's speed limit and CommonRoad goal region
             (:mod:`jaxavoid.model.scene_rules`) and its exact shapes (:mod:`jaxavoid.model.footprints`); None
             (synthetic scenes): ``Params`` set the speeds, the path's end is the goal, everything is a disc.
+        lanes: :class:`~jaxavoid.model.traffic.LaneTraffic`, (N, ...) rows of cars that follow their lane (generated
+            roads with edges); None: every row moves at constant velocity (eq 10).
     """
 
     path: Path
@@ -89,6 +93,7 @@ class Scenario:
     limits: SceneLimits | None = None
     goal: GoalRegion | None = None
     footprints: Footprints | None = None
+    lanes: LaneTraffic | None = None
 
     def __getitem__(self, index) -> Scenario:
         """Select scenarios of a batch (an int gives one unbatched scenario)."""
@@ -163,6 +168,10 @@ def validate_scenario(scenario: Scenario, config: SimConfig, *, batched: bool) -
         validate_edges(scenario.edges, lead)
     if scenario.recording is not None:
         validate_recording(scenario.recording, lead, capacity)
+    if scenario.lanes is not None:
+        if scenario.recording is not None:
+            raise ValidationError("a scenario holds a recording or lane traffic, not both (lanes must be None)")
+        validate_lanes(scenario.lanes, lead, capacity)
     if scenario.limits is not None:
         validate_limits(scenario.limits, lead)
     if scenario.goal is not None:
@@ -338,7 +347,7 @@ def random_road(key, count: int, *, num_obstacles: int | tuple[int, int] = (4, 8
                 kind_weights: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0),
                 crossing_speed: tuple[float, float] = (0.5, 2.5), oncoming_speed: tuple[float, float] = (3.0, 10.0),
                 same_direction_speed: tuple[float, float] = (2.0, 6.0), lane_width: float = LANE_WIDTH,
-                lanes: tuple[int, int] = (1, 0), road: bool = False) -> Scenario:
+                lanes: tuple[int, int] = (1, 0), road: bool = False, lane_traffic: bool | None = None) -> Scenario:
     """``count`` random road scenarios from ``key``, generated in one vectorised call (no Python loop).
 
     Each path runs ``road_length`` metres along x with a lateral sine of random amplitude in
@@ -362,6 +371,10 @@ def random_road(key, count: int, *, num_obstacles: int | tuple[int, int] = (4, 8
     ``lanes`` = (lanes to its left, to its right) beside it; by default the oncoming lane to the left, so the right
     edge is 1.75 m right of the path and the left edge 5.25 m left of it. Crossing pedestrians start on the right
     shoulder (outside the right edge) or in the oncoming lane.
+
+    ``lane_traffic`` (default: ``road``): oncoming and same-direction cars follow their lane at a constant speed
+    along it (:mod:`jaxavoid.model.traffic`) instead of moving at constant velocity; parked cars and crossing
+    pedestrians keep eq 10.
     """
     check_int("count", count, 1)
     check_int("capacity", capacity, 1)
@@ -386,9 +399,10 @@ def random_road(key, count: int, *, num_obstacles: int | tuple[int, int] = (4, 8
         raise ValidationError("kind_weights must have a positive sum (weights of parked, crossing, oncoming, same "
                               f"direction), got {tuple(weights.tolist())}")
     offsets = _road_offsets(lane_width, lanes) if road else None
+    follow = bool(road if lane_traffic is None else lane_traffic)
     key = _random_key(key)
     return _random_road(key, count, low, high, capacity, float(road_length), float(curvature_amplitude), path_points,
-                        speeds, tuple(float(w) for w in weights / weights.sum()), offsets)
+                        speeds, tuple(float(w) for w in weights / weights.sum()), offsets, follow)
 
 
 def _random_key(key):
@@ -413,16 +427,17 @@ def _speed_range(name: str, value) -> tuple[float, float]:
     return float(pair[0]), float(pair[1])
 
 
-@partial(jax.jit, static_argnums=tuple(range(1, 11)))
-def _random_road(key, count, low, high, capacity, road_length, amplitude, path_points, speeds, weights, offsets):
+@partial(jax.jit, static_argnums=tuple(range(1, 12)))
+def _random_road(key, count, low, high, capacity, road_length, amplitude, path_points, speeds, weights, offsets,
+                 follow):
     dtype = _float_dtype()
     keys = jax.random.split(key, count)
     return jax.vmap(lambda k: _one_random_road(k, low, high, capacity, road_length, amplitude, path_points,
-                                               speeds, weights, offsets, dtype))(keys)
+                                               speeds, weights, offsets, follow, dtype))(keys)
 
 
 def _one_random_road(key, low, high, capacity, road_length, amplitude, path_points, speeds, weights, offsets,
-                     dtype):
+                     follow, dtype):
     keys = jax.random.split(key, 11)
     k_amp, k_wave, k_phase, k_count, k_kind, k_s, k_side, k_lat, k_speed, k_radius, k_start = keys
     uniform = partial(jax.random.uniform, dtype=dtype)
@@ -465,10 +480,15 @@ def _one_random_road(key, low, high, capacity, road_length, amplitude, path_poin
         radius=jnp.where(valid, radius, 0.0).astype(dtype),
         valid=valid,
     )
+    traffic = None
+    if follow:  # the cars in a lane start where they would, then keep to the lane
+        traffic = follow_lanes(path.points, lateral, s, jnp.where(oncoming, -speed, speed),
+                               valid & ~parked & ~crossing)
+        obstacles = lane_obstacles(obstacles, traffic, jnp.zeros((), dtype))
     heading = jnp.arctan2(path.tangent[0, 1], path.tangent[0, 0])
     zero = jnp.zeros((), dtype)
     vehicle = VehicleState(x=path.points[0, 0], y=path.points[0, 1], heading=heading,
                            speed=uniform(k_start, (), minval=start_low, maxval=start_high), steer=zero)
     edges = None if offsets is None else offset_edges(path.points, offsets[0], offsets[1])
     return Scenario(path=path, obstacles=obstacles, vehicle=vehicle, subtarget_s=jnp.full((), 7.0, dtype),
-                    edges=edges)
+                    edges=edges, lanes=traffic)

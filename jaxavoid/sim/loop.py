@@ -9,7 +9,8 @@ One step (Δt = ``config.dt``), from the state at t_n = n·Δt:
    previous choice): the direction φ_s and the clipped control (a, ω). With more than
    ``config.planner_obstacles`` = K rows the situation holds the K nearest valid ones.
 3. bicycle step (eq 8, 9, 11); obstacles step: eq 10, or with ``scenario.recording`` the recorded row of step
-   n + 1 (:func:`~jaxavoid.model.obstacles.replay_at`); s ← s + Δt·ṡ.
+   n + 1 (:func:`~jaxavoid.model.obstacles.replay_at`), and with ``scenario.lanes`` the cars in a lane at
+   t_{n+1} along it (:func:`~jaxavoid.model.traffic.lane_obstacles`); s ← s + Δt·ṡ.
 4. clearance after the step, edge clearance (the road, :mod:`jaxavoid.model.road`), reward (eq 12–17),
    termination: the goal reached, a collision (clearance < 0), or (``road_departure="terminate"``) the vehicle's
    disc over a road edge.
@@ -54,6 +55,7 @@ from jaxavoid.model.reward import step_reward
 from jaxavoid.model.road import signed_edge_distance
 from jaxavoid.model.scenarios import Scenario, validate_scenario
 from jaxavoid.model.scene_rules import goal_reached, scene_params
+from jaxavoid.model.traffic import lane_obstacles
 from jaxavoid.planners import Context, Decision, Situation, get_planner
 from jaxavoid.planners import decide as planner_decision
 from jaxavoid.sim.carry import Carry, LoopState, StepObservation, finalize, initial_carry, update_statistics
@@ -145,12 +147,19 @@ def planner_view(obstacles: Obstacles, position, config: SimConfig) -> Obstacles
     return nearest_obstacles(obstacles, position, config.planner_obstacles)
 
 
-def obstacles_at(scenario: Scenario, position, index) -> Obstacles:
+def obstacles_at(scenario: Scenario, position, index, dt) -> Obstacles:
     """The obstacles at step ``index``: the recorded row when the scenario has a recording, else the constant
-    velocity ones at ``position`` (N, 2)."""
-    if scenario.recording is None:
-        return Obstacles(position, scenario.obstacles.velocity, scenario.obstacles.radius, scenario.obstacles.valid)
-    return replay_at(scenario.recording, scenario.obstacles.radius, index)
+    velocity ones at ``position`` (N, 2), the cars that follow a lane (``scenario.lanes``) at t = index·``dt``."""
+    if scenario.recording is not None:
+        return replay_at(scenario.recording, scenario.obstacles.radius, index)
+    obstacles = Obstacles(position, scenario.obstacles.velocity, scenario.obstacles.radius, scenario.obstacles.valid)
+    if scenario.lanes is None:
+        return obstacles
+    return lane_obstacles(obstacles, scenario.lanes, _time(index, position.dtype, dt))
+
+
+def _time(index, dtype, dt):
+    return index.astype(dtype) * dt
 
 
 def plan(situation: Situation, context: Context, params: Params, config: SimConfig) -> Decision:
@@ -229,7 +238,7 @@ def sense(state: LoopState, scenario: Scenario, params: Params, config: SimConfi
     (its K nearest rows when N > K) and the sub-target speed ṡ (eq 3–6). ``index`` defaults to the state's
     active-step count. Returns (situation, s_dot, obstacles)."""
     index = state.step if index is None else index
-    obstacles = obstacles_at(scenario, state.obstacle_position, index)
+    obstacles = obstacles_at(scenario, state.obstacle_position, index, config.dt)
     situation, s_dot = situation_of(scenario.path, state.subtarget_s, state.vehicle,
                                     planner_view(obstacles, state.vehicle.position, config),
                                     state.previous_direction, params)
@@ -244,10 +253,13 @@ def advance(state: LoopState, situation: Situation, s_dot, decision: Decision, o
     ``obstacles`` are every row at the step's start (:func:`sense`), ``index`` the step as in :func:`sense`."""
     index = state.step if index is None else index
     new_vehicle = bicycle_step(state.vehicle, decision.control, params.vehicle, config.dt)
-    if scenario.recording is None:
+    if scenario.recording is not None:
+        new_obstacles = obstacles_at(scenario, None, index + 1, config.dt)
+    elif scenario.lanes is None:
         new_obstacles = step_obstacles(obstacles, config.dt)
     else:
-        new_obstacles = obstacles_at(scenario, None, index + 1)
+        new_obstacles = lane_obstacles(step_obstacles(obstacles, config.dt), scenario.lanes,
+                                       _time(index + 1, obstacles.position.dtype, config.dt))
     seen = _observe(situation, decision, obstacles, new_vehicle, new_obstacles, scenario, state.step, params,
                     config, index + 1)
     new_state = LoopState(vehicle=new_vehicle, obstacle_position=new_obstacles.position,
@@ -260,7 +272,8 @@ def step(carry: Carry, scenario: Scenario, params: Params, config: SimConfig, in
     """One closed-loop step (module docstring) of one scenario; returns the new carry and this step's record
     (a :class:`Trajectory` row when ``config.record``, else None).
 
-    ``index`` is the scan's step n, the row a recording is replayed from (default: the carry's active-step count,
+    ``index`` is the scan's step n, the row a recording is replayed from and the time t_n = n·Δt of lane traffic
+    (default: the carry's active-step count,
     equal to n while the episode runs). The scan's own counter is the same for every scenario of a batch, so the
     row is a plain slice of each recording rather than a gather with an index per scenario (measured: 1.7x the
     vehicle-steps/s with 64 rows, batch 256), and after a relaxed rollout's soft termination the replay goes on
@@ -331,12 +344,13 @@ def rollout_unchecked(scenario: Scenario, params: Params, config: SimConfig, bac
     default) leaves the scan as it is, the form every evaluation uses. Forward values are the same either way.
     """
     truncation = 0 if backprop is None else backprop.truncation
+    timed = scenario.recording is not None or scenario.lanes is not None  # the scan's step n moves the obstacles
     params = scene_params(params, scenario.limits, scenario.vehicle.speed)  # a recorded scene's own speeds
 
     def body(carry, index):
         if truncation:
             carry = _cut_state_gradient(carry, (index % truncation == 0) & (index > 0))
-        carry, record = step(carry, scenario, params, config, None if scenario.recording is None else index)
+        carry, record = step(carry, scenario, params, config, index if timed else None)
         if backprop is not None and not backprop.hard_statistics:
             carry = dataclasses.replace(carry, stats=jax.lax.stop_gradient(carry.stats),
                                         state=dataclasses.replace(carry.state,
@@ -346,8 +360,8 @@ def rollout_unchecked(scenario: Scenario, params: Params, config: SimConfig, bac
 
     if backprop is not None and backprop.checkpoint:
         body = jax.checkpoint(body)
-    # the step index only where truncation or a replay needs it
-    steps = jnp.arange(config.horizon) if truncation or scenario.recording is not None else None
+    # the step index only where truncation, a replay or lane traffic needs it
+    steps = jnp.arange(config.horizon) if truncation or timed else None
     carry, records = jax.lax.scan(body, _initial(scenario, params, config), steps, length=config.horizon)
     return Episode(metrics=finalize(carry, config), trajectory=records, soft=carry.soft)
 
@@ -355,7 +369,7 @@ def rollout_unchecked(scenario: Scenario, params: Params, config: SimConfig, bac
 def _initial(scenario: Scenario, params: Params, config: SimConfig) -> Carry:
     """The initial carry, with whether the vehicle starts in overlap with some obstacle (at row 0)."""
     carry = initial_carry(scenario, config)
-    obstacles = obstacles_at(scenario, scenario.obstacles.position, jnp.zeros((), jnp.int32))
+    obstacles = obstacles_at(scenario, scenario.obstacles.position, jnp.zeros((), jnp.int32), config.dt)
     each, _, _ = _contact(scenario, obstacles, jnp.zeros((), jnp.int32), scenario.vehicle, params.vehicle.radius)
     return dataclasses.replace(carry, stats=dataclasses.replace(carry.stats, start_overlap=jnp.min(each) < 0.0))
 
