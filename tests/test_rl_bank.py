@@ -118,23 +118,25 @@ def _rollouts(env: AvoidEnv, batch, actions):
     return jax.jit(jax.vmap(jax.vmap(one, in_axes=(0, None)), in_axes=(None, 0)))(batch, actions)
 
 
-@pytest.mark.parametrize("name", ["paper", "narrow"])
-def test_padding_a_scene_changes_no_step(name):
-    """The paper's roads (M = 2, K = 1) and suite scenes (M = 9, K = 8), padded beyond a bank's sizes (M + 7
-    vertices, 12 obstacle rows, K + 7 edge segments): the same observations, rewards, ends, reward terms and loop
-    states bit for bit until each episode ends, with a = 0 (the direct decision) and with random actions."""
+def _padded_pair(name: str, lanes: bool):
     if name == "paper":
         batch = concatenate_scenarios([paper_road(kind=kind, road=True) for kind in ("static", "vehicle",
                                                                                       "pedestrian")])
-    else:
+    elif name == "narrow":
         batch = suite("narrow-v1", 3, 3)
+    else:
+        batch = random_road(jax.random.key(5), 3, road=True)
+        assert batch.lanes is not None and np.asarray(batch.lanes.follows).any()
     m, n, k = scene_sizes(batch)
-    padded = pad_scenarios(batch, points=m + 7, capacity=n + 4, edge_segments=k + 7)
+    padded = pad_scenarios(batch, points=m + 7, capacity=n + 4, edge_segments=k + 7, lanes=lanes)
     assert scene_sizes(padded) == (m + 7, n + 4, k + 7)
     plain = AvoidEnv(batch, SimConfig(), LAYOUT)
     wide = AvoidEnv(padded, SimConfig(obstacle_capacity=n + 4), LAYOUT)
     actions = jnp.stack([jnp.zeros((STEPS, 1)), 0.6 * jax.random.normal(jax.random.key(4), (STEPS, 1))])
-    expected, got = _rollouts(plain, batch, actions), _rollouts(wide, padded, actions)
+    return _rollouts(plain, batch, actions), _rollouts(wide, padded, actions)
+
+
+def _assert_same_steps(expected, got, compare):
     done = np.asarray(expected[2])
     assert np.array_equal(done, np.asarray(got[2]))
     alive = np.cumsum(np.cumsum(done, axis=2), axis=2) <= 1  # every step up to and including the first end
@@ -144,7 +146,31 @@ def test_padding_a_scene_changes_no_step(name):
         if x.shape != y.shape:  # a leaf with obstacle rows: the padded rows are extra
             axis = next(i for i, (a, b) in enumerate(zip(x.shape, y.shape, strict=True)) if a != b)
             y = np.take(y, np.arange(x.shape[axis]), axis=axis)
-        np.testing.assert_array_equal(x[alive], y[alive])
+        compare(x[alive], y[alive])
+
+
+@pytest.mark.parametrize("name", ["paper", "narrow"])
+def test_padding_a_scene_changes_no_step(name):
+    """The paper's roads (M = 2, K = 1) and suite scenes (M = 9, K = 8), padded beyond a bank's sizes (M + 7
+    vertices, 12 obstacle rows, K + 7 edge segments): the same observations, rewards, ends, reward terms and loop
+    states bit for bit until each episode ends, with a = 0 (the direct decision) and with random actions."""
+    _assert_same_steps(*_padded_pair(name, lanes=False), np.testing.assert_array_equal)
+
+
+@pytest.mark.parametrize("name", ["paper", "random"])
+def test_lane_traffic_pads_and_joins_without_changing_a_step(name):
+    """Random roads' lane traffic padded with the rest (lanes M + 7 vertices, 12 rows), and the paper's roads given
+    lane traffic that no row follows (what a bank mixing them with random roads does): the same ends bit for bit,
+    and the same values to float32 rounding. Not bit for bit: the lane arithmetic is a different XLA program,
+    whose fused float32 code may round the last place differently (measured: 1e-10 m in 4 of 34,441 values)."""
+    def close(x, y):
+        if x.dtype == np.bool_ or np.issubdtype(x.dtype, np.integer):
+            np.testing.assert_array_equal(x, y)
+        else:
+            np.testing.assert_allclose(y, x, rtol=1e-6, atol=1e-6)
+
+    expected, got = _padded_pair(name, lanes=name == "paper")
+    _assert_same_steps(expected, got, close)
 
 
 def test_recorded_scenes_are_not_padded_into_a_bank():

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxavoid.core.validation import ValidationError
+from jaxavoid.model.traffic import LaneTraffic
 
 
 def pad_axis(array, size: int, axis: int, mode: str = "zero"):
@@ -39,11 +40,16 @@ def scene_sizes(batch) -> tuple[int, int, int]:
     return (int(np.shape(batch.path.points)[-2]), int(np.shape(batch.obstacles.valid)[-1]), edges)
 
 
-def pad_scenarios(batch, *, points: int, capacity: int, edge_segments: int):
+def pad_scenarios(batch, *, points: int, capacity: int, edge_segments: int, lanes: bool = False):
     """A batched synthetic Scenario (leading axis S) padded to ``points`` path vertices (M), ``capacity`` obstacle
     rows (N) and ``edge_segments`` edge segments per side (K) as the module docstring says. Recorded scenes
     (``recording`` and the other recorded fields set) are refused: their rows pad over time as well
-    (:func:`jaxavoid.recorded.commonroad.read_many`)."""
+    (:func:`jaxavoid.recorded.commonroad.read_many`).
+
+    Lane traffic (:class:`~jaxavoid.model.traffic.LaneTraffic`) pads like the path (each lane's vertices, repeats
+    of its last one) and the obstacle rows (rows that follow no lane). ``lanes=True`` gives a batch without lane
+    traffic one in which no row follows a lane (each row's lane is the padded path, never read), so that it joins
+    a batch with lane traffic: the same pytree, the same steps to float32 rounding (eq 10 for every row)."""
     if any(getattr(batch, name) is not None for name in ("recording", "obstacle_ids", "limits", "goal",
                                                          "footprints")):
         raise ValidationError("pad_scenarios pads synthetic scenes only (no recording, ids, limits, goal or "
@@ -68,4 +74,18 @@ def pad_scenarios(batch, *, points: int, capacity: int, edge_segments: int):
     if edges is not None:
         edges = dataclasses.replace(edges, start=pad(edges.start, edge_segments, 2),
                                     end=pad(edges.end, edge_segments, 2), valid=pad(edges.valid, edge_segments, 2))
-    return dataclasses.replace(batch, path=path, obstacles=obstacles, edges=edges)
+    traffic = batch.lanes
+    if traffic is None and lanes:
+        count = np.shape(path.points)[0]
+        rows = lambda array: jnp.broadcast_to(array[:, None], (count, capacity) + array.shape[1:])  # noqa: E731
+        traffic = LaneTraffic(lane=dataclasses.replace(path, points=rows(path.points), arc_length=rows(
+            path.arc_length), tangent=rows(path.tangent)), start=jnp.zeros((count, capacity), path.points.dtype),
+            speed=jnp.zeros((count, capacity), path.points.dtype), follows=jnp.zeros((count, capacity), bool))
+    elif traffic is not None:
+        lane = traffic.lane
+        lane = dataclasses.replace(lane, points=pad(pad(lane.points, points, 2, "edge"), capacity, 1),
+                                   arc_length=pad(pad(lane.arc_length, points, 2, "edge"), capacity, 1),
+                                   tangent=pad(pad(lane.tangent, points - 1, 2, "edge"), capacity, 1))
+        traffic = LaneTraffic(lane=lane, start=pad(traffic.start, capacity, 1), speed=pad(traffic.speed, capacity, 1),
+                              follows=pad(traffic.follows, capacity, 1))
+    return dataclasses.replace(batch, path=path, obstacles=obstacles, edges=edges, lanes=traffic)

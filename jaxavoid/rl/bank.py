@@ -13,7 +13,9 @@ for example ``bank = ["random:2048", "paper", "suite:narrow-v1:3", "suite:dense-
 draws a row of the joined bank uniformly, so each source is drawn in proportion to its scene count. Sources differ
 in path vertices M and edge segments K (random roads 16 and 15, the paper's road 2 and 1, suites 9 and 8) and may
 differ in obstacle rows N: every source is padded to the largest of each
-(:func:`jaxavoid.model.padding.pad_scenarios`), which changes no step. A suite's scenes keep their road edges; the
+(:func:`jaxavoid.model.padding.pad_scenarios`), which changes no step. Random roads' cars follow their lanes
+(:mod:`jaxavoid.model.traffic`); in a bank that mixes them with other sources, the other sources' rows follow no
+lane (eq 10, as before). A suite's scenes keep their road edges; the
 bank's episodes are truncated at one horizon (``PPOConfig.horizon``), not at each suite's
 (:func:`jaxavoid.suites.registry.suite_config`, 300 steps). The suite keys from COUNT on are not trained on: a
 held-out set (``sweeps/learning_study.py --suite``).
@@ -112,7 +114,9 @@ def build_bank(entries, bank_seed: int = 0, bank_size: int = 2048) -> tuple[Scen
     batches = [_scenes(source, bank_seed, bank_size) for source in parse_bank(entries)]
     sizes = [scene_sizes(batch) for batch in batches]
     points, capacity, edges = (max(size[i] for size in sizes) for i in range(3))
-    padded = [pad_scenarios(batch, points=points, capacity=capacity, edge_segments=edges) for batch in batches]
+    lanes = any(batch.lanes is not None for batch in batches)  # the other sources: rows that follow no lane
+    padded = [pad_scenarios(batch, points=points, capacity=capacity, edge_segments=edges, lanes=lanes)
+              for batch in batches]
     rows, start = [], 0
     for batch in padded:
         rows.append((start, start + batch.count))
