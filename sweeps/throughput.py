@@ -12,6 +12,12 @@ under ``jit``, peak memory, ``value_and_grad`` against the forward pass, and the
 at a time on the same scenarios, checked to give the same metrics.
 Speed claims are ratios measured here, in this run; timings are medians of repeated runs.
 
+The main figure (``vehicle_steps_per_s`` in the JSON, also ``edges_vehicle_steps_per_s``) is the paper's method at
+batch 4,096 (1,024 with ``--quick``) with 8 obstacles and the road's edges; ``no_edges_vehicle_steps_per_s`` is the
+same without edges, the table's figure and the one the NumPy reference's ``ratio`` compares with.
+``crowded_vehicle_steps_per_s`` times crowded roads at the same batch: ``random_road`` with 32 to 64 obstacles
+(capacity 64), edges on, the planner looking at the K = 16 nearest (``SimConfig.planner_obstacles``).
+
 The recorded-traffic section times scenes as ``jaxavoid.commonroad`` builds them: obstacles *replayed* from a
 (T, N, 2) recording, road edges, N = 64 and 192 disc rows of which each planner sees the K = 16 nearest
 (``SimConfig.planner_obstacles``). The scenes are random roads with their constant-velocity motion written out as
@@ -72,6 +78,17 @@ def road_cost(batch: int, methods, repeats: int) -> list[dict[str, float]]:
         rows.append({"method": method, "batch": batch, "without_edges": rates[False], "with_edges": rates[True],
                      "with_over_without": rates[True] / rates[False]})
     return rows
+
+
+def crowded_rate(batch: int, repeats: int, obstacles: int = 64) -> float:
+    """Vehicle-steps per second of the paper's method on ``batch`` crowded random roads with edges: ``obstacles``/2 …
+    ``obstacles`` rows of capacity ``obstacles``, the planner seeing the K = ``SimConfig.planner_obstacles`` (16)
+    nearest."""
+    scenarios = jaxavoid.random_road(jax.random.key(0), batch, num_obstacles=(obstacles // 2, obstacles),
+                                     capacity=obstacles, road=True)
+    config = jaxavoid.SimConfig(horizon=HORIZON, obstacle_capacity=obstacles)
+    _, run_s = time_evaluate(scenarios, jaxavoid.Params(), config, repeats)
+    return batch * HORIZON / run_s
 
 
 def recorded_scenes(batch: int, discs: int, steps: int, seed: int = 0):
@@ -321,6 +338,10 @@ def main(argv=None) -> int:
     for row in road_rows:
         print(f"  {row['method']:>6}: {row['without_edges']:.3g} without, {row['with_edges']:.3g} with edges "
               f"vehicle-steps/s: {100 * (1 - row['with_over_without']):.0f} % cost")
+    paper_road = next(row for row in road_rows if row["method"] == "paper")
+    crowded = crowded_rate(road_batch, args.repeats)
+    print(f"crowded roads, batch {road_batch}, 32-64 obstacles, edges, K = {config.planner_obstacles} nearest: "
+          f"{crowded:.3g} vehicle-steps/s, {crowded / paper_road['with_edges']:.2f}x the 8-obstacle figure with edges")
     decision_us = single_decision_us()
     print(f"single decision (1 vehicle, 8 obstacles, jit): {decision_us:.1f} us (median of 200)")
     gradient_batch = 256 if args.quick else 1024
@@ -337,10 +358,12 @@ def main(argv=None) -> int:
     print(f"NumPy reference, one scenario at a time: {ref_rate:.3g} vehicle-steps/s; "
           f"metrics agree with the JAX loop (float64) on {agree}/{count} scenarios")
     ratio = headline["vehicle_steps_per_s"] / ref_rate
-    print(f"ratio, JAX batch {headline['batch']} / NumPy reference: {ratio:.0f}x")
+    print(f"ratio, JAX batch {headline['batch']} (no edges, as the reference) / NumPy reference: {ratio:.0f}x")
     recorded = recorded_rows(recorded_methods, recorded_batches, params, config, args.repeats, args.commonroad)
     summary = {
-        "vehicle_steps_per_s": headline["vehicle_steps_per_s"], "batch": headline["batch"],
+        "vehicle_steps_per_s": paper_road["with_edges"], "edges_vehicle_steps_per_s": paper_road["with_edges"],
+        "no_edges_vehicle_steps_per_s": headline["vehicle_steps_per_s"], "crowded_vehicle_steps_per_s": crowded,
+        "crowded_over_edges": crowded / paper_road["with_edges"], "batch": headline["batch"],
         "numpy_reference_vehicle_steps_per_s": ref_rate, "ratio": ratio, "compile_s": headline["compile_s"],
         "single_decision_us": decision_us, "peak_rss_mb": memory, "peak_rss_batch": memory_batch,
         "value_and_grad_over_forward": over_relaxed, "value_and_grad_over_hard_forward": over_hard,

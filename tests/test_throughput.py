@@ -28,12 +28,17 @@ def test_quick_run_reports_every_headline_figure_and_agrees_with_numpy():
                 "single_decision_us", "peak_rss_mb", "devices", "value_and_grad_over_forward"):
         assert summary[key] > 0, key
     assert summary["reference_agreement"] == "4/4"
-    assert summary["ratio"] == pytest.approx(summary["vehicle_steps_per_s"]
+    for key in ("edges_vehicle_steps_per_s", "no_edges_vehicle_steps_per_s", "crowded_vehicle_steps_per_s"):
+        assert summary[key] > 0, key
+    assert summary["ratio"] == pytest.approx(summary["no_edges_vehicle_steps_per_s"]
                                              / summary["numpy_reference_vehicle_steps_per_s"])
     assert {row["method"] for row in summary["rows"]} == {"paper", "apf", "dwa"}
     (road,) = summary["road"]  # --quick: the paper's method with and without road edges
     assert road["method"] == "paper" and road["with_edges"] > 0 and road["without_edges"] > 0
     assert road["with_over_without"] == pytest.approx(road["with_edges"] / road["without_edges"])
+    assert summary["vehicle_steps_per_s"] == summary["edges_vehicle_steps_per_s"] == road["with_edges"]
+    assert summary["crowded_over_edges"] == pytest.approx(summary["crowded_vehicle_steps_per_s"]
+                                                          / summary["edges_vehicle_steps_per_s"])
     recorded = {(row["scenes"], row["obstacles"]) for row in summary["recorded_rows"]}
     assert recorded == {("synthetic (CV)", 8), ("replay + edges", 64), ("replay + edges", 192)}
     assert all(row["vehicle_steps_per_s"] > 0 and row["planner_obstacles"] == 16 for row in summary["recorded_rows"])

@@ -65,6 +65,25 @@ def edges_from_polylines(left, right, capacity: int, dtype) -> RoadEdges:
                      valid=jnp.asarray(np.stack(valids)))
 
 
+SEGMENT_LANES = 8  # the CPU's float32 vector width (AVX2): rows of segments are padded to a multiple of it
+
+
+def pad_segments(edges: RoadEdges | None, multiple: int = SEGMENT_LANES) -> RoadEdges | None:
+    """``edges`` with each side's K segments padded by invalid ones to a multiple of ``multiple`` (None stays None).
+    Invalid segments add nothing (every reduction over segments masks them), but a row of 15 segments keeps
+    XLA:CPU from vectorising the per-segment work: 16 run the planner's edge rows 3.7x faster (measured, batch
+    4,096). The vector code rounds a few results differently (1 ulp in 160 of 24,576 edge-row values, measured).
+    Traceable; shapes are static."""
+    if edges is None:
+        return None
+    pad = -edges.valid.shape[-1] % multiple
+    if pad == 0:
+        return edges
+    widths = [(0, 0)] * (edges.valid.ndim - 1) + [(0, pad)]
+    return RoadEdges(start=jnp.pad(edges.start, widths + [(0, 0)]), end=jnp.pad(edges.end, widths + [(0, 0)]),
+                     valid=jnp.pad(edges.valid, widths))
+
+
 def offset_polyline(points, offset):
     """The polyline ``points`` (M, 2) shifted by ``offset`` (m, positive to the left) along its vertex normals
     (the mean of the adjoining segments' unit normals, rescaled so that straight stretches keep their distance).

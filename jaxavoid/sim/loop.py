@@ -51,7 +51,7 @@ from jaxavoid.model.obstacles import (
 from jaxavoid.model.params import Params, SimConfig, param_batch_size, validate_params
 from jaxavoid.model.path import bearing, bearing_rate, control_objectives, distance_to_path, point_at, subtarget_speed
 from jaxavoid.model.reward import step_reward
-from jaxavoid.model.road import signed_edge_distance
+from jaxavoid.model.road import pad_segments, signed_edge_distance
 from jaxavoid.model.scenarios import Scenario, validate_scenario
 from jaxavoid.model.scene_rules import goal_reached, scene_params
 from jaxavoid.planners import Context, Decision, Situation, get_planner
@@ -163,6 +163,7 @@ def decide(scenario: Scenario, params: Params, config: SimConfig) -> Decision:
     The unit the decision latency times (traceable; jit it, and vmap it for a batch)."""
     state = scenario.vehicle
     params = scene_params(params, scenario.limits, state.speed)
+    scenario = dataclasses.replace(scenario, edges=pad_segments(scenario.edges))
     seen = planner_view(scenario.obstacles, state.position, config)
     situation, _ = situation_of(scenario.path, scenario.subtarget_s, state, seen, state.heading, params)
     return plan(situation, context_of(scenario), params, config)
@@ -332,6 +333,7 @@ def rollout_unchecked(scenario: Scenario, params: Params, config: SimConfig, bac
     """
     truncation = 0 if backprop is None else backprop.truncation
     params = scene_params(params, scenario.limits, scenario.vehicle.speed)  # a recorded scene's own speeds
+    scenario = dataclasses.replace(scenario, edges=pad_segments(scenario.edges))  # rows of the CPU's vector width
 
     def body(carry, index):
         if truncation:
