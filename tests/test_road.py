@@ -14,6 +14,7 @@ from jaxavoid.model.road import (
     closed_by_parked,
     edge_rows,
     edges_from_polylines,
+    pad_segments,
     passage_stop_distance,
     road_heading,
     signed_edge_distance,
@@ -194,6 +195,27 @@ def test_padding_edge_segments_changes_nothing():
     padded = ja.rollout(_road_scenario(obstacles=obstacles, capacity=6), ja.Params(), config).metrics
     for name in type(tight).__dataclass_fields__:
         np.testing.assert_array_equal(np.asarray(getattr(tight, name)), np.asarray(getattr(padded, name)), name)
+
+
+def test_segment_rows_padded_to_the_vector_width_give_the_same_edge_rows():
+    roads = ja.random_road(jax.random.key(3), 64, road=True)  # 15 segments a side
+    padded = pad_segments(roads.edges)
+    assert padded.valid.shape == (64, 2, 16) and padded.start.shape == (64, 2, 16, 2)
+    assert not np.asarray(padded.valid[..., 15]).any() and pad_segments(padded) is padded and pad_segments(None) is None
+    offsets = jax.random.uniform(jax.random.key(4), (64, 2), minval=-8.0, maxval=8.0)
+    position = jnp.stack([roads.vehicle.x + 10.0, roads.vehicle.y], axis=-1) + offsets
+    params = ja.Params()
+
+    def rows(edges):
+        return jax.vmap(lambda p, h, v, e: (*edge_rows(p, h, v, e, params), signed_edge_distance(e, p),
+                                            road_heading(e, p, h)))(position, roads.vehicle.heading,
+                                                                    roads.vehicle.speed, edges)
+
+    for a, b in zip(rows(roads.edges), rows(padded), strict=True):
+        if a.dtype == bool:
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        else:  # the same arithmetic; the vectorised code may round an angle's last bit differently
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-6)
 
 
 def test_values_and_gradients_are_finite_on_an_edge():

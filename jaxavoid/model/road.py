@@ -72,7 +72,7 @@ def pad_segments(edges: RoadEdges | None, multiple: int = SEGMENT_LANES) -> Road
     """``edges`` with each side's K segments padded by invalid ones to a multiple of ``multiple`` (None stays None).
     Invalid segments add nothing (every reduction over segments masks them), but a row of 15 segments keeps
     XLA:CPU from vectorising the per-segment work: 16 run the planner's edge rows 3.7x faster (measured, batch
-    4,096). The vector code rounds a few results differently (1 ulp in 160 of 24,576 edge-row values, measured).
+    4,096). The code XLA emits for 16 rounds a few results differently (1 ulp in 160 of 24,576 edge-row values).
     Traceable; shapes are static."""
     if edges is None:
         return None
