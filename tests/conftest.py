@@ -1,9 +1,35 @@
-"""Shared test settings: strict shape promotion, small sizes."""
+"""Shared test settings: strict shape promotion, small sizes, one compilation cache per test run.
 
-import jax
-import pytest
+Most of the suite's time is XLA compiling. The pytest process that starts a run (the xdist controller, or the only
+process without xdist) makes a fresh directory for JAX's persistent compilation cache and names it in the
+environment before JAX starts, so the workers and every child process a test starts (command line, notebook
+kernels, sweep scripts) inherit it: a function compiled in one of them is loaded, not compiled again, in the others.
+The directory lives for this run only (removed at exit); a cached executable is the one XLA built, so results are the
+same as without it.
+"""
+
+import atexit
+import os
+import shutil
+import tempfile
+
+_OWN_CACHE = "PYTEST_XDIST_WORKER" not in os.environ  # workers share their controller's directory
+if _OWN_CACHE:
+    _CACHE_DIR = tempfile.mkdtemp(prefix="jaxavoid-test-xla-cache-")
+    atexit.register(shutil.rmtree, _CACHE_DIR, ignore_errors=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE_DIR
+    # every entry, however quick its compilation: the small ones add up over a few hundred tests
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "-1"
+
+import jax  # noqa: E402  (after the cache settings: JAX reads them when it is imported)
+import pytest  # noqa: E402
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
+if _OWN_CACHE:  # in case a plugin imported JAX before this file: it is still unused here, so this takes effect
+    jax.config.update("jax_compilation_cache_dir", _CACHE_DIR)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 
 
 @pytest.fixture(scope="session")
@@ -11,3 +37,4 @@ def default_params():
     import jaxavoid
 
     return jaxavoid.Params()
+
