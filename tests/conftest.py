@@ -38,3 +38,19 @@ def default_params():
 
     return jaxavoid.Params()
 
+
+# The files that take longest, longest first (``pytest --durations=0``, summed per file). ``--dist loadfile`` hands
+# each file to one worker in queue order; xdist's default queue puts the files with most tests first, which left
+# the few-test, slow ones (notebooks, throughput) for last, one worker running them while the other sat idle.
+SLOW_FILES = ("test_throughput.py", "test_notebooks.py", "test_compare.py", "test_tuning.py", "test_reference.py",
+              "test_estimators.py", "test_commonroad.py", "test_road.py")
+
+
+def pytest_configure(config):
+    if hasattr(config.option, "loadscopereorder"):  # keep the order below instead of xdist's tests-per-file one
+        config.option.loadscopereorder = False
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: place for place, name in enumerate(SLOW_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(SLOW_FILES)))  # stable: the rest keep their order
