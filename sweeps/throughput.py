@@ -95,7 +95,7 @@ def recorded_scenes(batch: int, discs: int, steps: int, seed: int = 0):
     """Random roads with edges whose obstacles (discs/2 … discs of ``discs`` rows) are replayed from a recording of
     ``steps`` + 1 rows: their constant-velocity motion, written out."""
     scenarios = jaxavoid.random_road(jax.random.key(seed), batch, num_obstacles=(discs // 2, discs), capacity=discs,
-                                     road=True)
+                                     road=True, lane_traffic=False)  # the recording replaces the scene's own motion
     obstacles, dt = scenarios.obstacles, jaxavoid.SimConfig().dt
     times = dt * jax.numpy.arange(steps + 1, dtype=obstacles.position.dtype)
     recording = Recording(

@@ -179,14 +179,19 @@ def check_metrics(metrics, valid_rows: np.ndarray) -> None:
         assert name in MAY_BE_INF or not np.any(inf), f"{name} is inf: {values}"
 
 
-_CACHE: dict[str, int] = {}
+_COMPILED: set = set()  # the signatures (tree structure, leaf shapes and dtypes) evaluate has been called with
 
 
 def evaluate_once_compiled(batch):
-    """evaluate on one device; after the first call of the module, no call may compile again."""
+    """evaluate on one device; a second call with the signature of an earlier one may not compile again (scenes
+    with lane traffic and scenes without are two pytree structures, each compiled once)."""
+    leaves, structure = jax.tree_util.tree_flatten(batch)
+    signature = (structure, tuple((np.shape(leaf), np.asarray(leaf).dtype.str) for leaf in leaves))
+    before = loop._evaluate_jit._cache_size()
     episode = numpy_tree(ja.evaluate(batch, config=CONFIG, devices=one_device()))
-    size = loop._evaluate_jit._cache_size()
-    assert _CACHE.setdefault("evaluate", size) == size, "an example recompiled evaluate"
+    if signature in _COMPILED:
+        assert loop._evaluate_jit._cache_size() == before, "an example recompiled evaluate"
+    _COMPILED.add(signature)
     return episode
 
 

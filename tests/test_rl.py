@@ -190,7 +190,7 @@ def test_observation_layout(roads):
                                     position=scenario.obstacles.position.at[0].set(ahead),
                                     velocity=jnp.zeros_like(scenario.obstacles.velocity),
                                     valid=jnp.zeros_like(scenario.obstacles.valid).at[0].set(True))
-    scenario = dataclasses.replace(scenario, obstacles=obstacles)
+    scenario = dataclasses.replace(scenario, obstacles=obstacles, lanes=None)  # a standing obstacle, in no lane
     state = initial_carry(scenario).state
     situation, _, _ = sense(state, scenario, Params(), SimConfig())
     obs = np.asarray(observe(situation, context_of(scenario), Params(), layout))
