@@ -86,7 +86,13 @@ def point_at(path: Path, s):
     *addition*): the sub-target drives through the goal rather than parking on it, so the vehicle crosses the goal
     at cruise speed instead of having to stop on a point it may not be able to reach.
     """
-    s = jnp.maximum(s, 0.0)
+    return extended_point(path, jnp.maximum(s, 0.0))
+
+
+def extended_point(path: Path, s):
+    """The point at arc length ``s`` (any real) and the unit tangent there, the polyline continued straight past
+    either end: along its first tangent for s < 0, its last beyond L. :func:`point_at` clips s at 0 first; a lane of
+    :mod:`jaxavoid.model.traffic` runs on at both ends."""
     j = segment_index(path, s)
     tangent = path.tangent[j]
     return path.points[j] + (s - path.arc_length[j]) * tangent, tangent

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.model.obstacles import Obstacles
-from jaxavoid.model.path import Path, make_path, segment_index
+from jaxavoid.model.path import Path, extended_point, make_path, segment_index
 from jaxavoid.model.road import offset_polyline
 
 
@@ -50,20 +50,12 @@ class LaneTraffic:
     follows: Any
 
 
-def lane_point(lane: Path, sigma):
-    """ℓ(σ) (2,) and its unit tangent (2,) for one lane (points (M, 2)), straight on past either end (module
-    docstring)."""
-    j = segment_index(lane, sigma)
-    tangent = lane.tangent[j]
-    return lane.points[j] + (sigma - lane.arc_length[j]) * tangent, tangent
-
-
 def lane_obstacles(obstacles: Obstacles, traffic: LaneTraffic, time) -> Obstacles:
     """The obstacles at ``time`` (s, scalar): rows that follow their lane at q_i(t), u_i(t) (module docstring), the
     others as given in ``obstacles`` (positions (N, 2) of eq 10, the scenario's velocities). Radius and valid are
     unchanged."""
     sigma = traffic.start + traffic.speed * time
-    point, tangent = jax.vmap(lane_point)(traffic.lane, sigma)
+    point, tangent = jax.vmap(extended_point)(traffic.lane, sigma)
     follows = traffic.follows[:, None]
     return Obstacles(position=jnp.where(follows, point, obstacles.position),
                      velocity=jnp.where(follows, traffic.speed[:, None] * tangent, obstacles.velocity),
