@@ -254,13 +254,10 @@ def advance(state: LoopState, situation: Situation, s_dot, decision: Decision, o
     ``obstacles`` are every row at the step's start (:func:`sense`), ``index`` the step as in :func:`sense`."""
     index = state.step if index is None else index
     new_vehicle = bicycle_step(state.vehicle, decision.control, params.vehicle, config.dt)
-    if scenario.recording is not None:
-        new_obstacles = obstacles_at(scenario, None, index + 1, config.dt)
-    elif scenario.lanes is None:
-        new_obstacles = step_obstacles(obstacles, config.dt)
-    else:
-        new_obstacles = lane_obstacles(step_obstacles(obstacles, config.dt), scenario.lanes,
-                                       _time(index + 1, obstacles.position.dtype, config.dt))
+    # Rows that follow no lane move by eq 10 from where they are; the lane followers and a recording are exact
+    # functions of the step, which obstacles_at evaluates.
+    moved = None if scenario.recording is not None else step_obstacles(obstacles, config.dt).position
+    new_obstacles = obstacles_at(scenario, moved, index + 1, config.dt)
     seen = _observe(situation, decision, obstacles, new_vehicle, new_obstacles, scenario, state.step, params,
                     config, index + 1)
     new_state = LoopState(vehicle=new_vehicle, obstacle_position=new_obstacles.position,
