@@ -114,6 +114,30 @@ def test_road_off_and_lane_traffic_off_scenes_have_no_lanes():
     np.testing.assert_allclose(with_lanes.obstacles.position, without.obstacles.position, atol=1e-5)  # same start
 
 
+def test_a_batch_without_lane_traffic_joins_one_with_it_unchanged():
+    """concatenate_scenarios gives the batch without lanes lane traffic that no row follows: every row's
+    obstacles at every step are those of its own batch, bit for bit (eq 10 for the rows that follow no lane)."""
+    from jaxavoid.sim.loop import obstacles_at
+
+    lanes = ja.random_road(jax.random.key(1), 2, road=True)
+    plain = ja.random_road(jax.random.key(3), 2, road=True, lane_traffic=False)
+    joined = ja.concatenate_scenarios([lanes, plain])
+    assert joined.count == 4 and not bool(np.any(np.asarray(joined.lanes.follows[2:])))
+
+    def rows(batch, index):
+        moved = batch.obstacles.position + 0.1 * index * batch.obstacles.velocity
+        return jax.vmap(obstacles_at, in_axes=(0, 0, None, None))(batch, moved, jnp.asarray(index), 0.1)
+
+    for index in (0, 7, 60):
+        for part, where in ((lanes, slice(0, 2)), (plain, slice(2, 4))):
+            expected, got = rows(part, index), rows(joined, index)
+            for field in ("position", "velocity"):
+                np.testing.assert_array_equal(np.asarray(getattr(got, field))[where],
+                                              np.asarray(getattr(expected, field)), err_msg=f"{field} {index}")
+    with pytest.raises(ja.ValidationError, match="concatenate_scenarios.*equal M, N, K"):
+        ja.concatenate_scenarios([lanes, ja.random_road(jax.random.key(3), 2)])
+
+
 def test_values_and_gradients_are_finite_at_vertices_ends_and_padding():
     lane_points = jnp.asarray(np.concatenate([CORNER, CORNER[-1:], CORNER[-1:]]))
     lane = jax.tree_util.tree_map(lambda x: x[None], make_path(lane_points))  # two zero-length padding segments

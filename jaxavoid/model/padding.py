@@ -89,3 +89,12 @@ def pad_scenarios(batch, *, points: int, capacity: int, edge_segments: int, lane
         traffic = LaneTraffic(lane=lane, start=pad(traffic.start, capacity, 1), speed=pad(traffic.speed, capacity, 1),
                               follows=pad(traffic.follows, capacity, 1))
     return dataclasses.replace(batch, path=path, obstacles=obstacles, edges=edges, lanes=traffic)
+
+
+def with_lane_traffic(batches: list) -> list:
+    """Batches to join: when some carry lane traffic and others none, the others get lane traffic that no row
+    follows (:func:`pad_scenarios` with ``lanes=True`` at their own sizes), so that all share one pytree."""
+    if all(batch.lanes is None for batch in batches) or all(batch.lanes is not None for batch in batches):
+        return batches
+    return [batch if batch.lanes is not None else pad_scenarios(batch, **dict(zip(
+        ("points", "capacity", "edge_segments"), scene_sizes(batch))), lanes=True) for batch in batches]

@@ -39,6 +39,7 @@ from jaxavoid.core.validation import (
 from jaxavoid.model.dynamics import VehicleState
 from jaxavoid.model.footprints import Footprints
 from jaxavoid.model.obstacles import Obstacles, Recording
+from jaxavoid.model.padding import with_lane_traffic
 from jaxavoid.model.params import SimConfig
 from jaxavoid.model.path import Path, make_path, point_at
 from jaxavoid.model.road import RoadEdges, edges_from_polylines, offset_edges
@@ -114,8 +115,13 @@ def stack_scenarios(scenarios) -> Scenario:
 
 
 def concatenate_scenarios(batches) -> Scenario:
-    """Join batches of equal path length and capacity along the scenario axis."""
-    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *list(batches))
+    """Join batches of one kind and of equal sizes M, N, K along the scenario axis; lane traffic is reconciled
+    (:func:`~jaxavoid.model.padding.with_lane_traffic`)."""
+    try:
+        return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *with_lane_traffic(list(batches)))
+    except (TypeError, ValueError) as error:
+        raise ValidationError(f"concatenate_scenarios needs batches of one kind (recorded or not, edges or not) "
+                              f"and equal M, N, K (see pad_scenarios): {error}") from None
 
 
 def validate_scenario(scenario: Scenario, config: SimConfig, *, batched: bool) -> int:
