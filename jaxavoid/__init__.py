@@ -2,10 +2,10 @@
 
 Layers, each importing only the ones before it (``tests/test_architecture.py`` checks this):
 
-- ``core``: geometry, validation, pytrees, JAX configuration, device meshes;
+- ``core``: geometry, validation, pytrees, JAX configuration, device meshes, atomic files;
 - ``model``: parameters, path and sub-target (eq 1–7), bicycle model (eq 8–9, 11), obstacles (eq 10), reward
   (eq 12–17), scenarios, metrics;
-- ``recorded``: importers of recorded traffic (CommonRoad);
+- ``recorded``: importers of recorded traffic (CommonRoad), scenario files;
 - ``suites``: graded scenario families and named benchmark suites;
 - ``planners``: one module per planner, hard and relaxed side by side (free sectors eq 18–20, APF, DWA, direct),
   behind one protocol and a registry;
@@ -77,6 +77,8 @@ _LAZY_FUNCTIONS = {
     "tune": ("jaxavoid.experiments.tuning", "tune"),
     "load_policy": ("jaxavoid.rl.policy_file", "load_policy"),
     "suite": ("jaxavoid.suites.registry", "suite"),
+    "save_scenarios": ("jaxavoid.recorded.scene_file", "save_scenarios"),
+    "load_scenarios": ("jaxavoid.recorded.scene_file", "load_scenarios"),
 }
 
 
@@ -100,8 +102,8 @@ __all__ = [
     "Control", "Episode", "Metrics", "Obstacles", "Params", "Path", "PlannerParams", "RelaxationParams",
     "RewardParams", "Scenario", "SimConfig", "TrackingParams", "Trajectory", "ValidationError", "VehicleParams",
     "VehicleState", "commonroad", "compare", "concatenate_scenarios", "configure_cpu", "dynamics", "evaluate",
-    "from_arrays", "geometry", "gradcheck", "load_policy", "load_results", "loop", "make_path", "objectives",
-    "obstacles",
-    "paper_road", "parameter_names", "path", "random_road", "relaxed", "reward", "rollout", "run_sweep", "samplers",
-    "scenarios", "sectors", "sensitivity", "stack_params", "stack_scenarios", "suite", "suites", "tune", "tuning",
+    "from_arrays", "geometry", "gradcheck", "load_policy", "load_results", "load_scenarios", "loop", "make_path",
+    "objectives", "obstacles", "paper_road", "parameter_names", "path", "random_road", "relaxed", "reward",
+    "rollout", "run_sweep", "samplers", "save_scenarios", "scenarios", "sectors", "sensitivity", "stack_params",
+    "stack_scenarios", "suite", "suites", "tune", "tuning",
 ]

@@ -180,3 +180,39 @@ def test_recorded_scenes_are_not_padded_into_a_bank():
         pad_scenarios(recorded, points=4, capacity=8, edge_segments=2)
     with pytest.raises(ValidationError, match="cannot shrink"):
         pad_scenarios(batch, points=1, capacity=8, edge_segments=2)
+
+
+def test_a_recorded_file_is_a_bank_of_its_own_replayed_by_the_env(tmp_path):
+    """``recorded:FILE:COUNT`` holds the file's first COUNT scenes leaf for leaf, and the environment replays
+    their recording: the obstacles after step t are the recording's row t + 1."""
+    from jaxavoid import save_scenarios
+    from tests.test_scene_file import assert_same_batch, recorded_batch
+
+    scenes = recorded_batch(count=3, steps=30)
+    path = save_scenarios(tmp_path / "recorded.npz", scenes, dt=SimConfig().dt)
+    config = PPOConfig(bank=[f"recorded:{path}:2"], layout=LAYOUT, horizon=20)
+    bank, rows = build_bank(config.bank)
+    assert rows == ((0, 2),)
+    assert_same_batch(bank, scenes[:2])
+    env = build_env(config)
+    out = _rollouts(env, bank, jnp.zeros((1, 20, 1)))
+    position = np.asarray(out[4].obstacle_position)[0]  # (rows, T, N, 2)
+    valid = np.asarray(scenes.obstacles.valid[:2])
+    recorded = np.asarray(scenes.recording.position[:2, 1:21])
+    for row in range(2):
+        assert valid[row].any()
+        np.testing.assert_array_equal(position[row][:, valid[row]], recorded[row][:, valid[row]])
+    assert np.all(np.isfinite(np.asarray(out[1])))  # the rewards
+
+    synthetic = save_scenarios(tmp_path / "synthetic.npz", random_road(jax.random.key(0), 2, road=True), dt=0.05)
+    coarse = save_scenarios(tmp_path / "coarse.npz", scenes, dt=0.1)
+    for bank, message in [([f"recorded:{path}", "random:4"], "a recorded source is a bank of its own"),
+                          ([f"recorded:{coarse}"], "resampled at dt = 0.1 s"),
+                          ([f"recorded:{tmp_path / 'absent.npz'}"], "no such file")]:
+        with pytest.raises(ValidationError, match="ppo.bank") as error:
+            PPOConfig(bank=bank)
+        assert message in str(error.value)
+    with pytest.raises(ValidationError, match="holds synthetic scenes"):
+        build_bank([f"recorded:{synthetic}"])
+    with pytest.raises(ValidationError, match="fewer than the 9 asked for"):
+        build_bank([f"recorded:{path}:9"])

@@ -17,6 +17,7 @@ import sys
 import pytest
 
 from jaxavoid.cli import main
+from jaxavoid.core import files
 from jaxavoid.experiments import storage
 from jaxavoid.experiments.storage import LockedError
 from jaxavoid.experiments.sweep import run_sweep
@@ -173,7 +174,7 @@ def test_a_part_without_a_checksum_is_checked_by_its_sets(reference, tmp_path):
 def fail_writes_of(fragment: str, written: int):
     """A stand-in for the durable write that, for a temporary file whose path holds ``fragment``, writes the first
     ``written`` bytes and then fails as a full disk does."""
-    real = storage._write_durably
+    real = files._write_durably
 
     def write(handle, data):
         name = os.readlink(f"/proc/self/fd/{handle.fileno()}")
@@ -189,7 +190,7 @@ def fail_writes_of(fragment: str, written: int):
 @pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc to tell the files apart")
 def test_a_full_disk_leaves_no_partial_file_and_one_line(reference, tmp_path, capsys, monkeypatch):
     out = tmp_path / "full"
-    monkeypatch.setattr(storage, "_write_durably", fail_writes_of("/parts/.chunk-00001.parquet.", 100))
+    monkeypatch.setattr(files, "_write_durably", fail_writes_of("/parts/.chunk-00001.parquet.", 100))
     assert main(["sweep", write_spec(tmp_path), "--out", str(out), "--quiet"]) == 2
     error = capsys.readouterr().err.strip()
     assert error == f"jaxavoid sweep: error: cannot write {out / 'parts' / 'chunk-00001.parquet'}: " \
@@ -204,7 +205,7 @@ def test_a_full_disk_leaves_no_partial_file_and_one_line(reference, tmp_path, ca
 
 
 def test_a_full_disk_on_the_manifest_is_one_line_too(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(storage, "_write_durably", fail_writes_of("/.manifest.json.", 10))
+    monkeypatch.setattr(files, "_write_durably", fail_writes_of("/.manifest.json.", 10))
     out = tmp_path / "early"
     assert main(["sweep", write_spec(tmp_path), "--out", str(out), "--quiet"]) == 2
     error = capsys.readouterr().err.strip()

@@ -17,7 +17,6 @@ import io
 import json
 import os
 import socket
-import tempfile
 import time
 import uuid
 from collections.abc import Callable
@@ -27,49 +26,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from jaxavoid.core.validation import ValidationError
-
-
-class StorageError(ValidationError):
-    """A file could not be written (full disk, denied write, ...); nothing partial is left under its name."""
-
-
-def cannot_write(path, error: OSError) -> StorageError:
-    """The one-line :class:`StorageError` for an ``OSError`` met while writing ``path``."""
-    return StorageError(f"cannot write {path}: {error.strerror or error}")
-
-
-def atomic_write(path: Path, data: bytes | str) -> None:
-    """Write to a temporary file beside ``path``, fsync, then ``os.replace``: readers see all of it or nothing.
-
-    An ``OSError`` on the way (no space left, permission denied, ...) removes the temporary file and becomes a
-    :class:`StorageError` naming ``path``; the file under ``path``, if any, is the previous one, untouched."""
-    path = Path(path)
-    if isinstance(data, str):
-        data = data.encode()
-    try:
-        descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as error:
-        raise cannot_write(path, error) from error
-    try:
-        os.chmod(temporary, 0o666 & ~_umask())  # mkstemp's 0600 → the permissions open() would have given
-        with os.fdopen(descriptor, "wb") as handle:
-            _write_durably(handle, data)
-        os.replace(temporary, path)
-    except BaseException as error:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(temporary)
-        if isinstance(error, OSError):
-            raise cannot_write(path, error) from error
-        raise
-    _fsync_directory(path.parent)
-
-
-def _write_durably(handle, data: bytes) -> None:
-    """All of ``data`` on the disk (a full disk shows here: in write, flush or fsync)."""
-    handle.write(data)
-    handle.flush()
-    os.fsync(handle.fileno())
+from jaxavoid.core.files import StorageError, atomic_write, cannot_write
 
 
 def write_with_checksum(path: Path, data: bytes, sidecar: Path) -> str:
@@ -96,16 +53,6 @@ def verify_checksum(path: Path, sidecar: Path) -> str | None:
     except OSError as error:
         return f"unreadable ({error.strerror or error})"
     return None if actual == recorded else "checksum mismatch (truncated or corrupted)"
-
-
-def _umask() -> int:
-    if "umask" not in _UMASK:
-        _UMASK["umask"] = os.umask(0o022)
-        os.umask(_UMASK["umask"])
-    return _UMASK["umask"]
-
-
-_UMASK: dict[str, int] = {}
 
 
 def parquet_bytes(frame: pd.DataFrame) -> bytes:
@@ -137,23 +84,6 @@ def atomic_csv(table, path: Path) -> Path:
         text = buffer.getvalue()
     atomic_write(path, text)
     return Path(path)
-
-
-def _fsync_directory(folder: Path) -> None:
-    """Make the rename itself durable (POSIX); a no-op where directories cannot be opened."""
-    try:
-        descriptor = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(descriptor)
-    except OSError:
-        pass
-    finally:
-        os.close(descriptor)
-
-
-# ------------------------------------------------------------------------------------------------------- locks
 
 
 class LockedError(StorageError):

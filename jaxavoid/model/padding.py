@@ -97,4 +97,5 @@ def with_lane_traffic(batches: list) -> list:
     if all(batch.lanes is None for batch in batches) or all(batch.lanes is not None for batch in batches):
         return batches
     return [batch if batch.lanes is not None else pad_scenarios(batch, **dict(zip(
-        ("points", "capacity", "edge_segments"), scene_sizes(batch))), lanes=True) for batch in batches]
+        ("points", "capacity", "edge_segments"), scene_sizes(batch), strict=True)), lanes=True)
+            for batch in batches]

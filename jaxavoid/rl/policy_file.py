@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxavoid.core.files import atomic_write
 from jaxavoid.core.validation import ValidationError
 from jaxavoid.planners.policy import PolicyLayout, PolicyWeights, observation_names
 
@@ -31,7 +32,7 @@ def policy_meta(weights: PolicyWeights, extra: dict | None = None) -> dict:
 
 
 def save_policy(weights: PolicyWeights, path, extra: dict | None = None) -> Path:
-    """Write ``weights`` to ``path`` (``.npz``) in one file, atomically (written beside it, then renamed)."""
+    """Write ``weights`` to ``path`` (``.npz``) in one file, atomically (:func:`~jaxavoid.core.files.atomic_write`)."""
     if not isinstance(weights, PolicyWeights):
         raise ValidationError(f"save_policy takes PolicyWeights, got {type(weights).__name__}")
     arrays = {f"kernel{i}": np.asarray(k, np.float32) for i, k in enumerate(weights.kernels)}
@@ -40,9 +41,7 @@ def save_policy(weights: PolicyWeights, path, extra: dict | None = None) -> Path
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
     path = Path(path)
-    partial = path.with_name(path.name + ".partial")
-    partial.write_bytes(buffer.getvalue())
-    partial.replace(path)
+    atomic_write(path, buffer.getvalue())
     return path
 
 

@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxavoid.core.files import atomic_write
 from jaxavoid.core.validation import ValidationError, check_int
 from jaxavoid.model.params import RewardParams
 from jaxavoid.planners.policy import PolicyLayout
@@ -137,9 +138,7 @@ def _save_checkpoint(folder: Path, spec: TrainingSpec, runner, metrics: dict[str
     arrays["spec"] = np.array(json.dumps(spec.describe()))
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
-    partial = folder / (CHECKPOINT + ".partial")
-    partial.write_bytes(buffer.getvalue())
-    partial.replace(folder / CHECKPOINT)
+    atomic_write(folder / CHECKPOINT, buffer.getvalue())
 
 
 def _load_checkpoint(folder: Path, spec: TrainingSpec, template):

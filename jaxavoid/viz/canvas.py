@@ -2,7 +2,7 @@
 
 Figures are ``matplotlib.figure.Figure`` objects on a ``FigureCanvasAgg``, without pyplot: no window opens, nothing
 is registered globally, and the caller's pyplot backend (a notebook's, say) is left alone. They are saved as PNG
-through :func:`jaxavoid.experiments.storage.atomic_write`, so an interrupted run leaves no half-written image.
+through :func:`jaxavoid.core.files.atomic_write`, so an interrupted run leaves no half-written image.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from jaxavoid.experiments.storage import atomic_write
+from jaxavoid.core.files import atomic_write
 
 DPI = 120
 
