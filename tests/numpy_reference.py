@@ -14,6 +14,8 @@ Public API
 - ``step_reward(...)``: the reward of spec step 10 on its own.
 - ``signed_edge_distance(...)``: the signed edge distance e(p) of the spec's "Road edges" section.
 - ``edge_intervals(...)``: each road side's blocked interval of the spec's "Road edges", free sectors 1-3.
+- ``dwa_samples(...)``: every DWA sample's prediction, clearances and score, and the decision, with or without
+  road edges (the spec's "Road edges", DWA).
 
 Readings of the spec where it is silent or ambiguous (the most literal reading was chosen):
 - Step 2.d: "sort by lo'" uses a *stable* sort (ties keep the order originals-then-copies).  Ties only
@@ -67,6 +69,8 @@ import numpy as np
 
 __all__ = [
     "DEFAULT_PARAMS",
+    "DWA_PARAMS",
+    "dwa_samples",
     "edge_intervals",
     "free_sectors",
     "signed_edge_distance",
@@ -1022,3 +1026,111 @@ def simulate(
         metrics["min_edge_clearance"] = float(min_edge_clearance)
         metrics["time_off_road"] = float(dt * n_off_road)
     return trajectory, metrics
+
+
+# ----------------------------------------------------------------------------------------------
+# spec "Road edges", DWA: the dynamic-window planner's samples, with and without edges
+# ----------------------------------------------------------------------------------------------
+DWA_PARAMS = {
+    "heading_weight": 1.0,  # 1/rad, w_h
+    "clearance_weight": 0.5,  # 1/m, w_c
+    "speed_weight": 0.1,  # s/m, w_v
+    "clearance_cap": 3.0,  # m
+    "prediction_time": 2.5,  # s, T
+    "safety_margin": 0.5,  # m, d_safe
+    "edge_weight": 0.5,  # 1/s, w_e
+    "edge_stop_margin": 0.0,  # m
+}
+
+
+def dwa_samples(x, y, heading, speed, steer, position, velocity, radius, valid, target, edge_start=None,
+                edge_end=None, edge_valid=None, prm=None, dwa=None, samples=(5, 9), steps=10, dt=0.05):
+    """Every DWA sample of the spec's "Road edges", DWA, and the decision.
+
+    Args:
+      x, y, heading, speed, steer: the vehicle state.  position, velocity (N, 2), radius, valid (N,): obstacles.
+      target: (2,) the sub-target point.  edge_*: the road (None: no road).  prm: nested params like
+      DEFAULT_PARAMS (vehicle, tracking, planner.sensing_range); dwa: overrides of DWA_PARAMS.
+      samples: (A, B); steps: K; dt: the control period.
+
+    Returns:
+      (rows, choice, has_candidate): rows a dict of (M,) arrays accel, steer_rate, clearance (swept obstacle
+      clearance c_m), window (the smallest edge clearance within the stopping distance, +inf without a road),
+      off_time (t^e_m, 0 without a road), score (G_m before any refusal), admissible; choice the index of the
+      sample whose (a, omega) is applied; has_candidate whether any sample is admissible.
+    """
+    prm = _merge_params(prm)
+    d = dict(DWA_PARAMS, **(dwa or {}))
+    veh, trk = prm["vehicle"], prm["tracking"]
+    count_a, count_b = samples
+    grid_a = np.linspace(-1.0, 1.0, count_a) if count_a > 1 else np.zeros(1)
+    grid_b = np.linspace(1.0, -1.0, count_b) if count_b > 1 else np.zeros(1)
+    accel = np.repeat(grid_a * veh["max_accel"], count_b)
+    rate = np.tile(grid_b * veh["max_steer_rate"], count_a)
+    h = d["prediction_time"] / steps
+    q = np.asarray(position, dtype=np.float64).reshape(-1, 2)
+    u = np.asarray(velocity, dtype=np.float64).reshape(-1, 2)
+    r = np.asarray(radius, dtype=np.float64).reshape(-1)
+    ok = np.asarray(valid, dtype=bool).reshape(-1)
+    p0 = np.array([x, y], dtype=np.float64)
+    sensed = ok & (_norm(q - p0) - r <= prm["planner"]["sensing_range"])
+    target = np.asarray(target, dtype=np.float64)
+    rho = float(_norm(target - p0))
+    phi_t = math.atan2(target[1] - y, target[0] - x) if rho * rho > 1e-12 else heading
+    v_ref = min(max(trk["speed_gain"] * rho * math.cos(_delta(heading, phi_t)), 0.0), veh["max_speed"])
+    edges = _edges(edge_start, edge_end, edge_valid)
+    road = edges is not None and bool(np.any(edges[2]))
+    rows = {name: [] for name in ("accel", "steer_rate", "clearance", "window", "off_time", "score")}
+    for a_m, w_m in zip(accel, rate, strict=True):
+        delta = min(max(steer + dt * w_m, -veh["max_steer"]), veh["max_steer"])
+        px, py, phi, v = float(x), float(y), float(heading), float(speed)
+        points, travelled, covered = [], [], 0.0
+        for _ in range(steps):
+            travelled.append(covered)  # s_{m,k-1}: the distance before point k
+            covered += h * v
+            px, py, phi, v = (px + h * v * math.cos(phi), py + h * v * math.sin(phi),
+                              phi + h * v * math.tan(delta) / veh["wheelbase"],
+                              min(max(v + h * a_m, 0.0), veh["max_speed"]))
+            points.append((px, py))
+        points = np.array(points)
+        clearance = math.inf
+        for k in range(1, steps + 1):  # obstacle offsets at t_k = k h, swept between consecutive steps
+            e1 = q + k * h * u - points[k - 1]
+            if steps == 1:
+                dist = _norm(e1)
+            elif k == 1:
+                continue
+            else:
+                e0 = q + (k - 1) * h * u - points[k - 2]
+                de = e1 - e0
+                length = np.sum(de * de, axis=-1)
+                s = np.where(length > 1e-12, np.clip(-np.sum(e0 * de, axis=-1) / np.where(length > 1e-12, length,
+                                                                                            1.0), 0.0, 1.0), 0.0)
+                dist = _norm(e0 + s[:, None] * de)
+            clearance = min(clearance, float(np.min(np.where(sensed, dist - r - veh["radius"], np.inf),
+                                                    initial=np.inf)))
+        window, off_time = math.inf, 0.0
+        if road:
+            v_next = min(max(speed + dt * a_m, 0.0), veh["max_speed"])
+            reach = dt * speed + v_next * v_next / (2.0 * veh["max_accel"]) + d["edge_stop_margin"]
+            edge = [_signed_edge_distance(point, *edges) - veh["radius"] for point in points]
+            window = min([c for c, before in zip(edge, travelled, strict=True) if before <= reach], default=math.inf)
+            first_off = next((k for k, c in enumerate(edge) if c < 0.0), steps)
+            off_time = h * (steps - first_off)
+        score = (-d["heading_weight"] * _delta(phi, phi_t)
+                 + d["clearance_weight"] * min(clearance, d["clearance_cap"])
+                 - d["speed_weight"] * abs(v - v_ref) - d["edge_weight"] * off_time)
+        for name, value in zip(rows, (a_m, w_m, clearance, window, off_time, score), strict=True):
+            rows[name].append(value)
+    rows = {name: np.array(values, dtype=np.float64) for name, values in rows.items()}
+    rows["admissible"] = (rows["clearance"] >= d["safety_margin"]) & (rows["window"] >= 0.0)
+    has_candidate = bool(np.any(rows["admissible"]))
+    if has_candidate:
+        choice = int(np.argmax(np.where(rows["admissible"], rows["score"], -np.inf)))
+    elif not road:
+        choice = -1  # brake straight: a = -a_max, omega = 0
+    elif np.any(rows["window"] >= 0.0):
+        choice = int(np.argmax(np.where(rows["window"] >= 0.0, rows["clearance"], -np.inf)))
+    else:
+        choice = int(np.argmax(rows["window"]))
+    return rows, choice, has_candidate

@@ -5,6 +5,7 @@ recomputed here in NumPy with an independent Euler loop, in float64 so that samp
 on float32 rounding.
 """
 
+import dataclasses
 import math
 
 import jax
@@ -263,3 +264,138 @@ def test_batch_of_random_roads_runs():
     assert success.shape == (64,)
     assert np.all(success.astype(int) + collision + timeout == 1)
     assert success.mean() > 0.6 and collision.mean() < 0.1  # measured: 0.89 and 0.0
+
+
+# --- road edges (spec "Road edges", DWA): checked against tests/numpy_reference.py's dwa_samples ---------------
+
+def _straight_edges(dtype, left=5.25, right=1.75, length=200.0):
+    from jaxavoid.model.road import edges_from_polylines
+    xs = [-20.0, length]
+    return edges_from_polylines([[x, left] for x in xs], [[x, -right] for x in xs], 4, dtype)
+
+
+def _curved_edges(dtype, amplitude=4.0, wavelength=120.0, left=5.25, right=1.75):
+    from jaxavoid.model.road import edges_from_polylines
+    xs = np.linspace(-20.0, 200.0, 45)
+    path = np.stack([xs, amplitude * np.sin(2 * np.pi * xs / wavelength)], axis=1)
+    tangent = np.gradient(path, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    return edges_from_polylines(path + left * normal, path - right * normal, 48, dtype), path
+
+
+def _road_scenes(dtype):
+    straight = _straight_edges(dtype)
+    curved, path = _curved_edges(dtype)
+    slope = math.atan2(path[21, 1] - path[19, 1], path[21, 0] - path[19, 0])
+    wall = np.stack([np.full(9, 14.0), np.linspace(-1.5, 5.0, 9)], axis=1)
+    return {
+        "parked-car-in-the-lane": (_state(), _obstacles([[25.0, 0.2]]), straight),
+        "heading-at-the-right-edge": (_state(y=-0.3, heading=-0.1, speed=10.0), _obstacles([[40.0, 3.0]]), straight),
+        "curved-road-parked-car": (_state(x=path[20, 0], y=path[20, 1], heading=slope, speed=11.0, steer=0.02),
+                                   _obstacles([path[27] + [0.0, 0.3]]), curved),
+        "no-sample-stops-on-the-road": (_state(y=-0.2, heading=-0.7, speed=15.0), _obstacles([[60.0, 3.0]]),
+                                        straight),
+        "carriageway-blocked": (_state(speed=11.0), _obstacles(wall, radius=0.6), straight),
+        "at-rest-nose-at-the-edge": (_state(y=3.9, heading=0.5, speed=0.0, steer=0.1), _obstacles([[40.0, 0.0]]),
+                                     straight),
+    }
+
+
+def _reference_rows(state, obstacles, edges, params, config):
+    from tests import numpy_reference as ref
+    dwa = {name: float(getattr(params.dwa, name)) for name in ref.DWA_PARAMS}
+    return ref.dwa_samples(*(float(getattr(state, n)) for n in ("x", "y", "heading", "speed", "steer")),
+                           np.asarray(obstacles.position), np.asarray(obstacles.velocity),
+                           np.asarray(obstacles.radius), np.asarray(obstacles.valid), np.asarray(_target(state)),
+                           np.asarray(edges.start), np.asarray(edges.end), np.asarray(edges.valid), dwa=dwa,
+                           samples=config.dwa_samples, steps=config.dwa_prediction_steps, dt=config.dt)
+
+
+@pytest.mark.parametrize("name", ["parked-car-in-the-lane", "heading-at-the-right-edge", "curved-road-parked-car",
+                                  "no-sample-stops-on-the-road", "carriageway-blocked", "at-rest-nose-at-the-edge"])
+def test_road_decision_matches_the_reference(name):
+    """On a road the chosen sample is the best one that can still stop on the road and misses every obstacle,
+    with the edge term in its score; without one the planner follows the reference's least bad sample."""
+    with jax.enable_x64(True):
+        state, obstacles, edges = _road_scenes(jnp.float64)[name]
+        params = jaxavoid.Params()
+        control, _, has_candidate, _ = jax.jit(dwa_control, static_argnames="config")(
+            state, obstacles, _target(state), state.heading, params, config=CONFIG, edges=edges)
+        _, score, clearance, _, _, _, _, window = dwa_scores(state, obstacles, _target(state), state.heading, params,
+                                                              CONFIG, edges)
+        rows, choice, reference_has = _reference_rows(state, obstacles, edges, params, CONFIG)
+        np.testing.assert_allclose(np.minimum(np.asarray(clearance), 1e3), np.minimum(rows["clearance"], 1e3),
+                                   atol=1e-9)
+        np.testing.assert_allclose(np.minimum(np.asarray(window), 1e3), np.minimum(rows["window"], 1e3), atol=1e-9)
+        admissible = np.isfinite(np.asarray(score))
+        np.testing.assert_array_equal(admissible, rows["admissible"])
+        np.testing.assert_allclose(np.asarray(score)[admissible], rows["score"][admissible], atol=1e-9)
+        assert bool(has_candidate) == reference_has
+        assert float(control.accel) == pytest.approx(rows["accel"][choice], abs=1e-12)
+        assert float(control.steer_rate) == pytest.approx(rows["steer_rate"][choice], abs=1e-12)
+
+
+def test_road_scenes_exercise_every_case():
+    """The road scenes above are not trivial: some samples are refused for the road alone, one scene leaves no
+    sample that can stop on the road, one is blocked by obstacles while samples can stop on the road."""
+    params = jaxavoid.Params()
+    with jax.enable_x64(True):
+        scenes = _road_scenes(jnp.float64)
+        outcome = {}
+        for name, (state, obstacles, edges) in scenes.items():
+            rows, _, has = _reference_rows(state, obstacles, edges, params, CONFIG)
+            road_only = (rows["clearance"] >= float(params.dwa.safety_margin)) & (rows["window"] < 0.0)
+            outcome[name] = (has, bool(road_only.any()), bool((rows["window"] >= 0.0).any()),
+                             bool((rows["off_time"] > 0.0).any()))
+    assert outcome["heading-at-the-right-edge"][:2] == (True, True)
+    assert outcome["curved-road-parked-car"][0] and outcome["curved-road-parked-car"][3]
+    assert outcome["no-sample-stops-on-the-road"][:3] == (False, True, False)
+    assert outcome["carriageway-blocked"][0] is False and outcome["carriageway-blocked"][2]
+
+
+def test_road_off_decisions_ignore_the_edge_parameters():
+    """Without edges the new parameters change nothing (the road-off planner is the one before the road)."""
+    state, obstacles = SCENES["wall-with-gap"]
+    params = jaxavoid.Params()
+    other = dataclasses.replace(params, dwa=dataclasses.replace(params.dwa, edge_weight=7.0, edge_stop_margin=9.0))
+    first = dwa_control(state, obstacles, _target(state), jnp.asarray(0.0), params, CONFIG)
+    second = dwa_control(state, obstacles, _target(state), jnp.asarray(0.0), other, CONFIG)
+    for a, b in zip(jax.tree_util.tree_leaves(first), jax.tree_util.tree_leaves(second), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("mode", ["hard", "relaxed"])
+@pytest.mark.parametrize("case", ["centre-on-the-edge", "disc-touching-the-edge", "at-rest-on-the-edge"])
+def test_finite_values_and_gradients_on_an_edge(case, mode):
+    from jaxavoid.planners.dwa import soft_dwa
+    y, speed = {"centre-on-the-edge": (-1.75, 8.0), "disc-touching-the-edge": (-0.75, 8.0),
+                "at-rest-on-the-edge": (-1.75, 0.0)}[case]
+    edges = _straight_edges(jnp.float32)
+
+    def loss(y, speed, heading, params):
+        state = jaxavoid.VehicleState(jnp.asarray(0.0), y, heading, speed, jnp.asarray(0.0))
+        obstacles = jaxavoid.Obstacles(jnp.asarray([[20.0, 0.0]]), jnp.zeros((1, 2)), jnp.ones(1), jnp.ones(1, bool))
+        target = jnp.stack([jnp.asarray(7.0), y])
+        if mode == "hard":
+            control, direction, _, _ = dwa_control(state, obstacles, target, heading, params, CONFIG, edges)
+            _, score, _, _, _, _, _, window = dwa_scores(state, obstacles, target, heading, params, CONFIG, edges)
+            extra = jnp.sum(jnp.where(jnp.isfinite(score), score, 0.0)) + jnp.sum(jnp.minimum(window, 3.0))
+        else:
+            control, direction, feasible = soft_dwa(state, obstacles, target, heading, params, CONFIG, edges)
+            extra = feasible
+        return control.accel + control.steer_rate + direction + extra
+
+    args = (jnp.asarray(y), jnp.asarray(speed), jnp.asarray(-0.1), jaxavoid.Params())
+    assert np.isfinite(float(loss(*args)))
+    for leaf in jax.tree_util.tree_leaves(jax.grad(loss, argnums=(0, 1, 2, 3))(*args)):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+
+
+def test_closed_loop_empty_curved_roads_reach_the_goal_on_the_road():
+    """On empty curved roads with edges DWA reaches the goal and never leaves the road."""
+    roads = jaxavoid.random_road(jax.random.key(5), 4, num_obstacles=0, road=True)
+    metrics = jaxavoid.evaluate(roads, jaxavoid.Params(), jaxavoid.SimConfig(method="dwa")).metrics
+    assert np.all(np.asarray(metrics.success))
+    assert not np.any(np.asarray(metrics.off_road))
+    assert np.all(np.asarray(metrics.min_edge_clearance) >= 0.0)

@@ -158,6 +158,9 @@ class DWAParams:
     clearance_cap: Any = _param(3.0, POSITIVE, "m", "clearance beyond this earns nothing more")
     prediction_time: Any = _param(2.5, POSITIVE, "s", "how long each sample is held in the prediction")
     safety_margin: Any = _param(0.5, NON_NEGATIVE, "m", "predicted clearance below this counts as a collision")
+    edge_weight: Any = _param(0.5, NON_NEGATIVE, "1/s", "weight of the predicted time off the road")
+    edge_stop_margin: Any = _param(0.0, NON_NEGATIVE, "m",
+                                   "a sample must stay on the road for its stopping distance plus this")
 
 
 @pytree_dataclass

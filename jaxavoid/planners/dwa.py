@@ -60,11 +60,26 @@ K = ``config.dwa_prediction_steps``, T = ``params.dwa.prediction_time`` and h = 
      vehicle drifts off the road (measured on a straight empty 150 m road). The speed term is therefore scored
      against eq 7's speed reference V_ref, the same one the paper's tracking law follows (10.4 m/s at cruise).
 
-   Colliding samples score −inf; the best sample wins (``argmax``: among exact ties the first in sample order,
-   i.e. the lowest acceleration and then the leftmost steering rate, like the paper planner's left bias).
+   On a road (edges given, step 6) the score also loses w_e·t^e_m (``edge_weight``), t^e_m the sample's predicted
+   time off the road. Colliding samples score −inf; the best sample wins (``argmax``: among exact ties the first
+   in sample order, i.e. the lowest acceleration and then the leftmost steering rate, like the paper planner's
+   left bias).
 5. **No free sample.** When every sample collides the planner brakes in a straight line: a = −a_max, ω = 0,
    ``has_candidate`` = False, and the reported direction is the sub-target bearing φ_T (the loop counts any
-   braking step as avoiding whatever the direction).
+   braking step as avoiding whatever the direction). On a road it follows the least bad sample instead
+   (:func:`road_escape`): the one with the largest c_m among those that can still stop on the road, or, when none
+   can, the one whose stopping window keeps the largest edge clearance. Braking straight on, a car that had
+   swerved into the oncoming lane stopped there and was hit (on 256 random roads: 4.7 % collisions against 1.2 %).
+6. **Road edges** (a scenario with edges; without them none of this runs, and the decisions are unchanged bit for
+   bit). The edges are obstacles in Fox et al.'s sense: a velocity is admissible when the robot can stop before
+   it reaches one. Braking at a held steering angle follows the same curve as any acceleration, so a sample is
+   admissible when its predicted points within its stopping distance D_m = Δt·v + v'_m²/(2·a_max) +
+   ``edge_stop_margin`` (v'_m = clip(v + Δt·a_m, 0, v_max)) stay on the road, c^e = e(p) − r_v ≥ 0
+   (:func:`stopping_window`); others collide. The part of the prediction past D_m only enters the score, as
+   t^e_m = h·(number of points from the first one off the road on). Refusing every sample whose whole 2.5 s
+   prediction leaves the road, as first built, left on a curved road with an obstacle in the lane only the braking
+   samples (a swerve at a held steering angle keeps turning and leaves the road after it has passed the obstacle):
+   16.9 % success and 80.4 % timeouts on 4,096 random roads, the car stopped behind parked cars.
 
 The direction reported for the metrics is the bearing from p to the chosen sample's predicted end point p_{m,K}
 (the current heading when that point coincides with p, at standstill).
@@ -76,7 +91,8 @@ gradient is zero almost everywhere; the reported direction is differentiable thr
 
 **The relaxed decision** (``SimConfig(planner_mode="relaxed")``, for gradients only). The argmax over the
 samples becomes the same soft argmin of the scores at ``dwa_temperature`` (colliding samples weighted by
-σ((c_m − d_safe)/σ_c) instead of refused).
+σ((c_m − d_safe)/σ_c) instead of refused; on a road by σ(min(c_m − d_safe, c^e_window)/σ_c), and t^e_m counts
+the points off the road with the products of σ(c^e/σ_c) in place of the indicators).
 """
 
 from __future__ import annotations
@@ -114,8 +130,8 @@ def predict(state: VehicleState, controls: Control, params: Params, config: SimC
     """Step 2: the steering angle each sample reaches in one control period, δ' = clip(δ + Δt·ω, ±δ_max), then K
     Euler steps of h = T/K of :func:`bicycle_step` with (a, 0): acceleration held, steering angle held.
 
-    Returns (xs, ys, end): xs, ys (K, M) the predicted positions p_{m,1} … p_{m,K}, and ``end`` the VehicleState of
-    (M,) arrays after K steps.
+    Returns (xs, ys, speeds, end): xs, ys, speeds (K, M) the predicted positions p_{m,1} … p_{m,K} and speeds
+    v_{m,1} … v_{m,K}, and ``end`` the VehicleState of (M,) arrays after K steps.
     """
     vehicle = params.vehicle
     step = params.dwa.prediction_time / config.dwa_prediction_steps
@@ -127,10 +143,10 @@ def predict(state: VehicleState, controls: Control, params: Params, config: SimC
 
     def body(current, _):
         new = bicycle_step(current, held, vehicle, step)
-        return new, (new.x, new.y)
+        return new, (new.x, new.y, new.speed)
 
-    end, (xs, ys) = jax.lax.scan(body, start, None, length=config.dwa_prediction_steps)
-    return xs, ys, end
+    end, (xs, ys, speeds) = jax.lax.scan(body, start, None, length=config.dwa_prediction_steps)
+    return xs, ys, speeds, end
 
 
 def _segment_norm(x0, y0, x1, y1):
@@ -176,22 +192,63 @@ def reference_speed(state: VehicleState, target, target_direction, params: Param
     return v_ref
 
 
-def sample_score(end: VehicleState, clearance, target_direction, v_ref, dwa):
+def sample_score(end: VehicleState, clearance, target_direction, v_ref, dwa, off_road_time=None):
     """Step 4's score of each sample, before colliding ones are refused:
-    G_m = −w_h·Δ(φ_{m,K}, φ_T) + w_c·min(c_m, c_cap) − w_v·|v_{m,K} − V_ref| (``end``: the predicted end states)."""
-    return (-dwa.heading_weight * angle_difference(end.heading, target_direction)
-            + dwa.clearance_weight * jnp.minimum(clearance, dwa.clearance_cap)
-            - dwa.speed_weight * jnp.abs(end.speed - v_ref))
+    G_m = −w_h·Δ(φ_{m,K}, φ_T) + w_c·min(c_m, c_cap) − w_v·|v_{m,K} − V_ref| (``end``: the predicted end states),
+    minus w_e·t^e_m on a road (``off_road_time`` t^e_m (M,), the prediction time from the first point off the road
+    on; None: no road)."""
+    score = (-dwa.heading_weight * angle_difference(end.heading, target_direction)
+             + dwa.clearance_weight * jnp.minimum(clearance, dwa.clearance_cap)
+             - dwa.speed_weight * jnp.abs(end.speed - v_ref))
+    if off_road_time is None:
+        return score
+    return score - dwa.edge_weight * off_road_time
 
 
-def predicted_edge_clearance(xs, ys, edges, params: Params):
-    """(M,): the smallest edge clearance (signed edge distance minus r_v,
-    :func:`jaxavoid.model.road.signed_edge_distance`) over each sample's predicted points (xs, ys (K, M));
-    +inf without edges. Below 0 the sample's prediction leaves the road."""
-    if edges is None:
-        return jnp.full(xs.shape[1:], jnp.inf, xs.dtype)
+def point_edge_clearance(xs, ys, edges, params: Params):
+    """(K, M): the edge clearance (signed edge distance minus r_v, :func:`jaxavoid.model.road.signed_edge_distance`)
+    of each predicted point (xs, ys (K, M)). Below 0 the disc there is over an edge."""
     distance = jax.vmap(jax.vmap(lambda x, y: signed_edge_distance(edges, jnp.stack([x, y]))))(xs, ys)
-    return jnp.min(distance, axis=0) - params.vehicle.radius
+    return distance - params.vehicle.radius
+
+
+def stopping_window(speeds, state: VehicleState, controls: Control, params: Params, config: SimConfig):
+    """(K, M) bool: the predicted points within each sample's stopping distance, those with s_{m,k−1} ≤ D_m.
+
+    s_{m,k} is the distance the prediction has covered at step k (s_{m,0} = 0, s_{m,k} = s_{m,k−1} + h·v_{m,k−1},
+    v_{m,0} = v: the Euler steps); D_m = Δt·v + v'_m²/(2·a_max) + ``edge_stop_margin``, v'_m = clip(v + Δt·a_m, 0,
+    v_max): one control period on the sample, then full braking. Braking at constant steering angle follows the
+    same curve as any acceleration does, so a sample whose curve stays on the road for D_m can still be braked to
+    a stop on it at the next decision (Fox et al.'s admissible velocities, v ≤ √(2·dist·a_brake), with the edge as
+    the obstacle); point p_{m,k} is kept while the distance before it is within D_m, so that the first point at
+    or past D_m is checked too."""
+    vehicle = params.vehicle
+    step = params.dwa.prediction_time / config.dwa_prediction_steps
+    prior = jnp.concatenate([jnp.broadcast_to(state.speed, speeds.shape[1:])[None], speeds[:-1]])  # v_{m,k−1}
+    before = step * (jnp.cumsum(prior, axis=0) - prior)  # s_{m,k−1}
+    next_speed = jnp.clip(state.speed + config.dt * controls.accel, 0.0, vehicle.max_speed)
+    reach = (config.dt * state.speed + next_speed * next_speed / (2.0 * vehicle.max_accel)
+             + params.dwa.edge_stop_margin)
+    return before <= reach[None, :]
+
+
+def predicted_edge_clearance(xs, ys, speeds, state: VehicleState, controls: Control, edges, params: Params,
+                             config: SimConfig, softness=None):
+    """(window, off_time), each (M,): the smallest edge clearance over each sample's points within its stopping
+    distance (:func:`stopping_window`), +inf without edges, and the prediction time from its first point off the
+    road on, t^e_m = h·(K − Σ_k Π_{j≤k} [c^e_{m,j} ≥ 0]) (h times the points from the first one off the road on),
+    0 without edges. A sample whose window clearance is below 0 could not stop before its curve leaves the road.
+    With ``softness`` σ (the relaxed decision) each indicator is σ(min(c^e, 10³)/σ) instead."""
+    if edges is None:
+        return jnp.full(xs.shape[1:], jnp.inf, xs.dtype), jnp.zeros(xs.shape[1:], xs.dtype)
+    clearance = point_edge_clearance(xs, ys, edges, params)
+    window = stopping_window(speeds, state, controls, params, config)
+    step = params.dwa.prediction_time / config.dwa_prediction_steps
+    on_road = (clearance >= 0.0).astype(xs.dtype) if softness is None else jax.nn.sigmoid(
+        jnp.minimum(clearance, CLEARANCE_CAP) / softness)
+    leading = jnp.cumprod(on_road, axis=0)
+    off_time = step * (config.dwa_prediction_steps - jnp.sum(leading, axis=0))
+    return jnp.min(jnp.where(window, clearance, jnp.inf), axis=0), off_time
 
 
 def dwa_scores(state: VehicleState, obstacles: Obstacles, target, target_direction, params: Params,
@@ -200,21 +257,20 @@ def dwa_scores(state: VehicleState, obstacles: Obstacles, target, target_directi
     edge_clearance), all (M,) (controls a Control of (M,)). ``score`` is −inf for colliding samples;
     ``unobstructed_score`` is the score with no obstacle in view (every sample free, clearance at its cap).
 
-    With road edges a sample whose prediction leaves the road is refused too, but only while some sample stays on
-    it: when none does (the car already heading off the road faster than any sample can turn back within the
-    prediction), refusing them all would brake in a straight line, off the road; :func:`dwa_control` then turns
-    toward the sample that stays on the road longest (the largest ``edge_clearance``) while braking."""
+    With road edges (step 6) a sample that could not stop on the road is refused too, and its score loses
+    w_e·t^e_m; ``edge_clearance`` is then the stopping-window edge clearance (+inf without edges)."""
     dtype = jnp.result_type(state.x)
     dwa = params.dwa
     controls = sample_controls(params, config, dtype)
-    xs, ys, end = predict(state, controls, params, config)
+    xs, ys, speeds, end = predict(state, controls, params, config)
     clearance = predicted_clearance(xs, ys, state, obstacles, params, config)
-    edge_clearance = predicted_edge_clearance(xs, ys, edges, params)
+    edge_clearance, off_time = predicted_edge_clearance(xs, ys, speeds, state, controls, edges, params, config)
+    off_time = None if edges is None else off_time
     stays = edge_clearance >= 0.0
-    collides = (clearance < dwa.safety_margin) | (~stays & jnp.any(stays))
+    collides = (clearance < dwa.safety_margin) | ~stays
     v_ref = reference_speed(state, target, target_direction, params)
-    score = jnp.where(collides, -jnp.inf, sample_score(end, clearance, target_direction, v_ref, dwa))
-    unobstructed_score = sample_score(end, dwa.clearance_cap, target_direction, v_ref, dwa)
+    score = jnp.where(collides, -jnp.inf, sample_score(end, clearance, target_direction, v_ref, dwa, off_time))
+    unobstructed_score = sample_score(end, dwa.clearance_cap, target_direction, v_ref, dwa, off_time)
     return controls, score, clearance, collides, end.x, end.y, unobstructed_score, edge_clearance
 
 
@@ -231,10 +287,11 @@ def dwa_control(state: VehicleState, obstacles: Obstacles, target, target_direct
     Returns:
         (control, direction, has_candidate, unobstructed): the Control (a, ω) to apply now, the world bearing from
         the vehicle to the chosen sample's predicted end point, False when every sample collides (then a = −a_max,
-        ω = 0 and direction = ``target_direction``), and the :class:`UnobstructedChoice` of the sample DWA would
-        choose with no obstacle in view (the reference of the loop's *avoiding* test).
+        ω = 0, on a road :func:`road_escape`'s sample, and direction = ``target_direction``), and the
+        :class:`UnobstructedChoice` of the sample DWA would choose with no obstacle in view (the reference of the
+        loop's *avoiding* test). ``edges``: the road's edges, or None (no road).
     """
-    controls, score, _, collides, end_x, end_y, unobstructed_score, edge_clearance = dwa_scores(
+    controls, score, clearance, collides, end_x, end_y, unobstructed_score, edge_clearance = dwa_scores(
         state, obstacles, target, target_direction, params, config, edges)
     best = jnp.argmax(score)
     has_candidate = jnp.any(~collides)
@@ -243,19 +300,24 @@ def dwa_control(state: VehicleState, obstacles: Obstacles, target, target_direct
     unobstructed = UnobstructedChoice(
         direction=safe_atan2(end_y[free] - state.y, end_x[free] - state.x, fallback=state.heading),
         accel=controls.accel[free])
-    brake = -params.vehicle.max_accel * jnp.ones_like(controls.accel[best])
-    control = Control(
-        accel=jnp.where(has_candidate, controls.accel[best], brake),
-        steer_rate=jnp.where(has_candidate, controls.steer_rate[best], _off_road_turn(controls, edge_clearance)),
-    )
+    if edges is None:  # step 5: brake in a straight line
+        fallback = Control(accel=-params.vehicle.max_accel * jnp.ones_like(controls.accel[best]),
+                           steer_rate=jnp.zeros_like(controls.steer_rate[best]))
+    else:
+        escape = road_escape(clearance, edge_clearance)
+        fallback = Control(accel=controls.accel[escape], steer_rate=controls.steer_rate[escape])
+    control = Control(accel=jnp.where(has_candidate, controls.accel[best], fallback.accel),
+                      steer_rate=jnp.where(has_candidate, controls.steer_rate[best], fallback.steer_rate))
     direction = jnp.where(has_candidate, direction, target_direction)
     return control, direction, has_candidate, unobstructed
 
 
-def _off_road_turn(controls: Control, edge_clearance):
-    """The steering rate of the braking fallback: 0 (straight), unless every sample leaves the road, then that of
-    the sample that stays on it longest."""
-    return jnp.where(jnp.any(edge_clearance >= 0.0), 0.0, controls.steer_rate[jnp.argmax(edge_clearance)])
+def road_escape(clearance, edge_clearance):
+    """Step 5 on a road, the sample to follow when none is admissible: among the samples that can stop on the road
+    (stopping-window edge clearance ≥ 0) the one with the largest obstacle clearance c_m; when none can, the one
+    with the largest stopping-window edge clearance. Index into the M samples (the first among exact ties)."""
+    stays = edge_clearance >= 0.0
+    return jnp.where(jnp.any(stays), jnp.argmax(jnp.where(stays, clearance, -jnp.inf)), jnp.argmax(edge_clearance))
 
 
 def soft_dwa(state: VehicleState, obstacles: Obstacles, target, target_direction, params: Params,
@@ -267,11 +329,15 @@ def soft_dwa(state: VehicleState, obstacles: Obstacles, target, target_direction
     dtype = jnp.result_type(state.x)
     dwa, relax = params.dwa, params.relaxation
     controls = sample_controls(params, config, dtype)
-    xs, ys, end = predict(state, controls, params, config)
+    xs, ys, speeds, end = predict(state, controls, params, config)
     clearance = jnp.minimum(predicted_clearance(xs, ys, state, obstacles, params, config), CLEARANCE_CAP)
     v_ref = reference_speed(state, target, target_direction, params)
-    score = sample_score(end, clearance, target_direction, v_ref, dwa)  # colliding samples are down-weighted below
-    edge_clearance = jnp.minimum(predicted_edge_clearance(xs, ys, edges, params), CLEARANCE_CAP)
+    edge_clearance, off_time = predicted_edge_clearance(xs, ys, speeds, state, controls, edges, params, config,
+                                                        relax.clearance_softness)
+    off_time = None if edges is None else off_time
+    # colliding samples are down-weighted below
+    score = sample_score(end, clearance, target_direction, v_ref, dwa, off_time)
+    edge_clearance = jnp.minimum(edge_clearance, CLEARANCE_CAP)
     safe = jnp.minimum(clearance - dwa.safety_margin, edge_clearance) / relax.clearance_softness
     probability = soft_argmin(-score, jax.nn.sigmoid(safe), relax.dwa_temperature)
     feasible = 1.0 - jnp.exp(jnp.sum(jax.nn.log_sigmoid(-safe)))
