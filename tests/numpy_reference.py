@@ -1040,6 +1040,7 @@ DWA_PARAMS = {
     "safety_margin": 0.5,  # m, d_safe
     "edge_weight": 0.5,  # 1/s, w_e
     "edge_stop_margin": 0.0,  # m
+    "curve_share": 0.0,  # lambda, on a road: share of the curve clearance of the obstacles at rest
 }
 
 
@@ -1080,7 +1081,7 @@ def dwa_samples(x, y, heading, speed, steer, position, velocity, radius, valid, 
     v_ref = min(max(trk["speed_gain"] * rho * math.cos(_delta(heading, phi_t)), 0.0), veh["max_speed"])
     edges = _edges(edge_start, edge_end, edge_valid)
     road = edges is not None and bool(np.any(edges[2]))
-    rows = {name: [] for name in ("accel", "steer_rate", "clearance", "window", "off_time", "score")}
+    rows = {name: [] for name in ("accel", "steer_rate", "clearance", "window", "off_time", "score", "at_rest")}
     for a_m, w_m in zip(accel, rate, strict=True):
         delta = min(max(steer + dt * w_m, -veh["max_steer"]), veh["max_steer"])
         px, py, phi, v = float(x), float(y), float(heading), float(speed)
@@ -1093,7 +1094,7 @@ def dwa_samples(x, y, heading, speed, steer, position, velocity, radius, valid, 
                               min(max(v + h * a_m, 0.0), veh["max_speed"]))
             points.append((px, py))
         points = np.array(points)
-        clearance = math.inf
+        clearance = at_rest = math.inf
         for k in range(1, steps + 1):  # obstacle offsets at t_k = k h, swept between consecutive steps
             e1 = q + k * h * u - points[k - 1]
             if steps == 1:
@@ -1107,8 +1108,10 @@ def dwa_samples(x, y, heading, speed, steer, position, velocity, radius, valid, 
                 s = np.where(length > 1e-12, np.clip(-np.sum(e0 * de, axis=-1) / np.where(length > 1e-12, length,
                                                                                             1.0), 0.0, 1.0), 0.0)
                 dist = _norm(e0 + s[:, None] * de)
-            clearance = min(clearance, float(np.min(np.where(sensed, dist - r - veh["radius"], np.inf),
-                                                    initial=np.inf)))
+            surface = dist - r - veh["radius"]
+            clearance = min(clearance, float(np.min(np.where(sensed, surface, np.inf), initial=np.inf)))
+            still = sensed & np.all(u == 0.0, axis=-1)
+            at_rest = min(at_rest, float(np.min(np.where(still, surface, np.inf), initial=np.inf)))
         window, off_time = math.inf, 0.0
         if road:
             v_next = min(max(speed + dt * a_m, 0.0), veh["max_speed"])
@@ -1117,12 +1120,17 @@ def dwa_samples(x, y, heading, speed, steer, position, velocity, radius, valid, 
             window = min([c for c, before in zip(edge, travelled, strict=True) if before <= reach], default=math.inf)
             first_off = next((k for k, c in enumerate(edge) if c < 0.0), steps)
             off_time = h * (steps - first_off)
-        score = (-d["heading_weight"] * _delta(phi, phi_t)
-                 + d["clearance_weight"] * min(clearance, d["clearance_cap"])
-                 - d["speed_weight"] * abs(v - v_ref) - d["edge_weight"] * off_time)
-        for name, value in zip(rows, (a_m, w_m, clearance, window, off_time, score), strict=True):
+        score = (-d["heading_weight"] * _delta(phi, phi_t) - d["speed_weight"] * abs(v - v_ref)
+                 - d["edge_weight"] * off_time)  # the clearance term follows, once every curve is known
+        for name, value in zip(rows, (a_m, w_m, clearance, window, off_time, score, at_rest), strict=True):
             rows[name].append(value)
     rows = {name: np.array(values, dtype=np.float64) for name, values in rows.items()}
+    cap = d["clearance_cap"]
+    own = np.minimum(rows["clearance"], cap)
+    if road:
+        curve = np.repeat(rows["at_rest"].reshape(count_a, count_b).min(axis=0)[None], count_a, axis=0).ravel()
+        own = (1.0 - d["curve_share"]) * own + d["curve_share"] * np.minimum(own, np.minimum(curve, cap))
+    rows["score"] = rows["score"] + d["clearance_weight"] * own
     rows["admissible"] = (rows["clearance"] >= d["safety_margin"]) & (rows["window"] >= 0.0)
     has_candidate = bool(np.any(rows["admissible"]))
     if has_candidate:

@@ -312,14 +312,17 @@ def _reference_rows(state, obstacles, edges, params, config):
                            samples=config.dwa_samples, steps=config.dwa_prediction_steps, dt=config.dt)
 
 
+@pytest.mark.parametrize("share", [0.0, 1.0])
 @pytest.mark.parametrize("name", ["parked-car-in-the-lane", "heading-at-the-right-edge", "curved-road-parked-car",
                                   "no-sample-stops-on-the-road", "carriageway-blocked", "at-rest-nose-at-the-edge"])
-def test_road_decision_matches_the_reference(name):
+def test_road_decision_matches_the_reference(name, share):
     """On a road the chosen sample is the best one that can still stop on the road and misses every obstacle,
-    with the edge term in its score; without one the planner follows the reference's least bad sample."""
+    with the edge term (and ``curve_share`` of the curve clearance) in its score; without one the planner follows
+    the reference's least bad sample."""
     with jax.enable_x64(True):
         state, obstacles, edges = _road_scenes(jnp.float64)[name]
         params = jaxavoid.Params()
+        params = dataclasses.replace(params, dwa=dataclasses.replace(params.dwa, curve_share=share))
         control, _, has_candidate, _ = jax.jit(dwa_control, static_argnames="config")(
             state, obstacles, _target(state), state.heading, params, config=CONFIG, edges=edges)
         _, score, clearance, _, _, _, _, window = dwa_scores(state, obstacles, _target(state), state.heading, params,
@@ -358,7 +361,8 @@ def test_road_off_decisions_ignore_the_edge_parameters():
     """Without edges the new parameters change nothing (the road-off planner is the one before the road)."""
     state, obstacles = SCENES["wall-with-gap"]
     params = jaxavoid.Params()
-    other = dataclasses.replace(params, dwa=dataclasses.replace(params.dwa, edge_weight=7.0, edge_stop_margin=9.0))
+    other = dataclasses.replace(params, dwa=dataclasses.replace(params.dwa, edge_weight=7.0, edge_stop_margin=9.0,
+                                                                 curve_share=0.7))
     first = dwa_control(state, obstacles, _target(state), jnp.asarray(0.0), params, CONFIG)
     second = dwa_control(state, obstacles, _target(state), jnp.asarray(0.0), other, CONFIG)
     for a, b in zip(jax.tree_util.tree_leaves(first), jax.tree_util.tree_leaves(second), strict=True):
@@ -399,3 +403,22 @@ def test_closed_loop_empty_curved_roads_reach_the_goal_on_the_road():
     assert np.all(np.asarray(metrics.success))
     assert not np.any(np.asarray(metrics.off_road))
     assert np.all(np.asarray(metrics.min_edge_clearance) >= 0.0)
+
+
+@pytest.mark.parametrize("amplitude", [0.0, 3.0])
+def test_closed_loop_parked_car_in_the_lane_is_passed_on_the_road(amplitude):
+    """A parked car in the lane, the oncoming lane free: scored along its curve (``curve_share`` = 1) DWA passes it
+    on the road and reaches the goal. Scored by its own clearance it stops behind the car and times out (measured),
+    the timeouts of the roads with edges."""
+    xs = np.linspace(0.0, 150.0, 16)
+    path = np.stack([xs, amplitude * np.sin(2 * np.pi * xs / 150.0)], axis=1)
+    tangent = np.gradient(path, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    scenario = jaxavoid.from_arrays(path, [path[5] + [0.0, 0.2]], [[0.0, 0.0]], [1.0], capacity=2,
+                                    left_edge=path + 5.25 * normal, right_edge=path - 1.75 * normal)
+    params = jaxavoid.Params()
+    params = dataclasses.replace(params, dwa=dataclasses.replace(params.dwa, curve_share=1.0))
+    metrics = jaxavoid.rollout(scenario, params, jaxavoid.SimConfig(method="dwa", obstacle_capacity=2)).metrics
+    assert bool(metrics.success) and not bool(metrics.collision) and not bool(metrics.off_road)
+    assert float(metrics.min_edge_clearance) >= 0.0 and float(metrics.min_clearance) > 0.0

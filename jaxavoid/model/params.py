@@ -161,6 +161,8 @@ class DWAParams:
     edge_weight: Any = _param(0.5, NON_NEGATIVE, "1/s", "weight of the predicted time off the road")
     edge_stop_margin: Any = _param(0.0, NON_NEGATIVE, "m",
                                    "a sample must stay on the road for its stopping distance plus this")
+    curve_share: Any = _param(0.0, Interval(0.0, 1.0), "",
+                              "on a road, share of the clearance scored along each sample's curve (obstacles at rest)")
 
 
 @pytree_dataclass

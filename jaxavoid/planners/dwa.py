@@ -79,7 +79,14 @@ K = ``config.dwa_prediction_steps``, T = ``params.dwa.prediction_time`` and h = 
    t^e_m = h·(number of points from the first one off the road on). Refusing every sample whose whole 2.5 s
    prediction leaves the road, as first built, left on a curved road with an obstacle in the lane only the braking
    samples (a swerve at a held steering angle keeps turning and leaves the road after it has passed the obstacle):
-   16.9 % success and 80.4 % timeouts on 4,096 random roads, the car stopped behind parked cars.
+   16.9 % success and 80.4 % timeouts on 4,096 random roads, the car stopped behind parked cars. With the stopping
+   window: 23.0 % success, 1.6 % collisions, 0.9 % off the road, 74.5 % timeouts (``random_road(key(0), 4096,
+   road=True)``, defaults). What still stops the car is the clearance term: a sample that brakes short of a parked
+   car in its lane keeps the full c_cap, a swerve past it scores its smaller clearance, and braking wins.
+   ``curve_share`` λ scores, on a road, the clearance of each sample's curve to the obstacles at rest instead
+   (:func:`curve_blend`, Fox et al.'s dist): the parked car in the lane is then passed, but the 2.5 s prediction
+   also takes the car into the oncoming lane ahead of oncoming traffic it cannot see coming in time (256 roads,
+   λ = 1: 48.8 % success, 8.2 % collisions, 2.0 % off the road).
 
 The direction reported for the metrics is the bearing from p to the chosen sample's predicted end point p_{m,K}
 (the current heading when that point coincides with p, at standstill).
@@ -251,6 +258,25 @@ def predicted_edge_clearance(xs, ys, speeds, state: VehicleState, controls: Cont
     return jnp.min(jnp.where(window, clearance, jnp.inf), axis=0), off_time
 
 
+def curve_blend(xs, ys, state: VehicleState, obstacles: Obstacles, clearance, params: Params, config: SimConfig):
+    """On a road, the clearance that enters the score (M,): (1 − λ)·ĉ_m + λ·min(ĉ_m, ĉ^curve_m), λ =
+    ``dwa.curve_share``, ĉ = min(·, c_cap). c^curve_m is the clearance to the obstacles at rest (zero velocity) of the
+    sample's curve, the least over every sample of the same steering rate (a held steering angle draws the same curve
+    at any acceleration; the fastest sample follows it furthest): Fox et al.'s dist, the distance to the first
+    obstacle on the curve whatever the speed. With λ = 0 a sample that brakes short of a parked car in its lane
+    keeps the full clearance c_cap and braking outscores every swerve; with λ = 1 the lane behind the parked car
+    scores as blocked. Refusal always uses c_m itself."""
+    cap = params.dwa.clearance_cap
+    at_rest = Obstacles(obstacles.position, obstacles.velocity, obstacles.radius,
+                        obstacles.valid & jnp.all(obstacles.velocity == 0.0, axis=-1))
+    count_accel, count_steer = config.dwa_samples
+    curve = jnp.reshape(predicted_clearance(xs, ys, state, at_rest, params, config), (count_accel, count_steer))
+    curve = jnp.reshape(jnp.broadcast_to(jnp.min(curve, axis=0), curve.shape), clearance.shape)
+    own = jnp.minimum(clearance, cap)
+    share = params.dwa.curve_share
+    return (1.0 - share) * own + share * jnp.minimum(own, jnp.minimum(curve, cap))
+
+
 def dwa_scores(state: VehicleState, obstacles: Obstacles, target, target_direction, params: Params,
                config: SimConfig, edges=None):
     """Steps 1–4 for every sample: (controls, score, clearance, collides, end_x, end_y, unobstructed_score,
@@ -269,7 +295,8 @@ def dwa_scores(state: VehicleState, obstacles: Obstacles, target, target_directi
     stays = edge_clearance >= 0.0
     collides = (clearance < dwa.safety_margin) | ~stays
     v_ref = reference_speed(state, target, target_direction, params)
-    score = jnp.where(collides, -jnp.inf, sample_score(end, clearance, target_direction, v_ref, dwa, off_time))
+    scored = clearance if edges is None else curve_blend(xs, ys, state, obstacles, clearance, params, config)
+    score = jnp.where(collides, -jnp.inf, sample_score(end, scored, target_direction, v_ref, dwa, off_time))
     unobstructed_score = sample_score(end, dwa.clearance_cap, target_direction, v_ref, dwa, off_time)
     return controls, score, clearance, collides, end.x, end.y, unobstructed_score, edge_clearance
 
@@ -335,8 +362,9 @@ def soft_dwa(state: VehicleState, obstacles: Obstacles, target, target_direction
     edge_clearance, off_time = predicted_edge_clearance(xs, ys, speeds, state, controls, edges, params, config,
                                                         relax.clearance_softness)
     off_time = None if edges is None else off_time
+    scored = clearance if edges is None else curve_blend(xs, ys, state, obstacles, clearance, params, config)
     # colliding samples are down-weighted below
-    score = sample_score(end, clearance, target_direction, v_ref, dwa, off_time)
+    score = sample_score(end, scored, target_direction, v_ref, dwa, off_time)
     edge_clearance = jnp.minimum(edge_clearance, CLEARANCE_CAP)
     safe = jnp.minimum(clearance - dwa.safety_margin, edge_clearance) / relax.clearance_softness
     probability = soft_argmin(-score, jax.nn.sigmoid(safe), relax.dwa_temperature)
