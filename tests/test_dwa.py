@@ -422,3 +422,17 @@ def test_closed_loop_parked_car_in_the_lane_is_passed_on_the_road(amplitude):
     metrics = jaxavoid.rollout(scenario, params, jaxavoid.SimConfig(method="dwa", obstacle_capacity=2)).metrics
     assert bool(metrics.success) and not bool(metrics.collision) and not bool(metrics.off_road)
     assert float(metrics.min_edge_clearance) >= 0.0 and float(metrics.min_clearance) > 0.0
+
+
+def test_closed_loop_blocked_carriageway_makes_the_car_stop_on_the_road():
+    """Parked cars across both lanes 40 m ahead: no sample passes, and the least bad sample the planner follows
+    then still stops on the road, short of the cars."""
+    wall = np.stack([np.full(4, 40.0), np.arange(-1.0, 5.0, 1.5)], axis=1)
+    scenario = jaxavoid.from_arrays([[0.0, 0.0], [150.0, 0.0]], wall, np.zeros((4, 2)), 0.9, capacity=4,
+                                    left_edge=[[-10.0, 5.25], [160.0, 5.25]], right_edge=[[-10.0, -1.75],
+                                                                                           [160.0, -1.75]])
+    episode = jaxavoid.rollout(scenario, jaxavoid.Params(),
+                               jaxavoid.SimConfig(method="dwa", horizon=300, obstacle_capacity=4, record=True))
+    metrics = episode.metrics
+    assert bool(metrics.timeout) and not bool(metrics.off_road | metrics.collision)
+    assert float(episode.trajectory.vehicle.speed[-1]) < 0.1 and float(metrics.min_clearance) > 0.0
