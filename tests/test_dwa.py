@@ -268,10 +268,13 @@ def test_batch_of_random_roads_runs():
 
 # --- road edges (spec "Road edges", DWA): checked against tests/numpy_reference.py's dwa_samples ---------------
 
+ROAD_CAPACITY = (9, 48)  # obstacle rows and edge segments of every road scene: one compilation serves them all
+
+
 def _straight_edges(dtype, left=5.25, right=1.75, length=200.0):
     from jaxavoid.model.road import edges_from_polylines
     xs = [-20.0, length]
-    return edges_from_polylines([[x, left] for x in xs], [[x, -right] for x in xs], 4, dtype)
+    return edges_from_polylines([[x, left] for x in xs], [[x, -right] for x in xs], ROAD_CAPACITY[1], dtype)
 
 
 def _curved_edges(dtype, amplitude=4.0, wavelength=120.0, left=5.25, right=1.75):
@@ -281,7 +284,7 @@ def _curved_edges(dtype, amplitude=4.0, wavelength=120.0, left=5.25, right=1.75)
     tangent = np.gradient(path, axis=0)
     tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
     normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
-    return edges_from_polylines(path + left * normal, path - right * normal, 48, dtype), path
+    return edges_from_polylines(path + left * normal, path - right * normal, ROAD_CAPACITY[1], dtype), path
 
 
 def _road_scenes(dtype):
@@ -289,17 +292,24 @@ def _road_scenes(dtype):
     curved, path = _curved_edges(dtype)
     slope = math.atan2(path[21, 1] - path[19, 1], path[21, 0] - path[19, 0])
     wall = np.stack([np.full(9, 14.0), np.linspace(-1.5, 5.0, 9)], axis=1)
+
+    def rows(position, **options):
+        return _obstacles(position, capacity=ROAD_CAPACITY[0], **options)
+
     return {
-        "parked-car-in-the-lane": (_state(), _obstacles([[25.0, 0.2]]), straight),
-        "heading-at-the-right-edge": (_state(y=-0.3, heading=-0.1, speed=10.0), _obstacles([[40.0, 3.0]]), straight),
+        "parked-car-in-the-lane": (_state(), rows([[25.0, 0.2]]), straight),
+        "heading-at-the-right-edge": (_state(y=-0.3, heading=-0.1, speed=10.0), rows([[40.0, 3.0]]), straight),
         "curved-road-parked-car": (_state(x=path[20, 0], y=path[20, 1], heading=slope, speed=11.0, steer=0.02),
-                                   _obstacles([path[27] + [0.0, 0.3]]), curved),
-        "no-sample-stops-on-the-road": (_state(y=-0.2, heading=-0.7, speed=15.0), _obstacles([[60.0, 3.0]]),
-                                        straight),
-        "carriageway-blocked": (_state(speed=11.0), _obstacles(wall, radius=0.6), straight),
-        "at-rest-nose-at-the-edge": (_state(y=3.9, heading=0.5, speed=0.0, steer=0.1), _obstacles([[40.0, 0.0]]),
+                                   rows([path[27] + [0.0, 0.3]]), curved),
+        "no-sample-stops-on-the-road": (_state(y=-0.2, heading=-0.7, speed=15.0), rows([[60.0, 3.0]]), straight),
+        "carriageway-blocked": (_state(speed=11.0), rows(wall, radius=0.6), straight),
+        "at-rest-nose-at-the-edge": (_state(y=3.9, heading=0.5, speed=0.0, steer=0.1), rows([[40.0, 0.0]]),
                                      straight),
     }
+
+
+_ROAD_CONTROL = jax.jit(dwa_control, static_argnames="config")
+_ROAD_SCORES = jax.jit(dwa_scores, static_argnames="config")
 
 
 def _reference_rows(state, obstacles, edges, params, config):
@@ -323,10 +333,10 @@ def test_road_decision_matches_the_reference(name, share):
         state, obstacles, edges = _road_scenes(jnp.float64)[name]
         params = jaxavoid.Params()
         params = dataclasses.replace(params, dwa=dataclasses.replace(params.dwa, curve_share=share))
-        control, _, has_candidate, _ = jax.jit(dwa_control, static_argnames="config")(
-            state, obstacles, _target(state), state.heading, params, config=CONFIG, edges=edges)
-        _, score, clearance, _, _, _, _, window = dwa_scores(state, obstacles, _target(state), state.heading, params,
-                                                              CONFIG, edges)
+        control, _, has_candidate, _ = _ROAD_CONTROL(state, obstacles, _target(state), state.heading, params,
+                                                     config=CONFIG, edges=edges)
+        _, score, clearance, _, _, _, _, window = _ROAD_SCORES(state, obstacles, _target(state), state.heading,
+                                                               params, config=CONFIG, edges=edges)
         rows, choice, reference_has = _reference_rows(state, obstacles, edges, params, CONFIG)
         np.testing.assert_allclose(np.minimum(np.asarray(clearance), 1e3), np.minimum(rows["clearance"], 1e3),
                                    atol=1e-9)
