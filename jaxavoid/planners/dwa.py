@@ -85,8 +85,8 @@ K = ``config.dwa_prediction_steps``, T = ``params.dwa.prediction_time`` and h = 
    car in its lane keeps the full c_cap, a swerve past it scores its smaller clearance, and braking wins.
    ``curve_share`` λ scores, on a road, the clearance of each sample's curve to the obstacles at rest instead
    (:func:`curve_blend`, Fox et al.'s dist): the parked car in the lane is then passed, but the 2.5 s prediction
-   also takes the car into the oncoming lane ahead of oncoming traffic it cannot see coming in time (256 roads,
-   λ = 1: 48.8 % success, 8.2 % collisions, 2.0 % off the road).
+   also takes the car into the oncoming lane ahead of oncoming traffic it cannot see coming in time (the same 4,096
+   roads, λ = 1: 46.4 % success, 8.5 % collisions, 1.9 % off the road, 43.2 % timeouts), so λ stays 0.
 
 The direction reported for the metrics is the bearing from p to the chosen sample's predicted end point p_{m,K}
 (the current heading when that point coincides with p, at standstill).
