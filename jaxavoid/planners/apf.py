@@ -49,6 +49,23 @@ method. For one vehicle at p with heading θ and N obstacle rows (``params.apf``
    sensed obstacle's enlarged disc (ρ_i ≤ 0 at the predicted position, r_i + r_v): steering cannot move it away
    in time, so it brakes (V_ref = 0) like the paper's method with no free sector.
 
+On a road (``edges``; ``tests/closed_loop_spec.md``, "Road edges", APF), three additions, none of them active
+without edges (open areas plan exactly as above):
+
+6. Vortex side: σ_i as in step 3, flipped when the side it passes on (σ = +1: the obstacle's left) leaves less than
+   the vehicle's corridor 2·r_v + ``planner.edge_margin`` between the obstacle (at q̂_i, radius r_i) and that edge
+   while the other side leaves more: a car parked at the right edge is passed on its left, an oncoming car in its
+   lane on its right.
+7. Admissible direction: the edges' repulsion alone does not keep the vehicle on the road (measured: an oncoming
+   car's repulsion, k_rep/ρ² with ρ ≈ 1.5 m as it passes in its lane, pushed 93 % of the vehicles over the right
+   edge of ``random_road(key(0), 4096, road=True)``). φ_s is moved to the nearest direction within θ ± 1.2 rad
+   whose ray does not meet an edge widened by r_v + ``planner.edge_margin`` within L = min(v·``apf.edge_preview``
+   + ``planner.edge_lookahead``, sensing range): the road sides' blocked intervals of the paper planner
+   (:func:`~jaxavoid.model.road.edge_rows`). With none, has_candidate is False and φ_s is the road's heading.
+8. Speed: V_ref (eq 7) times clip(F·u/k_att, 0, 1), u the unit vector of the admissible φ_s: 1 in free driving,
+   less while the force pushes off the road or backwards (the classic velocity-from-force reading of APF, where
+   only the direction is taken off the road).
+
 Everything is traced and branch-free; x and y components are handled separately (no (N, 2) reductions), as in
 :mod:`jaxavoid.planners.free_sectors`, and values and gradients stay finite at the singular points (obstacle on the
 vehicle,
@@ -62,7 +79,14 @@ import jax.numpy as jnp
 from jaxavoid.core.geometry import angle_difference, offset_from_segment, safe_atan2, safe_hypot, wrap_angle
 from jaxavoid.model.obstacles import Obstacles, sensed_predicted_offsets
 from jaxavoid.model.params import Params, SimConfig
-from jaxavoid.model.road import clip_to_disc, edge_lookahead, first_nearest
+from jaxavoid.model.road import (
+    clip_to_disc,
+    edge_lookahead,
+    edge_rows,
+    first_nearest,
+    obstacle_room,
+    road_heading,
+)
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction
 
 # ρ_floor (m): surface distances below it use the floor's repulsion, so the force stays finite on contact.
@@ -74,6 +98,7 @@ MAX_RELATIVE_DIRECTION = 1.2
 
 # Below this squared length (m²) an offset has no direction.
 _TINY_SQUARED = 1e-12
+TWO_PI = 2.0 * jnp.pi
 
 
 def _unit(x, y, fallback_x, fallback_y):
@@ -151,6 +176,8 @@ def apf_force(position, heading, speed, obstacles: Obstacles, target, params: Pa
     cos_h, sin_h = jnp.cos(heading), jnp.sin(heading)
     tx, ty = ry, -rx
     sign = jnp.where(tx * cos_h + ty * sin_h >= 0.0, 1.0, -1.0)
+    if edges is not None:
+        sign = _road_vortex_sign(sign, position, ex, ey, obstacles.radius, edges, params)
     obstacle_x = jnp.sum(rx + apf.vortex_gain * sign * tx)
     obstacle_y = jnp.sum(ry + apf.vortex_gain * sign * ty)
     ax, ay, _ = _unit(target[0] - position[0], target[1] - position[1], 0.0, 0.0)
@@ -159,6 +186,57 @@ def apf_force(position, heading, speed, obstacles: Obstacles, target, params: Pa
         edge_x, edge_y = edge_repulsion(position, speed, edges, params)
         obstacle_x, obstacle_y = obstacle_x + edge_x, obstacle_y + edge_y
     return apf.attraction_gain * ax + obstacle_x, apf.attraction_gain * ay + obstacle_y, inside
+
+
+def _road_vortex_sign(sign, position, ex, ey, radius, edges, params: Params):
+    """σ_i on a road (step 6 of the module docstring): the travel-sense sign, unless the side it passes on (σ = +1:
+    the obstacle's left, the road's left while driving along it) leaves the vehicle less than its corridor
+    2·r_v + ``planner.edge_margin`` to the edge and the other side leaves more."""
+    points = jnp.stack([position[0] + ex, position[1] + ey], axis=-1)
+    room = obstacle_room(edges, points, radius)  # (N, 2): (left, right) room beside each predicted obstacle
+    corridor = 2.0 * params.vehicle.radius + params.planner.edge_margin
+    left, right = room[:, 0], room[:, 1]
+    flip = jnp.where(sign > 0.0, (left < corridor) & (right > left), (right < corridor) & (left > right))
+    return jnp.where(flip, -sign, sign)
+
+
+def admissible_direction(relative, centre, half, sensed):
+    """Step 7: the vehicle-frame direction nearest to ``relative`` within ±MAX_RELATIVE_DIRECTION that lies in
+    neither road side's blocked interval [c_s − h_s, c_s + h_s] (and its copies ±2π; the boundaries are free), and
+    whether one exists. ``centre``, ``half``, ``sensed``: (2,), :func:`jaxavoid.model.road.edge_rows`. The
+    nearest free direction is ``relative`` itself or a boundary of the free set: an interval's end or ±the limit.
+    Returns (direction, exists)."""
+    shifts = jnp.asarray([-TWO_PI, 0.0, TWO_PI], jnp.result_type(centre))
+    lows = (centre[:, None] - half[:, None] + shifts[None, :]).reshape(-1)
+    highs = (centre[:, None] + half[:, None] + shifts[None, :]).reshape(-1)
+    active = jnp.repeat(sensed, 3)
+    limit = jnp.full((1,), MAX_RELATIVE_DIRECTION, lows.dtype)
+    candidates = jnp.clip(jnp.concatenate([jnp.reshape(relative, (1,)), lows, highs, -limit, limit]),
+                          -MAX_RELATIVE_DIRECTION, MAX_RELATIVE_DIRECTION)
+    blocked = jnp.any(active[None, :] & (candidates[:, None] > lows[None, :]) & (candidates[:, None] < highs[None, :]),
+                      axis=-1)
+    cost = jnp.where(blocked, jnp.inf, jnp.abs(candidates - relative))
+    chosen = first_nearest(cost) & ~blocked
+    return jnp.sum(jnp.where(chosen, candidates, 0.0)), jnp.any(~blocked)
+
+
+def road_guard(direction, position, heading, speed, edges, previous_direction, force, params: Params):
+    """Steps 7–8 on a road: ``direction`` (world) moved to the nearest admissible one, whose ray does not meet an
+    edge widened by r_v + ``planner.edge_margin`` within L = min(v·``apf.edge_preview`` + ``planner.edge_lookahead``,
+    sensing range) (:func:`admissible_direction`), and the speed factor clip(F·u/k_att, 0, 1) of the net force
+    ``force`` (F_x, F_y) along that direction's unit vector u (1 in free driving; less while the force pushes
+    off the road or back). Without an admissible direction: the road's heading
+    (:func:`~jaxavoid.model.road.road_heading`) and no candidate (the tracking law brakes).
+    Returns (direction, speed_factor, exists)."""
+    planner = params.planner
+    lookahead = jnp.minimum(speed * params.apf.edge_preview + planner.edge_lookahead, planner.sensing_range)
+    centre, half, sensed = edge_rows(position, heading, speed, edges, params, lookahead)
+    allowed, exists = admissible_direction(wrap_angle(direction - heading), centre, half, sensed)
+    world = heading + allowed
+    along = (force[0] * jnp.cos(world) + force[1] * jnp.sin(world)) / params.apf.attraction_gain
+    factor = jnp.clip(along, 0.0, 1.0)
+    fallback = road_heading(edges, position, previous_direction)
+    return jnp.where(exists, wrap_angle(world), fallback), factor, exists
 
 
 def _filtered_direction(force_x, force_y, heading, previous_direction, params: Params):
@@ -173,33 +251,55 @@ def _filtered_direction(force_x, force_y, heading, previous_direction, params: P
 def apf_direction(position, heading, speed, obstacles: Obstacles, target, previous_direction, params: Params,
                   edges=None):
     """The APF planner for one vehicle: position (2,), world heading and speed (scalars), obstacles (N rows),
-    target (2,) the sub-target P(s), previous_direction φ_{s−1}.
+    target (2,) the sub-target P(s), previous_direction φ_{s−1}; ``edges`` the road or None.
 
     Returns (φ_s, has_candidate): the low-pass filtered world direction of the net force, in [−π, π], and False
-    only when the vehicle is inside an obstacle's enlarged disc (then the tracking law brakes).
+    when the vehicle is inside an obstacle's enlarged disc (then the tracking law brakes); on a road φ_s is the
+    admissible one (:func:`road_guard`), and has_candidate is also False when no direction is admissible.
     """
+    direction, _, has_candidate = _plan(position, heading, speed, obstacles, target, previous_direction, params,
+                                        edges)
+    return direction, has_candidate
+
+
+def _plan(position, heading, speed, obstacles, target, previous_direction, params: Params, edges):
+    """(φ_s, speed factor or None without edges, has_candidate): :func:`apf_direction` with the road's speed
+    factor."""
     force_x, force_y, inside = apf_force(position, heading, speed, obstacles, target, params, edges)
-    return _filtered_direction(force_x, force_y, heading, previous_direction, params), ~inside
+    direction = _filtered_direction(force_x, force_y, heading, previous_direction, params)
+    if edges is None:
+        return direction, None, ~inside
+    direction, factor, exists = road_guard(direction, position, heading, speed, edges, previous_direction,
+                                           (force_x, force_y), params)
+    return direction, factor, ~inside & exists
 
 
-def apf_unobstructed_direction(position, heading, target, previous_direction, params: Params):
-    """The direction APF would choose with no obstacle in view (attraction alone, the same filter and limit):
-    the reference against which the loop decides whether a command is *avoiding*."""
+def apf_unobstructed_direction(position, heading, speed, target, previous_direction, params: Params, edges=None):
+    """The direction APF would choose with no obstacle in view (attraction alone, on a road with the edges'
+    repulsion and :func:`road_guard`; the same filter and limit): the reference against which the loop decides
+    whether a command is *avoiding*. The road is not an obstacle: keeping to it is not avoiding."""
     ax, ay, _ = _unit(target[0] - position[0], target[1] - position[1], 0.0, 0.0)
-    return _filtered_direction(ax, ay, heading, previous_direction, params)
+    force_x, force_y = params.apf.attraction_gain * ax, params.apf.attraction_gain * ay
+    if edges is None:
+        return _filtered_direction(ax, ay, heading, previous_direction, params)
+    edge_x, edge_y = edge_repulsion(position, speed, edges, params)
+    direction = _filtered_direction(force_x + edge_x, force_y + edge_y, heading, previous_direction, params)
+    return road_guard(direction, position, heading, speed, edges, previous_direction, (force_x + edge_x,
+                      force_y + edge_y), params)[0]
 
 
 def hard_decision(situation: Situation, own, params: Params, context: Context, config: SimConfig) -> Decision:
-    """The APF decision (:func:`apf_direction`) through the tracking law; ``own`` is ``params.apf``. It deviates
-    when its direction is more than ``config.avoid_tolerance`` from :func:`apf_unobstructed_direction`'s. APF is
-    smooth already: it plans the same in every mode."""
+    """The APF decision (:func:`apf_direction`) through the tracking law, on a road with V_ref times the road's
+    speed factor (:func:`road_guard`); ``own`` is ``params.apf``. It deviates when its direction is more than
+    ``config.avoid_tolerance`` from :func:`apf_unobstructed_direction`'s. APF is smooth already: it plans the same
+    in every mode."""
     state = situation.state
-    direction, has_candidate = apf_direction(state.position, state.heading, state.speed, situation.obstacles,
+    direction, factor, has_candidate = _plan(state.position, state.heading, state.speed, situation.obstacles,
                                              situation.target, situation.previous_direction, params, context.edges)
-    unobstructed = apf_unobstructed_direction(state.position, state.heading, situation.target,
-                                              situation.previous_direction, params)
+    unobstructed = apf_unobstructed_direction(state.position, state.heading, state.speed, situation.target,
+                                              situation.previous_direction, params, context.edges)
     deviates = angle_difference(direction, unobstructed) > config.avoid_tolerance
-    control = follow_direction(situation, direction, has_candidate, params)
+    control = follow_direction(situation, direction, has_candidate, params, speed_weight=factor)
     return Decision(control=control, direction=direction, has_candidate=has_candidate, deviates=deviates)
 
 
