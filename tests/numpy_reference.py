@@ -14,6 +14,8 @@ Public API
 - ``step_reward(...)``: the reward of spec step 10 on its own.
 - ``signed_edge_distance(...)``: the signed edge distance e(p) of the spec's "Road edges" section.
 - ``edge_intervals(...)``: each road side's blocked interval of the spec's "Road edges", free sectors 1-3.
+- ``apf_planner(...)``: the APF planner of the spec's "APF planner" section (A1-A5), with the road's additions
+  of "Road edges", APF (edge repulsion, A2', A6-A8) when edges are given.
 
 Readings of the spec where it is silent or ambiguous (the most literal reading was chosen):
 - Step 2.d: "sort by lo'" uses a *stable* sort (ties keep the order originals-then-copies).  Ties only
@@ -67,6 +69,7 @@ import numpy as np
 
 __all__ = [
     "DEFAULT_PARAMS",
+    "apf_planner",
     "edge_intervals",
     "free_sectors",
     "signed_edge_distance",
@@ -110,6 +113,16 @@ DEFAULT_PARAMS = {
         "edge_preview": 1.0,  # s, Lh = min(v * edge_preview + edge_lookahead, sensing_range)
         "edge_lookahead": 2.0,  # m
         "stop_buffer": 2.0,  # m, closed road ahead: v_ref <= sqrt(2 a_max max(D - r_v - stop_buffer, 0))
+    },
+    "apf": {
+        "attraction_gain": 1.0,
+        "repulsion_gain": 300.0,  # m
+        "influence_distance": 20.0,  # m
+        "vortex_gain": 2.0,
+        "smoothing": 0.5,
+        "edge_gain": 0.5,  # m
+        "edge_influence": 1.0,  # m
+        "edge_preview": 1.0,  # s, reaction time of the turning envelope (road only)
     },
     "reward": {
         "r_goal": 15.0,
@@ -655,6 +668,171 @@ def free_sectors(
         edge_rows,
         road,
     )
+
+
+# ----------------------------------------------------------------------------------------------
+# spec "APF planner" (and "Road edges", APF)
+# ----------------------------------------------------------------------------------------------
+def _apf_direction(force, theta, phi_prev, lam):
+    """Spec A4: the low-pass filtered direction of ``force``, within theta +- 1.2."""
+    fx, fy = float(force[0]), float(force[1])
+    phi_f = math.atan2(fy, fx) if fx * fx + fy * fy > 1e-12 else float(phi_prev)
+    step = (1.0 - lam) * float(wrap(phi_f - phi_prev))
+    rel = min(max(float(wrap(phi_prev + step - theta)), -1.2), 1.2)
+    return float(wrap(theta + rel))
+
+
+def _apf_edge_force(p, v, a, b, ok, prm):
+    """Spec "Road edges", APF: the sum over sides of the repulsion from the nearest point of the active segments
+    clipped to the disc of radius Lh."""
+    pl, ap = prm["planner"], prm["apf"]
+    lh = min(v * pl["edge_preview"] + pl["edge_lookahead"], pl["sensing_range"])
+    total = np.zeros(2)
+    for side in range(2):
+        a1, b1, clipped = _clip_to_disc(p, a[side], b[side], lh)
+        active = ok[side] & clipped
+        if not np.any(active):
+            continue
+        _, q, dist, _ = _segment_geometry(p, a1, b1)
+        k = int(np.argmin(np.where(active, dist, np.inf)))
+        offset = p - q[k]
+        norm = float(_norm(offset))
+        if norm * norm <= 1e-12:
+            continue  # no direction: the spec's unit vector is undefined, the force is taken as 0
+        rho = max(norm - prm["vehicle"]["radius"], 0.1)
+        magnitude = ap["edge_gain"] * max(1.0 / rho - 1.0 / ap["edge_influence"], 0.0) / rho**2
+        total += magnitude * offset / norm
+    return total
+
+
+def _side_distances(x, a, b, ok):
+    """e_s(x) for both sides (+inf for a side without a valid segment)."""
+    return [d for _, d in _nearest_per_side(np.asarray(x, dtype=np.float64), a, b, ok)]
+
+
+def apf_planner(
+    position,
+    heading,
+    speed,
+    obstacle_position,
+    obstacle_velocity,
+    obstacle_radius,
+    obstacle_valid,
+    target,
+    previous_direction,
+    params=None,
+    *,
+    edge_start=None,
+    edge_end=None,
+    edge_valid=None,
+):
+    """The APF planner of the spec's "APF planner" section (A1-A5); with edge arrays (a valid segment on some side)
+    also the road's additions of "Road edges", APF.
+
+    Args:
+      position: (2,) p.  heading: theta.  speed: v.  obstacle_*: (N, 2), (N, 2), (N,), (N,) bool, current.
+      target: (2,) the sub-target P(s).  previous_direction: phi_prev.  params: nested dict like DEFAULT_PARAMS.
+      edge_start, edge_end, edge_valid: optional road edges (2, K, 2), (2, K, 2), (2, K).
+
+    Returns dict with direction (phi_s), has_candidate, force (2,) (the net force F of A3), free_direction (the
+    obstacle-free reference of "avoiding"), speed_factor f (A7; 1.0 without a road) and speed_limit (A8; +inf
+    without a road).
+    """
+    prm = _merge_params(params)
+    veh, pl, ap = prm["vehicle"], prm["planner"], prm["apf"]
+    q, u, r, ok = _obstacles(obstacle_position, obstacle_velocity, obstacle_radius, obstacle_valid)
+    p = np.asarray(position, dtype=np.float64).reshape(2)
+    theta, v, phi_prev = float(heading), float(speed), float(previous_direction)
+    edges = _edges(edge_start, edge_end, edge_valid)
+    road = edges is not None and bool(np.any(edges[2]))
+    r_v = veh["radius"]
+    cos_h, sin_h = math.cos(theta), math.sin(theta)
+    corridor = 2.0 * r_v + pl["edge_margin"]
+    # A1-A2 (and A2' on a road)
+    obstacle_force = np.zeros(2)
+    inside = False
+    offsets = []
+    for i in range(len(r)):
+        if not ok[i]:
+            offsets.append(None)
+            continue
+        d_now = float(_norm(q[i] - p))
+        if d_now - r[i] > pl["sensing_range"]:
+            offsets.append(None)
+            continue
+        tau = min(max(d_now - r[i] - r_v, 0.0) / max(v, prm["tracking"]["min_steer_speed"]), pl["prediction_horizon"])
+        e = q[i] + tau * u[i] - p
+        offsets.append(e)
+        dist = float(_norm(e))
+        if dist * dist > 1e-12:
+            n = -e / dist
+        else:
+            n, dist = np.array([-cos_h, -sin_h]), 0.0
+        rho = dist - r[i] - r_v
+        inside = inside or rho <= 0.0
+        rho_f = max(rho, 0.1)
+        rep = ap["repulsion_gain"] * max(1.0 / rho_f - 1.0 / ap["influence_distance"], 0.0) / rho_f**2 * n
+        tangent = np.array([rep[1], -rep[0]])
+        sigma = 1.0 if tangent[0] * cos_h + tangent[1] * sin_h >= 0.0 else -1.0
+        if road:
+            room_l, room_r = (d - r[i] for d in _side_distances(p + e, *edges))
+            if sigma > 0.0 and room_l < corridor and room_r > room_l:
+                sigma = -1.0
+            elif sigma < 0.0 and room_r < corridor and room_l > room_r:
+                sigma = 1.0
+        obstacle_force += rep + ap["vortex_gain"] * sigma * tangent
+    # A3
+    to_target = np.asarray(target, dtype=np.float64).reshape(2) - p
+    attraction = to_target / float(_norm(to_target)) if float(to_target @ to_target) > 1e-12 else np.zeros(2)
+    edge_force = _apf_edge_force(p, v, *edges, prm) if road else np.zeros(2)
+    force = ap["attraction_gain"] * attraction + obstacle_force + edge_force
+    free_force = ap["attraction_gain"] * attraction + edge_force
+    # A4-A5
+    phi = _apf_direction(force, theta, phi_prev, ap["smoothing"])
+    phi_free = _apf_direction(free_force if road else attraction, theta, phi_prev, ap["smoothing"])
+    has = not inside
+    if not road:
+        return {"direction": phi, "has_candidate": has, "force": force, "free_direction": phi_free,
+                "speed_factor": 1.0, "speed_limit": math.inf}
+
+    # A6: the turning envelope
+    def envelope(direction):
+        rr = veh["wheelbase"] / math.tan(veh["max_steer"])
+        lag = v * ap["edge_preview"]
+        reach = []
+        for e_s in _side_distances(p, *edges):
+            if math.isinf(e_s):
+                reach.append(math.pi / 2.0)
+                continue
+            d_s = e_s - r_v - pl["edge_margin"]
+            ratio = min(max((d_s - rr) / math.hypot(rr, lag), -1.0), 1.0)
+            reach.append(math.atan2(rr, lag) + math.asin(ratio))
+        beta = float(wrap(_road_direction(p, *edges, theta) - theta))
+        low, high = max(beta - reach[1], -1.2), min(beta + reach[0], 1.2)
+        exists = low <= 0.0 <= high
+        world = theta + min(max(float(wrap(direction - theta)), low), high)
+        return (float(wrap(world)) if exists else _road_direction(p, *edges, phi_prev)), world, exists
+
+    phi_s, phi_w, exists = envelope(phi)
+    phi_free = envelope(phi_free)[0]
+    has = has and exists
+    # A7
+    factor = min(max((force[0] * math.cos(phi_w) + force[1] * math.sin(phi_w)) / ap["attraction_gain"], 0.0), 1.0)
+    # A8
+    cos_s, sin_s = math.cos(phi_s), math.sin(phi_s)
+    distance = 1e6
+    for i, e in enumerate(offsets):
+        if e is None:
+            continue
+        along = e[0] * cos_s + e[1] * sin_s
+        across = cos_s * e[1] - sin_s * e[0]
+        reach_i = r[i] + r_v + pl["safety_margin"]
+        if along > 0.0 and abs(across) < reach_i:
+            distance = min(distance, along - math.sqrt(reach_i**2 - across**2))
+    room = distance - pl["stop_buffer"]
+    limit = math.sqrt(2.0 * veh["max_accel"] * room) if room > 1e-9 else 0.0
+    return {"direction": phi_s, "has_candidate": has, "force": force, "free_direction": phi_free,
+            "speed_factor": factor, "speed_limit": limit}
 
 
 # ----------------------------------------------------------------------------------------------

@@ -142,8 +142,9 @@ class APFParams:
     smoothing: Any = _param(0.5, Interval(0.0, 1.0, high_open=True), "", "low-pass factor on the direction (0: none)")
     edge_gain: Any = _param(0.5, NON_NEGATIVE, "m", "k_rep of each road edge's repulsion from its nearest point")
     edge_influence: Any = _param(1.0, POSITIVE, "m", "ρ_0 of the road edges: farther edges (surface) do not repel")
-    edge_preview: Any = _param(1.0, NON_NEGATIVE, "s", "on a road directions whose ray meets an edge (widened by "
-                               "r_v + planner.edge_margin) within v·this + planner.edge_lookahead are not taken")
+    edge_preview: Any = _param(1.0, NON_NEGATIVE, "s",
+                               "on a road, reaction time T of the turning envelope: a direction needs v·T·sin a of "
+                               "lateral room plus the turn back")
 
 
 @pytree_dataclass

@@ -49,22 +49,23 @@ method. For one vehicle at p with heading θ and N obstacle rows (``params.apf``
    sensed obstacle's enlarged disc (ρ_i ≤ 0 at the predicted position, r_i + r_v): steering cannot move it away
    in time, so it brakes (V_ref = 0) like the paper's method with no free sector.
 
-On a road (``edges``; ``tests/closed_loop_spec.md``, "Road edges", APF), three additions, none of them active
-without edges (open areas plan exactly as above):
+On a road (``edges``; ``tests/closed_loop_spec.md``, "Road edges", APF), four additions, none of them active
+without edges (open areas plan exactly as above). The edges' repulsion (:func:`edge_repulsion`) alone does not keep
+the vehicle on the road: an oncoming car's repulsion, about k_rep/ρ² with ρ ≈ 1.5 m as it passes in its lane,
+pushed 93 % of the vehicles over the right edge of ``random_road(key(0), 4096, road=True)`` (measured).
 
 6. Vortex side: σ_i as in step 3, flipped when the side it passes on (σ = +1: the obstacle's left) leaves less than
    the vehicle's corridor 2·r_v + ``planner.edge_margin`` between the obstacle (at q̂_i, radius r_i) and that edge
    while the other side leaves more: a car parked at the right edge is passed on its left, an oncoming car in its
    lane on its right.
-7. Admissible direction: the edges' repulsion alone does not keep the vehicle on the road (measured: an oncoming
-   car's repulsion, k_rep/ρ² with ρ ≈ 1.5 m as it passes in its lane, pushed 93 % of the vehicles over the right
-   edge of ``random_road(key(0), 4096, road=True)``). φ_s is moved to the nearest direction within θ ± 1.2 rad
-   whose ray does not meet an edge widened by r_v + ``planner.edge_margin`` within L = min(v·``apf.edge_preview``
-   + ``planner.edge_lookahead``, sensing range): the road sides' blocked intervals of the paper planner
-   (:func:`~jaxavoid.model.road.edge_rows`). With none, has_candidate is False and φ_s is the road's heading.
-8. Speed: V_ref (eq 7) times clip(F·u/k_att, 0, 1), u the unit vector of the admissible φ_s: 1 in free driving,
-   less while the force pushes off the road or backwards (the classic velocity-from-force reading of APF, where
-   only the direction is taken off the road).
+7. Turning envelope: φ_s is clipped to the directions from which the vehicle can still turn back parallel to the
+   road before reaching an edge (:func:`turning_envelope`). When the heading itself is outside it, has_candidate
+   is False and φ_s is the road's heading: the vehicle brakes while it steers back.
+8. Speed: V_ref (eq 7) times clip(F·u/k_att, 0, 1), u the unit vector of φ_s: 1 in free driving, less while the
+   force pushes off the road or backwards (the velocity-from-force reading of APF, where the road takes only the
+   direction).
+9. Stopping: V_ref at most the speed from which the vehicle stops before the first obstacle disc its ray along φ_s
+   meets (:func:`corridor_speed`): on a road it cannot always swerve.
 
 Everything is traced and branch-free; x and y components are handled separately (no (N, 2) reductions), as in
 :mod:`jaxavoid.planners.free_sectors`, and values and gradients stay finite at the singular points (obstacle on the
@@ -82,10 +83,10 @@ from jaxavoid.model.params import Params, SimConfig
 from jaxavoid.model.road import (
     clip_to_disc,
     edge_lookahead,
-    edge_rows,
     first_nearest,
     obstacle_room,
     road_heading,
+    side_edge_distances,
 )
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction
 
@@ -98,7 +99,6 @@ MAX_RELATIVE_DIRECTION = 1.2
 
 # Below this squared length (m²) an offset has no direction.
 _TINY_SQUARED = 1e-12
-TWO_PI = 2.0 * jnp.pi
 
 
 def _unit(x, y, fallback_x, fallback_y):
@@ -200,43 +200,68 @@ def _road_vortex_sign(sign, position, ex, ey, radius, edges, params: Params):
     return jnp.where(flip, -sign, sign)
 
 
-def admissible_direction(relative, centre, half, sensed):
-    """Step 7: the vehicle-frame direction nearest to ``relative`` within ±MAX_RELATIVE_DIRECTION that lies in
-    neither road side's blocked interval [c_s − h_s, c_s + h_s] (and its copies ±2π; the boundaries are free), and
-    whether one exists. ``centre``, ``half``, ``sensed``: (2,), :func:`jaxavoid.model.road.edge_rows`. The
-    nearest free direction is ``relative`` itself or a boundary of the free set: an interval's end or ±the limit.
-    Returns (direction, exists)."""
-    shifts = jnp.asarray([-TWO_PI, 0.0, TWO_PI], jnp.result_type(centre))
-    lows = (centre[:, None] - half[:, None] + shifts[None, :]).reshape(-1)
-    highs = (centre[:, None] + half[:, None] + shifts[None, :]).reshape(-1)
-    active = jnp.repeat(sensed, 3)
-    limit = jnp.full((1,), MAX_RELATIVE_DIRECTION, lows.dtype)
-    candidates = jnp.clip(jnp.concatenate([jnp.reshape(relative, (1,)), lows, highs, -limit, limit]),
-                          -MAX_RELATIVE_DIRECTION, MAX_RELATIVE_DIRECTION)
-    blocked = jnp.any(active[None, :] & (candidates[:, None] > lows[None, :]) & (candidates[:, None] < highs[None, :]),
-                      axis=-1)
-    cost = jnp.where(blocked, jnp.inf, jnp.abs(candidates - relative))
-    chosen = first_nearest(cost) & ~blocked
-    return jnp.sum(jnp.where(chosen, candidates, 0.0)), jnp.any(~blocked)
+def turning_envelope(position, heading, speed, edges, params: Params):
+    """Step 7: the vehicle-frame interval [low, high] of directions from which the vehicle can still turn back
+    parallel to the road before its disc, widened by ``planner.edge_margin``, reaches either edge.
+
+    For a side with room d = e_s − r_v − ``planner.edge_margin`` (e_s its signed edge distance,
+    :func:`~jaxavoid.model.road.side_edge_distances`), a direction at angle a toward that edge, from the road's
+    heading (:func:`~jaxavoid.model.road.road_heading`), needs the lateral room of a reaction time T =
+    ``apf.edge_preview`` at speed v, v·T·sin a, plus the turn back at the tightest radius ϱ = L_w / tan δ_max,
+    ϱ·(1 − cos a). The largest such a solves v·T·sin a + ϱ·(1 − cos a) = d:
+
+        a_s = ψ + asin(clip((d − ϱ)/√(ϱ² + (vT)²), −1, 1)),    ψ = atan2(ϱ, vT),
+
+    0 at d = 0 (parallel only) and negative beyond (turn away). A side without edge gives π/2. Straight-edge
+    geometry: the generated roads curve gently (radius ≥ 60 m) against ϱ = 4.9 m.
+    Returns (low, high) = (β − a_right, β + a_left), β the road's heading relative to θ."""
+    vehicle = params.vehicle
+    room = side_edge_distances(edges, position) - vehicle.radius - params.planner.edge_margin  # (left, right)
+    turn_radius = vehicle.wheelbase / jnp.tan(vehicle.max_steer)
+    lag = speed * params.apf.edge_preview
+    scale = jnp.sqrt(turn_radius * turn_radius + lag * lag)
+    finite = jnp.isfinite(room)
+    ratio = jnp.clip((jnp.where(finite, room, 0.0) - turn_radius) / scale, -1.0, 1.0)
+    reach = jnp.where(finite, jnp.arctan2(turn_radius, lag) + jnp.arcsin(ratio), 0.5 * jnp.pi)
+    road = wrap_angle(road_heading(edges, position, heading) - heading)
+    return road - reach[1], road + reach[0]
 
 
 def road_guard(direction, position, heading, speed, edges, previous_direction, force, params: Params):
-    """Steps 7–8 on a road: ``direction`` (world) moved to the nearest admissible one, whose ray does not meet an
-    edge widened by r_v + ``planner.edge_margin`` within L = min(v·``apf.edge_preview`` + ``planner.edge_lookahead``,
-    sensing range) (:func:`admissible_direction`), and the speed factor clip(F·u/k_att, 0, 1) of the net force
-    ``force`` (F_x, F_y) along that direction's unit vector u (1 in free driving; less while the force pushes
-    off the road or back). Without an admissible direction: the road's heading
-    (:func:`~jaxavoid.model.road.road_heading`) and no candidate (the tracking law brakes).
+    """Steps 7–8 on a road: ``direction`` (world) clipped into the turning envelope (:func:`turning_envelope`,
+    within θ ± MAX_RELATIVE_DIRECTION) and the speed factor clip(F·u/k_att, 0, 1) of the net force ``force``
+    (F_x, F_y) along that direction's unit vector u (1 in free driving; less while the force pushes off the road
+    or backwards). When the heading itself is outside the envelope (it must turn back before it could reach the
+    edge) or the envelope is empty: the road's heading (:func:`~jaxavoid.model.road.road_heading`) and no candidate,
+    so that the tracking law brakes while steering along the road.
     Returns (direction, speed_factor, exists)."""
-    planner = params.planner
-    lookahead = jnp.minimum(speed * params.apf.edge_preview + planner.edge_lookahead, planner.sensing_range)
-    centre, half, sensed = edge_rows(position, heading, speed, edges, params, lookahead)
-    allowed, exists = admissible_direction(wrap_angle(direction - heading), centre, half, sensed)
-    world = heading + allowed
+    low, high = turning_envelope(position, heading, speed, edges, params)
+    low = jnp.maximum(low, -MAX_RELATIVE_DIRECTION)
+    high = jnp.minimum(high, MAX_RELATIVE_DIRECTION)
+    exists = (low <= 0.0) & (0.0 <= high)  # also low ≤ high
+    world = heading + jnp.clip(wrap_angle(direction - heading), low, high)
     along = (force[0] * jnp.cos(world) + force[1] * jnp.sin(world)) / params.apf.attraction_gain
     factor = jnp.clip(along, 0.0, 1.0)
     fallback = road_heading(edges, position, previous_direction)
     return jnp.where(exists, wrap_angle(world), fallback), factor, exists
+
+
+def corridor_speed(position, speed, direction, obstacles: Obstacles, params: Params):
+    """Step 9 on a road: the speed from which the vehicle stops before the nearest sensed obstacle (at its
+    predicted position q̂_i) whose disc of radius r_i + r_v + ``planner.safety_margin`` the ray along ``direction``
+    (world) meets ahead, √(2·a_max·max(D − ``planner.stop_buffer``, 0)), D the distance along the ray to that disc;
+    about 4.5·10³ m/s (no limit) when it meets none. On a road APF cannot always swerve: it must be able to stop."""
+    ex, ey, sensed = predicted_offsets(position, speed, obstacles, params)
+    cos_d, sin_d = jnp.cos(direction), jnp.sin(direction)
+    along = cos_d * ex + sin_d * ey
+    across = cos_d * ey - sin_d * ex
+    reach = obstacles.radius + params.vehicle.radius + params.planner.safety_margin
+    met = sensed & (along > 0.0) & (jnp.abs(across) < reach)
+    entry = jnp.sqrt(jnp.where(met, reach * reach - across * across, 1.0))
+    distance = jnp.min(jnp.where(met, along - entry, 1e6))
+    room = distance - params.planner.stop_buffer
+    positive = room > 1e-9  # √ has an infinite slope at 0
+    return jnp.where(positive, jnp.sqrt(2.0 * params.vehicle.max_accel * jnp.where(positive, room, 1.0)), 0.0)
 
 
 def _filtered_direction(force_x, force_y, heading, previous_direction, params: Params):
@@ -271,6 +296,7 @@ def _plan(position, heading, speed, obstacles, target, previous_direction, param
         return direction, None, ~inside
     direction, factor, exists = road_guard(direction, position, heading, speed, edges, previous_direction,
                                            (force_x, force_y), params)
+    factor = (factor, corridor_speed(position, speed, direction, obstacles, params))
     return direction, factor, ~inside & exists
 
 
@@ -299,7 +325,11 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
     unobstructed = apf_unobstructed_direction(state.position, state.heading, state.speed, situation.target,
                                               situation.previous_direction, params, context.edges)
     deviates = angle_difference(direction, unobstructed) > config.avoid_tolerance
-    control = follow_direction(situation, direction, has_candidate, params, speed_weight=factor)
+    if factor is None:
+        control = follow_direction(situation, direction, has_candidate, params)
+    else:
+        control = follow_direction(situation, direction, has_candidate, params, speed_weight=factor[0],
+                                   speed_limit=factor[1])
     return Decision(control=control, direction=direction, has_candidate=has_candidate, deviates=deviates)
 
 
