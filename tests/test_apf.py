@@ -214,20 +214,22 @@ def test_aimed_at_an_edge_never_crosses_it(side):
     assert float(metrics.path_length[0]) > 20.0
 
 
-def test_finite_values_and_gradients_on_an_edge():
-    """The disc exactly on the right edge (and the vehicle's centre on it), an obstacle ahead: the direction, the
-    speed factor and the stopping speed and their gradients stay finite."""
+@pytest.mark.parametrize("speed", [0.0, 8.0])
+def test_finite_values_and_gradients_on_an_edge(speed):
+    """The disc on the widened right edge, the vehicle's centre on the edge (at rest the envelope's asin ratio is
+    then past −1, where asin' is infinite), the disc near the left edge; an obstacle ahead: the direction, the speed
+    factor and the stopping speed and their gradients stay finite."""
     obstacles = _obstacles([[58.0, 0.0]], [1.0])
     edges = _road_edges()
 
     def f(position, params):
-        direction, (factor, limit), _ = apf._plan(position, jnp.float32(-0.3), jnp.float32(8.0), obstacles,
+        direction, (factor, limit), _ = apf._plan(position, jnp.float32(-0.3), jnp.float32(speed), obstacles,
                                                   jnp.array([57.0, 0.0]), jnp.float32(-0.2), params, edges)
         return direction + factor + 1e-3 * limit
 
     params = jaxavoid.Params()
     value_and_grad = jax.jit(jax.value_and_grad(f, argnums=(0, 1)))
-    for y in (-0.75, -1.75):
+    for y in (-0.75, -1.75, 4.0, 2.0):  # the right edge 1 m and 0 m off, the left edge 1.25 m and 3.25 m off
         value, (grad_position, grad_params) = value_and_grad(jnp.array([50.0, y]), params)
         assert np.isfinite(float(value))
         assert np.all(np.isfinite(np.asarray(grad_position)))

@@ -221,8 +221,11 @@ def turning_envelope(position, heading, speed, edges, params: Params):
     lag = speed * params.apf.edge_preview
     scale = jnp.sqrt(turn_radius * turn_radius + lag * lag)
     finite = jnp.isfinite(room)
-    ratio = jnp.clip((jnp.where(finite, room, 0.0) - turn_radius) / scale, -1.0, 1.0)
-    reach = jnp.where(finite, jnp.arctan2(turn_radius, lag) + jnp.arcsin(ratio), 0.5 * jnp.pi)
+    ratio = (jnp.where(finite, room, 0.0) - turn_radius) / scale
+    # asin of the clipped ratio, with the clipped ends as constants: asin' is infinite at ±1, and 0·inf = NaN.
+    inner = jnp.abs(ratio) < 1.0
+    arc = jnp.where(inner, jnp.arcsin(jnp.where(inner, ratio, 0.0)), jnp.sign(ratio) * 0.5 * jnp.pi)
+    reach = jnp.where(finite, jnp.arctan2(turn_radius, lag) + arc, 0.5 * jnp.pi)
     road = wrap_angle(road_heading(edges, position, heading) - heading)
     return road - reach[1], road + reach[0]
 
