@@ -62,7 +62,7 @@ def _params_dict(params):
     grouped = {}
     for dotted, value in params.flat().items():
         group, field = dotted.split(".")
-        if group in numpy_reference.DEFAULT_PARAMS:  # the reference implements the paper's method only
+        if group in numpy_reference.DEFAULT_PARAMS:  # the groups the reference reads (its closed loop)
             grouped.setdefault(group, {})[field] = float(value)
     return grouped
 

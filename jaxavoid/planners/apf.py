@@ -49,6 +49,24 @@ method. For one vehicle at p with heading θ and N obstacle rows (``params.apf``
    sensed obstacle's enlarged disc (ρ_i ≤ 0 at the predicted position, r_i + r_v): steering cannot move it away
    in time, so it brakes (V_ref = 0) like the paper's method with no free sector.
 
+On a road (``edges``; ``tests/closed_loop_spec.md``, "Road edges", APF), four additions, none of them active
+without edges (open areas plan exactly as above). The edges' repulsion (:func:`edge_repulsion`) alone does not keep
+the vehicle on the road: an oncoming car's repulsion, about k_rep/ρ² with ρ ≈ 1.5 m as it passes in its lane,
+pushed 93 % of the vehicles over the right edge of ``random_road(key(0), 4096, road=True)`` (measured).
+
+6. Vortex side: σ_i as in step 3, flipped when the side it passes on (σ = +1: the obstacle's left) leaves less than
+   the vehicle's corridor 2·r_v + ``planner.edge_margin`` between the obstacle (at q̂_i, radius r_i) and that edge
+   while the other side leaves more: a car parked at the right edge is passed on its left, an oncoming car in its
+   lane on its right.
+7. Turning envelope: φ_s is clipped to the directions from which the vehicle can still turn back parallel to the
+   road before reaching an edge (:func:`turning_envelope`). When the heading itself is outside it, has_candidate
+   is False and φ_s is the road's heading: the vehicle brakes while it steers back.
+8. Speed: V_ref (eq 7) times clip(F·u/k_att, 0, 1), u the unit vector of φ_s: 1 in free driving, less while the
+   force pushes off the road or backwards (the velocity-from-force reading of APF, where the road takes only the
+   direction).
+9. Stopping: V_ref at most the speed from which the vehicle stops before the first obstacle disc its ray along φ_s
+   meets (:func:`corridor_speed`): on a road it cannot always swerve.
+
 Everything is traced and branch-free; x and y components are handled separately (no (N, 2) reductions), as in
 :mod:`jaxavoid.planners.free_sectors`, and values and gradients stay finite at the singular points (obstacle on the
 vehicle,
@@ -62,7 +80,14 @@ import jax.numpy as jnp
 from jaxavoid.core.geometry import angle_difference, offset_from_segment, safe_atan2, safe_hypot, wrap_angle
 from jaxavoid.model.obstacles import Obstacles, sensed_predicted_offsets
 from jaxavoid.model.params import Params, SimConfig
-from jaxavoid.model.road import clip_to_disc, edge_lookahead, first_nearest
+from jaxavoid.model.road import (
+    clip_to_disc,
+    edge_lookahead,
+    first_nearest,
+    obstacle_room,
+    road_heading,
+    side_edge_distances,
+)
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction
 
 # ρ_floor (m): surface distances below it use the floor's repulsion, so the force stays finite on contact.
@@ -151,6 +176,8 @@ def apf_force(position, heading, speed, obstacles: Obstacles, target, params: Pa
     cos_h, sin_h = jnp.cos(heading), jnp.sin(heading)
     tx, ty = ry, -rx
     sign = jnp.where(tx * cos_h + ty * sin_h >= 0.0, 1.0, -1.0)
+    if edges is not None:
+        sign = _road_vortex_sign(sign, position, ex, ey, obstacles.radius, edges, params)
     obstacle_x = jnp.sum(rx + apf.vortex_gain * sign * tx)
     obstacle_y = jnp.sum(ry + apf.vortex_gain * sign * ty)
     ax, ay, _ = _unit(target[0] - position[0], target[1] - position[1], 0.0, 0.0)
@@ -159,6 +186,85 @@ def apf_force(position, heading, speed, obstacles: Obstacles, target, params: Pa
         edge_x, edge_y = edge_repulsion(position, speed, edges, params)
         obstacle_x, obstacle_y = obstacle_x + edge_x, obstacle_y + edge_y
     return apf.attraction_gain * ax + obstacle_x, apf.attraction_gain * ay + obstacle_y, inside
+
+
+def _road_vortex_sign(sign, position, ex, ey, radius, edges, params: Params):
+    """σ_i on a road (step 6 of the module docstring): the travel-sense sign, unless the side it passes on (σ = +1:
+    the obstacle's left, the road's left while driving along it) leaves the vehicle less than its corridor
+    2·r_v + ``planner.edge_margin`` to the edge and the other side leaves more."""
+    points = jnp.stack([position[0] + ex, position[1] + ey], axis=-1)
+    room = obstacle_room(edges, points, radius)  # (N, 2): (left, right) room beside each predicted obstacle
+    corridor = 2.0 * params.vehicle.radius + params.planner.edge_margin
+    left, right = room[:, 0], room[:, 1]
+    flip = jnp.where(sign > 0.0, (left < corridor) & (right > left), (right < corridor) & (left > right))
+    return jnp.where(flip, -sign, sign)
+
+
+def turning_envelope(position, heading, speed, edges, params: Params):
+    """Step 7: the vehicle-frame interval [low, high] of directions from which the vehicle can still turn back
+    parallel to the road before its disc, widened by ``planner.edge_margin``, reaches either edge.
+
+    For a side with room d = e_s − r_v − ``planner.edge_margin`` (e_s its signed edge distance,
+    :func:`~jaxavoid.model.road.side_edge_distances`), a direction at angle a toward that edge, from the road's
+    heading (:func:`~jaxavoid.model.road.road_heading`), needs the lateral room of a reaction time T =
+    ``apf.edge_preview`` at speed v, v·T·sin a, plus the turn back at the tightest radius ϱ = L_w / tan δ_max,
+    ϱ·(1 − cos a). The largest such a solves v·T·sin a + ϱ·(1 − cos a) = d:
+
+        a_s = ψ + asin(clip((d − ϱ)/√(ϱ² + (vT)²), −1, 1)),    ψ = atan2(ϱ, vT),
+
+    0 at d = 0 (parallel only) and negative beyond (turn away). A side without edge gives π/2. Straight-edge
+    geometry: the generated roads curve gently (radius ≥ 60 m) against ϱ = 4.9 m.
+    Returns (low, high) = (β − a_right, β + a_left), β the road's heading relative to θ."""
+    vehicle = params.vehicle
+    room = side_edge_distances(edges, position) - vehicle.radius - params.planner.edge_margin  # (left, right)
+    turn_radius = vehicle.wheelbase / jnp.tan(vehicle.max_steer)
+    lag = speed * params.apf.edge_preview
+    scale = jnp.sqrt(turn_radius * turn_radius + lag * lag)
+    finite = jnp.isfinite(room)
+    ratio = (jnp.where(finite, room, 0.0) - turn_radius) / scale
+    # asin of the clipped ratio, with the clipped ends as constants: asin' is infinite at ±1, and 0·inf = NaN.
+    inner = jnp.abs(ratio) < 1.0
+    arc = jnp.where(inner, jnp.arcsin(jnp.where(inner, ratio, 0.0)), jnp.sign(ratio) * 0.5 * jnp.pi)
+    reach = jnp.where(finite, jnp.arctan2(turn_radius, lag) + arc, 0.5 * jnp.pi)
+    road = wrap_angle(road_heading(edges, position, heading) - heading)
+    return road - reach[1], road + reach[0]
+
+
+def road_guard(direction, position, heading, speed, edges, previous_direction, force, params: Params):
+    """Steps 7–8 on a road: ``direction`` (world) clipped into the turning envelope (:func:`turning_envelope`,
+    within θ ± MAX_RELATIVE_DIRECTION) and the speed factor clip(F·u/k_att, 0, 1) of the net force ``force``
+    (F_x, F_y) along that direction's unit vector u (1 in free driving; less while the force pushes off the road
+    or backwards). When the heading itself is outside the envelope (it must turn back before it could reach the
+    edge) or the envelope is empty: the road's heading (:func:`~jaxavoid.model.road.road_heading`) and no candidate,
+    so that the tracking law brakes while steering along the road.
+    Returns (direction, speed_factor, exists)."""
+    low, high = turning_envelope(position, heading, speed, edges, params)
+    low = jnp.maximum(low, -MAX_RELATIVE_DIRECTION)
+    high = jnp.minimum(high, MAX_RELATIVE_DIRECTION)
+    exists = (low <= 0.0) & (0.0 <= high)  # also low ≤ high
+    world = heading + jnp.clip(wrap_angle(direction - heading), low, high)
+    along = (force[0] * jnp.cos(world) + force[1] * jnp.sin(world)) / params.apf.attraction_gain
+    factor = jnp.clip(along, 0.0, 1.0)
+    fallback = road_heading(edges, position, previous_direction)
+    return jnp.where(exists, wrap_angle(world), fallback), factor, exists
+
+
+def corridor_speed(position, speed, direction, obstacles: Obstacles, params: Params):
+    """Step 9 on a road: the speed from which the vehicle stops before the nearest sensed obstacle (at its
+    predicted position q̂_i) whose disc of radius r_i + r_v + ``planner.safety_margin`` the ray along ``direction``
+    (world) meets ahead, √(2·a_max·max(D − ``planner.stop_buffer``, 0)), D the distance along the ray to that disc;
+    about 4.5·10³ m/s (no limit) when it meets none. On a road APF cannot always swerve: it must be able to stop."""
+    ex, ey, sensed = predicted_offsets(position, speed, obstacles, params)
+    cos_d, sin_d = jnp.cos(direction), jnp.sin(direction)
+    along = cos_d * ex + sin_d * ey
+    across = cos_d * ey - sin_d * ex
+    reach = obstacles.radius + params.vehicle.radius + params.planner.safety_margin
+    met = sensed & (along > 0.0) & (jnp.abs(across) < reach)
+    entry = jnp.sqrt(jnp.where(met, reach * reach - across * across, 1.0))
+    distance = jnp.min(jnp.where(met, along - entry, 1e6))
+    room = distance - params.planner.stop_buffer
+    positive = room > 1e-9  # √ has an infinite slope at 0
+    return jnp.where(positive, jnp.sqrt(2.0 * params.vehicle.max_accel * jnp.where(positive, room, 1.0)), 0.0)
 
 
 def _filtered_direction(force_x, force_y, heading, previous_direction, params: Params):
@@ -173,33 +279,60 @@ def _filtered_direction(force_x, force_y, heading, previous_direction, params: P
 def apf_direction(position, heading, speed, obstacles: Obstacles, target, previous_direction, params: Params,
                   edges=None):
     """The APF planner for one vehicle: position (2,), world heading and speed (scalars), obstacles (N rows),
-    target (2,) the sub-target P(s), previous_direction φ_{s−1}.
+    target (2,) the sub-target P(s), previous_direction φ_{s−1}; ``edges`` the road or None.
 
     Returns (φ_s, has_candidate): the low-pass filtered world direction of the net force, in [−π, π], and False
-    only when the vehicle is inside an obstacle's enlarged disc (then the tracking law brakes).
+    when the vehicle is inside an obstacle's enlarged disc (then the tracking law brakes); on a road φ_s is the
+    admissible one (:func:`road_guard`), and has_candidate is also False when no direction is admissible.
     """
+    direction, _, has_candidate = _plan(position, heading, speed, obstacles, target, previous_direction, params,
+                                        edges)
+    return direction, has_candidate
+
+
+def _plan(position, heading, speed, obstacles, target, previous_direction, params: Params, edges):
+    """(φ_s, speed factor or None without edges, has_candidate): :func:`apf_direction` with the road's speed
+    factor."""
     force_x, force_y, inside = apf_force(position, heading, speed, obstacles, target, params, edges)
-    return _filtered_direction(force_x, force_y, heading, previous_direction, params), ~inside
+    direction = _filtered_direction(force_x, force_y, heading, previous_direction, params)
+    if edges is None:
+        return direction, None, ~inside
+    direction, factor, exists = road_guard(direction, position, heading, speed, edges, previous_direction,
+                                           (force_x, force_y), params)
+    factor = (factor, corridor_speed(position, speed, direction, obstacles, params))
+    return direction, factor, ~inside & exists
 
 
-def apf_unobstructed_direction(position, heading, target, previous_direction, params: Params):
-    """The direction APF would choose with no obstacle in view (attraction alone, the same filter and limit):
-    the reference against which the loop decides whether a command is *avoiding*."""
+def apf_unobstructed_direction(position, heading, speed, target, previous_direction, params: Params, edges=None):
+    """The direction APF would choose with no obstacle in view (attraction alone, on a road with the edges'
+    repulsion and :func:`road_guard`; the same filter and limit): the reference against which the loop decides
+    whether a command is *avoiding*. The road is not an obstacle: keeping to it is not avoiding."""
     ax, ay, _ = _unit(target[0] - position[0], target[1] - position[1], 0.0, 0.0)
-    return _filtered_direction(ax, ay, heading, previous_direction, params)
+    force_x, force_y = params.apf.attraction_gain * ax, params.apf.attraction_gain * ay
+    if edges is None:
+        return _filtered_direction(ax, ay, heading, previous_direction, params)
+    edge_x, edge_y = edge_repulsion(position, speed, edges, params)
+    direction = _filtered_direction(force_x + edge_x, force_y + edge_y, heading, previous_direction, params)
+    return road_guard(direction, position, heading, speed, edges, previous_direction, (force_x + edge_x,
+                      force_y + edge_y), params)[0]
 
 
 def hard_decision(situation: Situation, own, params: Params, context: Context, config: SimConfig) -> Decision:
-    """The APF decision (:func:`apf_direction`) through the tracking law; ``own`` is ``params.apf``. It deviates
-    when its direction is more than ``config.avoid_tolerance`` from :func:`apf_unobstructed_direction`'s. APF is
-    smooth already: it plans the same in every mode."""
+    """The APF decision (:func:`apf_direction`) through the tracking law, on a road with V_ref times the road's
+    speed factor (:func:`road_guard`); ``own`` is ``params.apf``. It deviates when its direction is more than
+    ``config.avoid_tolerance`` from :func:`apf_unobstructed_direction`'s. APF is smooth already: it plans the same
+    in every mode."""
     state = situation.state
-    direction, has_candidate = apf_direction(state.position, state.heading, state.speed, situation.obstacles,
+    direction, factor, has_candidate = _plan(state.position, state.heading, state.speed, situation.obstacles,
                                              situation.target, situation.previous_direction, params, context.edges)
-    unobstructed = apf_unobstructed_direction(state.position, state.heading, situation.target,
-                                              situation.previous_direction, params)
+    unobstructed = apf_unobstructed_direction(state.position, state.heading, state.speed, situation.target,
+                                              situation.previous_direction, params, context.edges)
     deviates = angle_difference(direction, unobstructed) > config.avoid_tolerance
-    control = follow_direction(situation, direction, has_candidate, params)
+    if factor is None:
+        control = follow_direction(situation, direction, has_candidate, params)
+    else:
+        control = follow_direction(situation, direction, has_candidate, params, speed_weight=factor[0],
+                                   speed_limit=factor[1])
     return Decision(control=control, direction=direction, has_candidate=has_candidate, deviates=deviates)
 
 
