@@ -60,14 +60,9 @@ from jaxavoid.core.geometry import (
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.model.obstacles import Obstacles, sensed_predicted_offsets
 from jaxavoid.model.params import Params, SimConfig
-from jaxavoid.model.road import (
-    closed_distance,
-    edge_lookahead,
-    edge_rows,
-    obstacle_room,
-    road_heading,
-)
+from jaxavoid.model.road import edge_rows, obstacle_room, road_heading
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction, product, soft_argmin
+from jaxavoid.planners.road_rules import ObstacleRows, close_to_edges, passage_speed_limit, target_reachable
 
 
 @pytree_dataclass
@@ -87,30 +82,6 @@ class BlockedIntervals:
     active: Any
     wrap_left_end: Any
     wrap_right_start: Any
-
-
-@pytree_dataclass
-class ObstacleRows:
-    """Step 1's obstacle rows of one decision, computed once and shared by the gap search, the sub-target test
-    and the closed-road speed limit (N rows).
-
-    Attributes:
-        low, high: (N,) blocked interval [β_i − γ_i, β_i + γ_i], vehicle frame, not yet clipped to the view; on a
-            road widened to the view's edge on a side that leaves no corridor (:func:`close_to_edges`).
-        sensed: (N,) bool.
-        offset_x, offset_y: (N,) predicted offsets q̂_i − p, world frame (eq 10).
-        grown: (N,) r_i + d_safe, the obstacle radius grown by the safety margin, m.
-        room: (N, 2) room the disc grown by the safety margin leaves to the (left, right) edge, m
-            (:func:`~jaxavoid.model.road.obstacle_room`); None off road.
-    """
-
-    low: Any
-    high: Any
-    sensed: Any
-    offset_x: Any
-    offset_y: Any
-    grown: Any
-    room: Any = None
 
 
 @pytree_dataclass
@@ -147,13 +118,14 @@ class SectorAnalysis:
 
 def obstacle_rows(position, heading, speed, obstacles: Obstacles, params: Params, edges=None) -> ObstacleRows:
     """Step 1's obstacle rows for one vehicle at ``position`` (2,) with world ``heading`` and ``speed``
-    (:class:`ObstacleRows`).
+    (:class:`~jaxavoid.planners.road_rules.ObstacleRows`).
 
     Obstacle i is sensed when valid and ‖q_i − p‖ − r_i ≤ sensing range. It is seen at q_i + τ_i·u_i with
     τ_i = min(max(‖q_i − p‖ − r_i − r_v, 0) / max(v, v_min), prediction horizon) (eq 10), at centre angle β_i and
     distance d_i in the vehicle frame, and blocks [β_i − γ_i, β_i + γ_i], γ_i = asin(R_i/d_i) (π/2 when d_i ≤ R_i,
     the vehicle inside the enlarged disc). On a road (``edges``) an interval is widened to the view's edge on a
-    side where the obstacle leaves no corridor to the road's edge (:func:`close_to_edges`).
+    side where the obstacle leaves no corridor to the road's edge
+    (:func:`~jaxavoid.planners.road_rules.close_to_edges`).
 
     Components are handled separately (x and y, no (…, 2) reductions) and the centre angle comes from rotating
     the offset into the vehicle frame, so no angle needs wrapping: both matter for speed on the CPU.
@@ -203,56 +175,6 @@ def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Pa
         start=jnp.where(active, start, half_fov), end=jnp.where(active, end, half_fov), active=active,
         wrap_left_end=jnp.maximum(wrap_left_end, -half_fov), wrap_right_start=jnp.minimum(wrap_right_start, half_fov),
     )
-
-
-def passage_speed_limit(heading, rows: ObstacleRows, params: Params, edges):
-    """The speed from which the vehicle can still stop before a closed road, m/s (+inf when the road ahead is
-    open; None without edges): √(2·a_max·max(D − r_v − ``stop_buffer``, 0)), D the distance of the nearest
-    obstacle ahead that leaves no corridor for the vehicle beside it (:func:`~jaxavoid.model.road.
-    passage_stop_distance`, obstacles as the sector analysis sees them: its ``rows``, :func:`obstacle_rows`).
-    Without it a closed passage is found only when its free sector vanishes, nearer than the braking distance."""
-    if edges is None:
-        return None
-    planner, vehicle = params.planner, params.vehicle
-    ex, ey = rows.offset_x, rows.offset_y
-    ahead = jnp.cos(heading) * ex + jnp.sin(heading) * ey > 0.0
-    corridor = 2.0 * vehicle.radius + planner.edge_margin
-    distance = closed_distance(ex, ey, rows.room, rows.grown, rows.sensed & ahead, corridor)
-    room = jnp.minimum(distance - vehicle.radius - planner.stop_buffer, 1e6)
-    positive = room > 1e-9  # √ has an infinite slope at 0: its gradient would be NaN there
-    return jnp.where(positive, jnp.sqrt(2.0 * vehicle.max_accel * jnp.where(positive, room, 1.0)), 0.0)
-
-
-def close_to_edges(low, high, room, params: Params):
-    """Obstacle intervals [low, high] (N,) widened to the view's edge on each side where the obstacle, grown by the
-    safety margin, leaves less than the vehicle's corridor 2·r_v + ``edge_margin`` to the road's edge (``room``
-    (N, 2), :func:`~jaxavoid.model.road.obstacle_room`): nothing passes there, however free the directions between
-    the obstacle and the edge look within the edges' look-ahead. (The road's left is the vehicle's left while it
-    drives along the road.)"""
-    planner = params.planner
-    corridor = 2.0 * params.vehicle.radius + planner.edge_margin
-    half_fov = 0.5 * planner.fov
-    high = jnp.where(room[:, 0] < corridor, jnp.maximum(high, half_fov), high)
-    low = jnp.where(room[:, 1] < corridor, jnp.minimum(low, -half_fov), low)
-    return low, high
-
-
-def target_reachable(position, heading, speed, rows: ObstacleRows, target, target_distance, params: Params, edges):
-    """Whether the ray toward the sub-target (vehicle-frame angle ``target``) is clear as far as the sub-target: no
-    sensed obstacle interval of step 1 holds it, and neither road side within min(L(v), ρ) does. The gap search
-    looks for the edges up to L(v) in every direction, so the ray toward a sub-target nearer than L(v) is judged
-    beyond it: after an avoidance on a straight road, the way back to the lane meets the far edge past the
-    sub-target and is refused, and the car stays in the oncoming lane. The relaxed planner has no
-    counterpart: its sub-target weight comes from the gaps alone. ``rows``: step 1's (:func:`obstacle_rows`)."""
-    low, high, sensed = rows.low, rows.high, rows.sensed
-    lookahead = jnp.minimum(edge_lookahead(speed, params), target_distance)
-    centre, half, edge_sensed = edge_rows(position, heading, speed, edges, params, lookahead)
-    low = jnp.concatenate([low, centre - half])
-    high = jnp.concatenate([high, centre + half])
-    sensed = jnp.concatenate([sensed, edge_sensed])
-    covered = functools.reduce(jnp.logical_or, [(low <= angle) & (angle <= high)
-                                                for angle in (target, target + TWO_PI, target - TWO_PI)])
-    return ~jnp.any(sensed & covered) & (jnp.abs(target) <= 0.5 * params.planner.fov)
 
 
 def free_gaps(blocked: BlockedIntervals, half_fov, *, unroll: bool = True):
