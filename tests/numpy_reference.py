@@ -110,6 +110,14 @@ DEFAULT_PARAMS = {
         "edge_preview": 1.0,  # s, Lh = min(v * edge_preview + edge_lookahead, sensing_range)
         "edge_lookahead": 2.0,  # m
         "stop_buffer": 2.0,  # m, closed road ahead: v_ref <= sqrt(2 a_max max(D - r_v - stop_buffer, 0))
+        "lane_width": 3.5,  # m, spec "Lanes and gaps": the ego lane, measured from the right edge
+        "gap_range": 100.0,  # m, oncoming cars within this surface distance count for gap acceptance
+        "gap_margin": 2.0,  # s, time to spare before an oncoming car arrives
+        "pass_accel": 2.0,  # m/s^2, acceleration assumed while passing
+        "pass_return": 8.0,  # m, back in the lane this far past the blocking obstacle
+        "follow_buffer": 3.0,  # m, car following: gap kept behind a car ahead in the lane
+        "wait_buffer": 8.0,  # m, kept to its lane: the closed-road cap's buffer
+        "follow_decel": 2.0,  # m/s^2, car following and the kept lane's closed-road cap brake at this
     },
     "reward": {
         "r_goal": 15.0,
@@ -438,8 +446,9 @@ def _road_direction(p, a, b, ok, fallback):
         return float(fallback)
     return float(math.atan2(total[1], total[0]))
 
-def _closed_road_speed(p, theta, v, q, u, r, valid, a, b, ok, prm):
-    """Spec "Road edges": the speed cap before a closed road (+inf when open)."""
+def _closed_road_speed(p, theta, v, q, u, r, valid, a, b, ok, prm, decel=None, buffer=None):
+    """Spec "Road edges": the speed cap before a closed road (+inf when open); spec "Lanes and gaps": with the lane
+    kept, braking at ``decel`` to ``buffer`` instead of a_max to stop_buffer."""
     veh, pl = prm["vehicle"], prm["planner"]
     r_v = veh["radius"]
     nearest = math.inf
@@ -462,7 +471,71 @@ def _closed_road_speed(p, theta, v, q, u, r, valid, a, b, ok, prm):
             nearest = min(nearest, float(np.hypot(*offset)) - grown)
     if not math.isfinite(nearest):
         return math.inf
-    return math.sqrt(2.0 * veh["max_accel"] * max(nearest - r_v - pl["stop_buffer"], 0.0))
+    decel = veh["max_accel"] if decel is None else decel
+    buffer = pl["stop_buffer"] if buffer is None else buffer
+    return math.sqrt(2.0 * decel * max(nearest - r_v - buffer, 0.0))
+
+
+# ----------------------------------------------------------------------------------------------
+# spec "Lanes and gaps" (method "paper" on a road): gap acceptance and car following
+# ----------------------------------------------------------------------------------------------
+def _right_distance(point, a, b, ok):
+    """e_R: the signed distance of ``point`` to the right edge (+inf without a valid right segment)."""
+    return _nearest_per_side(np.asarray(point, dtype=np.float64), a, b, ok)[1][1]
+
+
+def _lane_edges(a, b, ok, width):
+    """The road with its left edge replaced by the lane line: every right segment shifted ``width`` along its own
+    left normal (the right edge unchanged)."""
+    seg = b[1] - a[1]
+    length = np.maximum(np.hypot(seg[:, 0], seg[:, 1]), 1e-9)
+    shift = np.stack([-seg[:, 1], seg[:, 0]], axis=-1) / length[:, None] * width
+    return np.stack([a[1] + shift, a[1]]), np.stack([b[1] + shift, b[1]]), np.stack([ok[1], ok[1]])
+
+
+def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm):
+    """Spec "Lanes and gaps": (keep_lane, follow_limit) for the vehicle at p, obstacles at their current q, u."""
+    veh, pl = prm["vehicle"], prm["planner"]
+    r_v, width = veh["radius"], pl["lane_width"]
+    corridor = 2.0 * r_v + pl["edge_margin"]
+    road = _road_direction(p, a, b, ok, theta)
+    along_unit = np.array([math.cos(road), math.sin(road)])
+    in_lane = _right_distance(p, a, b, ok) < width
+    candidates = []  # (along, index) of the rows that block the lane
+    rows = []
+    for i in range(len(r)):
+        e = q[i] - p
+        along, forward = float(e @ along_unit), float(u[i] @ along_unit)
+        right = _right_distance(q[i], a, b, ok)
+        surface = float(np.hypot(*e)) - r[i]
+        sensed = bool(valid[i]) and surface <= pl["sensing_range"]
+        grown = r[i] + pl["safety_margin"]
+        rows.append((along, forward, right, surface, sensed))
+        if sensed and along > 0.0 and right - grown < corridor and width - right - grown < corridor:
+            candidates.append((along, i))
+    gain = lead = 0.0
+    if candidates:
+        nearest = min(along for along, _ in candidates)
+        first = [i for along, i in candidates if along == nearest]
+        gain = max(rows[i][0] + r[i] + pl["safety_margin"] for i in first) + r_v + pl["pass_return"]
+        lead = max(0.0, max(rows[i][1] for i in first))
+    w = v - lead
+    root = w * w + 2.0 * pl["pass_accel"] * gain
+    root = math.sqrt(root) if root > 1e-18 else 0.0
+    time = max((root - w) / pl["pass_accel"], gain / max(veh["max_speed"] - lead, 0.1))
+    travel = gain + lead * time
+    allowed = True
+    follow = math.inf
+    for i, (along, forward, right, surface, sensed) in enumerate(rows):
+        closing = -forward
+        if (valid[i] and surface <= pl["gap_range"] and right > width and closing > 0.5
+                and along + r[i] + r_v > 0.0):
+            slack = along - closing * (time + pl["gap_margin"]) - (r[i] + r_v + pl["safety_margin"]) - travel
+            allowed = allowed and slack >= 0.0
+        if sensed and right - r[i] < width and forward > 0.5 and along > 0.0 and in_lane:
+            room = min(surface - r_v - pl["follow_buffer"], 1e6)
+            follow = min(follow, forward + (math.sqrt(2.0 * pl["follow_decel"] * room) if room > 1e-9 else 0.0))
+    return in_lane and not allowed, follow
 
 
 def edge_intervals(p, theta, v, edge_start, edge_end, edge_valid, prm=None):
@@ -860,19 +933,27 @@ def simulate(
         phi_d_dot = (rel[0] * rel_dot[1] - rel[1] * rel_dot[0]) / max(rho2, 0.25)
 
         # 2. planner at the obstacles' current positions
-        edge_rows = _edge_intervals(p, theta, v, *edges, prm) if has_road else None  # spec "Road edges"
-        road = (*edges, rho) if has_road else None
+        keep_lane, follow = False, math.inf
+        step_edges = edges
+        if has_road:  # spec "Lanes and gaps": gap acceptance keeps the car to its lane
+            keep_lane, follow = _lane_rules(p, theta, v, q, u, r, ok, *edges, prm)
+            if keep_lane:
+                step_edges = _lane_edges(*edges, pl["lane_width"])
+        edge_rows = _edge_intervals(p, theta, v, *step_edges, prm) if has_road else None  # spec "Road edges"
+        road = (*step_edges, rho) if has_road else None
         plan = _planner(p, theta, v, q, u, r, ok, phi_d, phi_prev, prm, candidates, edge_rows, road)
         phi_s, has = plan["direction"], plan["has_candidate"]
         if edge_rows is not None and not has:  # spec "Road edges": brake along the road
-            phi_s = _road_direction(p, *edges, phi_prev)
+            phi_s = _road_direction(p, *step_edges, phi_prev)
 
-        # 3. tracking law (eq 6-7)
+        # 3. tracking law (eq 6-7); with the lane kept the car drives on without a candidate (spec "Lanes and gaps")
         dphi = float(wrap(phi_s - theta))
         omega_ref = trk["k"] * dphi + phi_d_dot
-        v_ref = min(max(trk["speed_gain"] * rho * math.cos(dphi), 0.0), veh["max_speed"]) if has else 0.0
+        moves = has or keep_lane
+        v_ref = min(max(trk["speed_gain"] * rho * math.cos(dphi), 0.0), veh["max_speed"]) if moves else 0.0
         if edge_rows is not None:
-            v_ref = min(v_ref, _closed_road_speed(p, theta, v, q, u, r, ok, *edges, prm))
+            decel, buffer = (pl["follow_decel"], pl["wait_buffer"]) if keep_lane else (None, None)
+            v_ref = min(v_ref, _closed_road_speed(p, theta, v, q, u, r, ok, *step_edges, prm, decel, buffer), follow)
 
         # 4. low-level mapping
         a_cmd = trk["accel_gain"] * (v_ref - v)

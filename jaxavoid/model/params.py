@@ -79,6 +79,8 @@ class PlannerParams:
     k1–k3 default to VFH+'s (5, 2, 2), which satisfy k1 > k2 + k3 so that the sub-target direction wins whenever
     it is free. ``prediction_horizon`` caps the time-to-reach at which each obstacle is predicted (eq 10);
     ``side_bias`` is an *addition* that breaks exact left/right ties (perfectly symmetric scenes) toward the left.
+    The edge and lane fields (from ``edge_margin`` on) are *additions* for roads
+    (:mod:`jaxavoid.planners.road_rules`); without road edges they do nothing.
     """
 
     k1: Any = _param(5.0, NON_NEGATIVE, "", "weight of Δ(φ_c, φ_T), the sub-target direction")
@@ -96,6 +98,14 @@ class PlannerParams:
     edge_preview: Any = _param(1.0, NON_NEGATIVE, "s", "edges block directions within v·this + edge_lookahead")
     edge_lookahead: Any = _param(2.0, NON_NEGATIVE, "m",
                                  "edges block directions within v·edge_preview + this (capped by the sensing range)")
+    lane_width: Any = _param(3.5, POSITIVE, "m", "the ego lane: this wide from the right edge (its lane line beyond)")
+    gap_range: Any = _param(100.0, NON_NEGATIVE, "m", "oncoming cars this near (surface) count for gap acceptance")
+    gap_margin: Any = _param(2.0, NON_NEGATIVE, "s", "gap acceptance: time to spare before an oncoming car arrives")
+    pass_accel: Any = _param(2.0, POSITIVE, "m/s²", "gap acceptance: acceleration assumed while passing")
+    pass_return: Any = _param(8.0, NON_NEGATIVE, "m", "gap acceptance: back in the lane this far past the obstacle")
+    follow_buffer: Any = _param(3.0, NON_NEGATIVE, "m", "car following: gap kept behind a car ahead in the lane")
+    wait_buffer: Any = _param(8.0, NON_NEGATIVE, "m", "kept to its lane: wait this far behind what closes it")
+    follow_decel: Any = _param(2.0, POSITIVE, "m/s²", "car following and keeping to the lane: braking in the caps")
 
 
 @pytree_dataclass
@@ -177,6 +187,7 @@ class RelaxationParams:
                                      "clearance penalty")
     goal_softness: Any = _param(0.1, POSITIVE, "m", "sigmoid width of the goal indicator (eq 13 and finish line)")
     dwa_temperature: Any = _param(0.05, POSITIVE, "", "τ of the softmax over the DWA samples' scores")
+    gap_softness: Any = _param(1.0, POSITIVE, "m", "relaxed gap acceptance: sigmoid width of the slack")
 
 
 @pytree_dataclass

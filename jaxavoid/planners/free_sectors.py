@@ -44,6 +44,7 @@ and the speed reference is V_ref·h (the hard planner brakes, V_ref = 0, without
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -62,7 +63,15 @@ from jaxavoid.model.obstacles import Obstacles, sensed_predicted_offsets
 from jaxavoid.model.params import Params, SimConfig
 from jaxavoid.model.road import edge_rows, obstacle_room, road_heading
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction, product, soft_argmin
-from jaxavoid.planners.road_rules import ObstacleRows, close_to_edges, passage_speed_limit, target_reachable
+from jaxavoid.planners.road_rules import (
+    ObstacleRows,
+    close_to_edges,
+    lane_view,
+    passage_speed_limit,
+    restricted_edges,
+    soft_restriction,
+    target_reachable,
+)
 
 
 @pytree_dataclass
@@ -361,35 +370,84 @@ def soft_sector_choice(position, heading, speed, obstacles: Obstacles, target_di
                       candidate_weight=weight, probability=probability)
 
 
+def lane_rules(situation: Situation, params: Params, edges):
+    """On a road: the lane rules' judgement (:func:`~jaxavoid.planners.road_rules.lane_view`, the road's direction
+    from :func:`~jaxavoid.model.road.road_heading`); None without edges."""
+    if edges is None:
+        return None
+    state = situation.state
+    direction = road_heading(edges, state.position, state.heading)
+    return lane_view(state.position, state.speed, situation.obstacles, params, edges, direction)
+
+
+def _speed_limit(heading, rows, params: Params, edges, lane, kept=None):
+    """The road's speed caps: a closed road ahead (:func:`~jaxavoid.planners.road_rules.passage_speed_limit`,
+    braking at ``follow_decel`` to ``wait_buffer`` where the lane is ``kept``) and car following
+    (``lane.follow_limit``); None without edges."""
+    if lane is None:
+        return passage_speed_limit(heading, rows, params, edges)
+    kept = lane.restrict if kept is None else kept
+    planner = params.planner
+    decel = jnp.where(kept, planner.follow_decel, params.vehicle.max_accel)
+    buffer = jnp.where(kept, planner.wait_buffer, planner.stop_buffer)
+    return jnp.minimum(passage_speed_limit(heading, rows, params, edges, decel, buffer), lane.follow_limit)
+
+
 def hard_decision(situation: Situation, own, params: Params, context: Context, config: SimConfig) -> Decision:
     """The paper's decision (eq 18–20, hard argmin), then the tracking law toward φ_s (eq 6–7). ``own`` is
     ``params.planner``. It deviates when φ_s is more than ``config.avoid_tolerance`` from φ_T: with every angle
     free φ_T is a candidate, and eq 20 gives every other candidate a cost at least (k1 − k2 − k3)·Δ(φ_c, φ_T)
-    higher, so φ_T is the unobstructed choice whenever k1 ≥ k2 + k3, as in the defaults and VFH+."""
-    state = situation.state
-    rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, context.edges)
+    higher, so φ_T is the unobstructed choice whenever k1 ≥ k2 + k3, as in the defaults and VFH+. On a road, where
+    gap acceptance refuses to leave the lane, the lane line is the road's left edge (:mod:`~jaxavoid.planners.
+    road_rules`)."""
+    state, edges = situation.state, context.edges
+    lane = lane_rules(situation, params, edges)
+    if lane is not None:
+        edges = restricted_edges(edges, lane.restrict, params)
+    rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, edges)
     sectors = analyse_sectors(state.position, state.heading, state.speed, situation.obstacles,
                               situation.target_direction, situation.previous_direction, params,
-                              candidates=config.candidates, edges=context.edges, target_distance=situation.rho,
-                              rows=rows)
+                              candidates=config.candidates, edges=edges, target_distance=situation.rho, rows=rows)
     deviates = angle_difference(sectors.direction, situation.target_direction) > config.avoid_tolerance
-    limit = passage_speed_limit(state.heading, rows, params, context.edges)
-    control = follow_direction(situation, sectors.direction, sectors.has_candidate, params, speed_limit=limit)
+    limit = _speed_limit(state.heading, rows, params, edges, lane)
+    # Kept to its lane, the car without a candidate still drives on along the lane up to the road rules' caps:
+    # whatever stands in the lane closes it, and the closed-road cap stops the car behind it.
+    moves = sectors.has_candidate if lane is None else sectors.has_candidate | lane.restrict
+    control = follow_direction(situation, sectors.direction, moves, params, speed_limit=limit)
     return Decision(control=control, direction=sectors.direction, has_candidate=sectors.has_candidate,
                     deviates=deviates, diagnostics=sectors)
 
 
-def relaxed_decision(situation: Situation, own, params: Params, context: Context, config: SimConfig) -> Decision:
-    """The relaxed decision: the soft argmin direction, V_ref·h; has_candidate is h > ½, and deviates compares φ_s
-    with φ_T (a diagnostic: the relaxed metrics judge nothing)."""
+def _relaxed_on(situation: Situation, params: Params, config: SimConfig, edges, lane, kept=False):
+    """The relaxed choice and its control with the road ``edges`` (SoftChoice, Control), ``kept``: the lane's."""
     state = situation.state
-    rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, context.edges)
+    rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, edges)
     soft = soft_sector_choice(state.position, state.heading, state.speed, situation.obstacles,
                               situation.target_direction, situation.previous_direction, params,
-                              candidates=config.candidates, edges=context.edges, rows=rows)
-    limit = passage_speed_limit(state.heading, rows, params, context.edges)
-    control = follow_direction(situation, soft.direction, True, params, speed_weight=soft.has_weight,
-                               speed_limit=limit)
+                              candidates=config.candidates, edges=edges, rows=rows)
+    limit = _speed_limit(state.heading, rows, params, edges, lane, kept)
+    weight = 1.0 if kept else soft.has_weight  # kept to its lane the car drives on up to the caps, as the hard one
+    return soft, follow_direction(situation, soft.direction, True, params, speed_weight=weight, speed_limit=limit)
+
+
+def relaxed_decision(situation: Situation, own, params: Params, context: Context, config: SimConfig) -> Decision:
+    """The relaxed decision: the soft argmin direction, V_ref·h; has_candidate is h > ½, and deviates compares φ_s
+    with φ_T (a diagnostic: the relaxed metrics judge nothing). On a road the decisions with the road's edges and
+    with the lane's are blended by the soft gap acceptance's weight k (:func:`~jaxavoid.planners.road_rules.
+    soft_restriction`): the controls linearly, the directions as unit vectors, h linearly."""
+    edges = context.edges
+    lane = lane_rules(situation, params, edges)
+    soft, control = _relaxed_on(situation, params, config, edges, lane)
+    if lane is not None:
+        keep = soft_restriction(lane, params)
+        kept, kept_control = _relaxed_on(situation, params, config, restricted_edges(edges, True, params), lane,
+                                         True)
+        control = jax.tree_util.tree_map(lambda road, own_lane: (1.0 - keep) * road + keep * own_lane,
+                                         control, kept_control)
+        x = (1.0 - keep) * jnp.cos(soft.direction) + keep * jnp.cos(kept.direction)
+        y = (1.0 - keep) * jnp.sin(soft.direction) + keep * jnp.sin(kept.direction)
+        soft = dataclasses.replace(soft, direction=safe_atan2(y, x, fallback=soft.direction),
+                                   has_weight=(1.0 - keep) * soft.has_weight + keep * kept.has_weight)
     deviates = angle_difference(soft.direction, situation.target_direction) > config.avoid_tolerance
     return Decision(control=control, direction=soft.direction, has_candidate=soft.has_weight > 0.5,
                     deviates=deviates, diagnostics=soft)

@@ -3,7 +3,9 @@ free-sector search (:mod:`jaxavoid.planners.free_sectors`, eq 18–20) cannot se
 
 - :func:`close_to_edges`: an obstacle that leaves no corridor to an edge blocks every direction past it on that side;
 - :func:`target_reachable`: the sub-target direction is judged as far as the sub-target, not the edges' look-ahead;
-- :func:`passage_speed_limit`: the speed from which the vehicle can still stop before a closed road.
+- :func:`passage_speed_limit`: the speed from which the vehicle can still stop before a closed road;
+- :func:`lane_view`: gap acceptance (the lane is left to pass only when the oncoming traffic leaves time: else the
+  lane line is the road's left edge, :func:`restricted_edges`) and car following (a speed cap behind a car ahead).
 
 All of them act only on a road (``edges`` not None); step 1's obstacle rows (:class:`ObstacleRows`, N rows) are
 shared with the sector analysis.
@@ -14,12 +16,15 @@ from __future__ import annotations
 import functools
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 
-from jaxavoid.core.geometry import TWO_PI
+from jaxavoid.core.geometry import TWO_PI, safe_hypot, safe_sqrt
 from jaxavoid.core.pytree import pytree_dataclass
+from jaxavoid.model.obstacles import Obstacles, sensed_mask
 from jaxavoid.model.params import Params
-from jaxavoid.model.road import closed_distance, edge_lookahead, edge_rows
+from jaxavoid.model.road import RoadEdges, closed_distance, edge_lookahead, edge_rows, side_edge_distances
+from jaxavoid.planners.base import CLEARANCE_CAP, product
 
 
 @pytree_dataclass
@@ -46,9 +51,10 @@ class ObstacleRows:
     room: Any = None
 
 
-def passage_speed_limit(heading, rows: ObstacleRows, params: Params, edges):
+def passage_speed_limit(heading, rows: ObstacleRows, params: Params, edges, decel=None, buffer=None):
     """The speed from which the vehicle can still stop before a closed road, m/s (+inf when the road ahead is
-    open; None without edges): √(2·a_max·max(D − r_v − ``stop_buffer``, 0)), D the distance of the nearest
+    open; None without edges): √(2·b·max(D − r_v − B, 0)), b = ``decel`` (default a_max), B = ``buffer`` (default
+    ``stop_buffer``), D the distance of the nearest
     obstacle ahead that leaves no corridor for the vehicle beside it (:func:`~jaxavoid.model.road.
     passage_stop_distance`, obstacles as the sector analysis sees them: its ``rows``,
     :func:`~jaxavoid.planners.free_sectors.obstacle_rows`).
@@ -60,9 +66,11 @@ def passage_speed_limit(heading, rows: ObstacleRows, params: Params, edges):
     ahead = jnp.cos(heading) * ex + jnp.sin(heading) * ey > 0.0
     corridor = 2.0 * vehicle.radius + planner.edge_margin
     distance = closed_distance(ex, ey, rows.room, rows.grown, rows.sensed & ahead, corridor)
-    room = jnp.minimum(distance - vehicle.radius - planner.stop_buffer, 1e6)
+    buffer = planner.stop_buffer if buffer is None else buffer
+    room = jnp.minimum(distance - vehicle.radius - buffer, 1e6)
     positive = room > 1e-9  # √ has an infinite slope at 0: its gradient would be NaN there
-    return jnp.where(positive, jnp.sqrt(2.0 * vehicle.max_accel * jnp.where(positive, room, 1.0)), 0.0)
+    decel = vehicle.max_accel if decel is None else decel
+    return jnp.where(positive, jnp.sqrt(2.0 * decel * jnp.where(positive, room, 1.0)), 0.0)
 
 
 def close_to_edges(low, high, room, params: Params):
@@ -97,3 +105,109 @@ def target_reachable(position, heading, speed, rows: ObstacleRows, target, targe
                                                 for angle in (target, target + TWO_PI, target - TWO_PI)])
     return ~jnp.any(sensed & covered) & (jnp.abs(target) <= 0.5 * params.planner.fov)
 
+
+
+@pytree_dataclass
+class LaneView:
+    """The lane rules' judgement of one decision on a road (``tests/closed_loop_spec.md``, "Lanes and gaps").
+
+    Attributes:
+        in_lane: bool, the vehicle's centre is in its own lane: less than ``lane_width`` from the right edge.
+        slack: (N,) gap acceptance's slack of each oncoming car, m (+inf for rows that are no oncoming car).
+        allowed: bool, every slack ≥ 0: the oncoming traffic leaves time to pass.
+        restrict: bool, in its lane and not allowed: the lane line becomes the road's left edge.
+        follow_limit: the car-following speed cap, m/s (+inf without a car ahead in the lane).
+    """
+
+    in_lane: Any
+    slack: Any
+    allowed: Any
+    restrict: Any
+    follow_limit: Any
+
+
+def lane_line(edges: RoadEdges, width) -> RoadEdges:
+    """The road with its left edge replaced by the lane line: each right-edge segment shifted ``width`` m to its
+    left (its own normal; on the generators' gently curved roads the shifted segments meet within millimetres)."""
+    ux = edges.end[1, :, 0] - edges.start[1, :, 0]
+    uy = edges.end[1, :, 1] - edges.start[1, :, 1]
+    length = jnp.maximum(safe_hypot(ux, uy), 1e-9)
+    shift = jnp.stack([-uy / length, ux / length], axis=-1) * width
+    return RoadEdges(start=jnp.stack([edges.start[1] + shift, edges.start[1]]),
+                     end=jnp.stack([edges.end[1] + shift, edges.end[1]]),
+                     valid=jnp.stack([edges.valid[1], edges.valid[1]]))
+
+
+def restricted_edges(edges: RoadEdges, restrict, params: Params) -> RoadEdges:
+    """``edges``, or the lane (:func:`lane_line`) where ``restrict``: the car keeps to its lane, and the road rules
+    (a closed road ahead, :func:`passage_speed_limit`) stop it behind what blocks the lane."""
+    lane = lane_line(edges, params.planner.lane_width)
+    return RoadEdges(start=jnp.where(restrict, lane.start, edges.start), end=jnp.where(restrict, lane.end, edges.end),
+                     valid=jnp.where(restrict, lane.valid, edges.valid))
+
+
+def pass_time(distance, relative_speed, accel, top_speed):
+    """Time to gain ``distance`` m on a car ahead at ``relative_speed`` (ego minus it) accelerating at ``accel``:
+    (√(w² + 2aX) − w)/a, and at least X over the speed ``top_speed`` (v_max minus the car's speed)."""
+    accelerating = (safe_sqrt(relative_speed * relative_speed + 2.0 * accel * distance) - relative_speed) / accel
+    return jnp.maximum(accelerating, distance / jnp.maximum(top_speed, 0.1))
+
+
+def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: RoadEdges, direction) -> LaneView:
+    """Gap acceptance and car following for one vehicle (:class:`LaneView`); ``direction`` the road's world
+    direction at the vehicle (:func:`~jaxavoid.model.road.road_heading`), obstacles at their current positions
+    q_i with velocities u_i, lanes told by the signed distance e_R to the right edge (N rows).
+
+    Gap acceptance: the blocking row B is the nearest sensed row ahead (along the road) that leaves less than the
+    corridor 2·r_v + ``edge_margin`` both to the right edge and to the lane line (grown by the safety margin):
+    passing it means leaving the lane. Gaining X = ℓ_B + G_B + r_v +
+    ``pass_return`` on it (ℓ the distance along the road, G = r + d_safe; X = 0 without B) takes T
+    (:func:`pass_time`, ``pass_accel``), during which the vehicle covers X + w_B·T. An oncoming car j (valid,
+    within ``gap_range``, e_R(q_j) > ``lane_width``, closing at c_j = −u_j·dir > 0.5 m/s, not yet passed) moves by
+    eq 10 at constant velocity; its slack is ℓ_j − c_j·(T + ``gap_margin``) − (r_j + r_v + d_safe) − (X + w_B·T).
+
+    Car following: behind a car ahead in the lane (sensed, e_R(q_i) − r_i < ``lane_width``, u_i·dir = w_i > 0.5
+    m/s), v ≤ w_i + √(2·b·max(g_i − ``follow_buffer``, 0)), g_i its current surface distance, b =
+    ``follow_decel`` (below a_max: the tracking law lags behind a cap that falls at a_max).
+    """
+    planner, vehicle = params.planner, params.vehicle
+    width, corridor = planner.lane_width, 2.0 * vehicle.radius + planner.edge_margin
+    cos_d, sin_d = jnp.cos(direction), jnp.sin(direction)
+    in_lane = side_edge_distances(edges, position)[1] < width
+    dx, dy = obstacles.position[:, 0] - position[0], obstacles.position[:, 1] - position[1]
+    along = cos_d * dx + sin_d * dy
+    forward = cos_d * obstacles.velocity[:, 0] + sin_d * obstacles.velocity[:, 1]
+    right = jax.vmap(lambda point: side_edge_distances(edges, point)[1])(obstacles.position)
+    sensed = sensed_mask(obstacles, position, planner.sensing_range)
+    grown = obstacles.radius + planner.safety_margin
+    blocking = sensed & (along > 0.0) & (right - grown < corridor) & (width - right - grown < corridor)
+    nearest = jnp.min(jnp.where(blocking, along, jnp.inf))
+    first = blocking & (along == nearest)
+    found = jnp.any(blocking)
+    carried = jnp.max(jnp.where(first, along + grown, -jnp.inf))
+    gain = jnp.where(found, carried + vehicle.radius + planner.pass_return, 0.0)
+    lead = jnp.where(found, jnp.maximum(jnp.max(jnp.where(first, forward, -jnp.inf)), 0.0), 0.0)
+    time = pass_time(gain, speed - lead, planner.pass_accel, vehicle.max_speed - lead)
+    travel = gain + lead * time
+    surface = safe_hypot(dx, dy) - obstacles.radius
+    closing = -forward
+    oncoming = (obstacles.valid & (surface <= planner.gap_range) & (right > width) & (closing > 0.5)
+                & (along + obstacles.radius + vehicle.radius > 0.0))
+    reach = obstacles.radius + vehicle.radius + planner.safety_margin
+    slack = jnp.where(oncoming, along - closing * (time + planner.gap_margin) - reach - travel, jnp.inf)
+    allowed = jnp.all(slack >= 0.0)
+    ahead = sensed & (right - obstacles.radius < width) & (forward > 0.5) & (along > 0.0) & in_lane
+    room = jnp.minimum(surface - vehicle.radius - planner.follow_buffer, 1e6)
+    positive = room > 1e-9  # √ has an infinite slope at 0
+    cap = forward + jnp.where(positive, jnp.sqrt(2.0 * planner.follow_decel * jnp.where(positive, room, 1.0)), 0.0)
+    follow_limit = jnp.min(jnp.where(ahead, cap, jnp.inf))
+    return LaneView(in_lane=in_lane, slack=slack, allowed=allowed, restrict=in_lane & ~allowed,
+                    follow_limit=follow_limit)
+
+
+def soft_restriction(view: LaneView, params: Params):
+    """The relaxed gap acceptance: the weight that the lane is kept, [in lane]·(1 − Π_j σ(slack_j / s)),
+    s = ``relaxation.gap_softness`` (slack +inf: factor 1); it tends to ``view.restrict`` as s → 0."""
+    scaled = jnp.minimum(view.slack, CLEARANCE_CAP) / params.relaxation.gap_softness
+    allowed = product(jax.nn.sigmoid(scaled))
+    return jnp.where(view.in_lane, 1.0 - allowed, 0.0)

@@ -1,0 +1,179 @@
+"""Gap acceptance and car following of the paper's planner on a road (``jaxavoid.planners.road_rules``, spec
+"Lanes and gaps"): hand-computed judgements, small hand-built scenes against the NumPy reference, the collision each
+rule prevents, and nothing without edges."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxavoid as ja
+from jaxavoid.model.obstacles import Obstacles
+from jaxavoid.model.road import edges_from_polylines
+from jaxavoid.planners.road_rules import lane_line, lane_view, pass_time
+from tests import numpy_reference
+
+STRAIGHT = np.array([[0.0, 0.0], [150.0, 0.0]])
+LEFT = STRAIGHT + [0.0, 5.25]
+RIGHT = STRAIGHT - [0.0, 1.75]
+GAP_OFF = {"planner.gap_range": 0.0}  # no oncoming car is ever considered: every pass is accepted
+
+
+def _edges():
+    return edges_from_polylines(LEFT, RIGHT, 1, jnp.float32)
+
+
+def _obstacles(position, velocity):
+    count = len(position)
+    return Obstacles(position=jnp.asarray(position, jnp.float32), velocity=jnp.asarray(velocity, jnp.float32),
+                     radius=jnp.ones(count, jnp.float32), valid=jnp.ones(count, bool))
+
+
+def _view(position, velocity, params=None):
+    return lane_view(jnp.zeros(2), jnp.float32(10.0), _obstacles(position, velocity), params or ja.Params(), _edges(),
+                     jnp.float32(0.0))
+
+
+def test_pass_time_by_hand():
+    """Gaining 31 m from 10 m/s at 2 m/s²: (√(100 + 124) − 10)/2 = 2.4833 s, more than 31/15 = 2.07 s at v_max.
+    Gaining 26 m from rest on a car at 4 m/s (relative speed −4): (√(16 + 104) + 4)/2 s. Gaining 60 m at 14 m/s
+    would take 1.37 s accelerating, but at v_max = 15 m/s it takes 4 s."""
+    assert float(pass_time(31.0, 10.0, 2.0, 15.0)) == pytest.approx((np.sqrt(224.0) - 10.0) / 2.0, rel=1e-6)
+    assert float(pass_time(26.0, -4.0, 2.0, 11.0)) == pytest.approx((np.sqrt(16.0 + 104.0) + 4.0) / 2.0, rel=1e-6)
+    assert float(pass_time(60.0, 14.0, 2.0, 15.0)) == pytest.approx(4.0, rel=1e-6)  # the top-speed bound holds
+    assert float(pass_time(0.0, 0.0, 2.0, 15.0)) == 0.0
+
+
+def test_gap_acceptance_by_hand():
+    """A parked car (r = 1) 20 m ahead in the lane blocks it (its disc grown by 1 m leaves −0.25 m to either side):
+    X = 20 + 2 + 1 + 8 = 31 m, T = 2.4833 s. An oncoming car 60 m ahead at 8 m/s has the slack
+    60 − 8·(T + 2) − 3 − 31 = −9.87 m: the pass is refused and the lane kept; at 80 m it is +10.13 m: accepted."""
+    time = (np.sqrt(224.0) - 10.0) / 2.0
+    view = _view([[20.0, 0.0], [60.0, 3.5]], [[0.0, 0.0], [-8.0, 0.0]])
+    assert float(view.slack[1]) == pytest.approx(60.0 - 8.0 * (time + 2.0) - 3.0 - 31.0, abs=1e-4)
+    assert float(view.slack[0]) == np.inf  # the parked car is no oncoming car
+    assert bool(view.in_lane) and not bool(view.allowed) and bool(view.restrict)
+    view = _view([[20.0, 0.0], [80.0, 3.5]], [[0.0, 0.0], [-8.0, 0.0]])
+    assert float(view.slack[1]) == pytest.approx(80.0 - 8.0 * (time + 2.0) - 3.0 - 31.0, abs=1e-4)
+    assert bool(view.allowed) and not bool(view.restrict)
+    # an oncoming car already behind the vehicle, or one in the ego lane's direction, does not count
+    view = _view([[20.0, 0.0], [-5.0, 3.5], [40.0, 3.5]], [[0.0, 0.0], [-8.0, 0.0], [8.0, 0.0]])
+    assert bool(view.allowed)
+
+
+def test_car_following_by_hand():
+    """A car 15 m ahead in the lane at 4 m/s: surface gap 14 m, v ≤ 4 + √(2·2·(14 − 1 − 3)) = 10.32 m/s. Beside the
+    lane (in the oncoming lane) it caps nothing."""
+    view = _view([[15.0, 0.0]], [[4.0, 0.0]])
+    assert float(view.follow_limit) == pytest.approx(4.0 + np.sqrt(40.0), rel=1e-6)
+    assert float(_view([[15.0, 3.5]], [[4.0, 0.0]]).follow_limit) == np.inf
+
+
+def test_the_lane_line_is_the_right_edge_shifted_by_the_lane_width():
+    lane = lane_line(_edges(), 3.5)
+    np.testing.assert_allclose(np.asarray(lane.start[0]), [[0.0, 1.75]], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(lane.end[0]), [[150.0, 1.75]], atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(lane.start[1]), np.asarray(_edges().start[1]))
+
+
+def _scene(obstacles, velocities, edges=True):
+    """A scene on the straight road (every scene three rows, so that all share one compilation)."""
+    road = {"left_edge": LEFT, "right_edge": RIGHT} if edges else {}
+    return ja.from_arrays(STRAIGHT, obstacles, velocities, [1.0] * len(obstacles), capacity=3, start_speed=10.0,
+                          **road)
+
+
+PASS_SCENE = ([[40.0, 0.0], [80.0, 3.5]], [[0.0, 0.0], [-8.0, 0.0]])  # a parked car, an oncoming car at 8 m/s
+
+
+def _run(scenario, params, horizon=400):
+    config = ja.SimConfig(horizon=horizon, obstacle_capacity=3, record=True)
+    return ja.evaluate(ja.stack_scenarios([scenario]), params, config), config
+
+
+def test_the_car_waits_for_the_oncoming_car_then_passes():
+    """A car parked in the lane 40 m ahead, an oncoming car 80 m ahead at 8 m/s. Without gap acceptance the car
+    swerves into the oncoming lane and meets the oncoming car; with it, it stops in its lane behind the parked car,
+    lets the oncoming car pass, then passes and reaches the goal. The NumPy reference (spec "Lanes and gaps")
+    drives the same trajectory."""
+    scenario = _scene(*PASS_SCENE)
+    blind, _ = _run(scenario, ja.Params().replace(**GAP_OFF))
+    assert bool(blind.metrics.collision[0]) and int(blind.metrics.collision_obstacle[0]) == 1
+    episode, config = _run(scenario, ja.Params())
+    metrics, trajectory = episode.metrics, episode.trajectory
+    assert bool(metrics.success[0]) and not bool(metrics.collision[0]) and not bool(metrics.off_road[0])
+    x, y = np.asarray(trajectory.vehicle.x[0]), np.asarray(trajectory.vehicle.y[0])
+    oncoming_x = np.asarray(trajectory.obstacle_position[0, :, 1, 0])
+    before = oncoming_x > x - 3.0  # the oncoming car has not yet passed the vehicle
+    assert np.all(y[before] < 1.75)  # ... and the vehicle's centre stays in its lane meanwhile
+    assert float(np.min(np.asarray(trajectory.vehicle.speed[0]))) < 0.5  # it waited
+    assert np.all(x[before] < 40.0 - 2.0 - 1.0)  # behind the parked car
+    with jax.enable_x64(True):
+        scenario64 = _scene(*PASS_SCENE)
+        episode64, _ = _run(scenario64, ja.Params())
+        reference, reference_metrics = numpy_reference.simulate(
+            np.asarray(scenario64.path.points), np.asarray(scenario64.obstacles.position),
+            np.asarray(scenario64.obstacles.velocity), np.asarray(scenario64.obstacles.radius),
+            np.asarray(scenario64.obstacles.valid),
+            {"x": 0.0, "y": 0.0, "heading": 0.0, "speed": 10.0, "steer": 0.0}, float(scenario64.subtarget_s),
+            horizon=config.horizon, dt=config.dt, edge_start=np.asarray(scenario64.edges.start),
+            edge_end=np.asarray(scenario64.edges.end), edge_valid=np.asarray(scenario64.edges.valid))
+    for field in ("x", "y", "speed"):
+        np.testing.assert_allclose(np.asarray(getattr(episode64.trajectory.vehicle, field)[0]), reference[field],
+                                   rtol=1e-6, atol=1e-6, err_msg=field)
+    assert reference_metrics["success"]
+
+
+def test_the_car_follows_a_slower_car_while_the_pass_is_refused():
+    """A car at 4 m/s 25 m ahead in the lane, oncoming cars at 8 m/s 90 m and 125 m ahead: passing is refused, and
+    the car follows at the slower car's speed (not stopping dead), a safe gap behind it, without a collision."""
+    scenario = _scene([[25.0, 0.0], [90.0, 3.5], [125.0, 3.5]], [[4.0, 0.0], [-8.0, 0.0], [-8.0, 0.0]])
+    episode, config = _run(scenario, ja.Params())
+    trajectory = episode.trajectory
+    assert not bool(episode.metrics.collision[0])
+    speed = np.asarray(trajectory.vehicle.speed[0])
+    following = slice(int(6.0 / config.dt), int(9.0 / config.dt))  # before the oncoming cars have passed
+    assert np.all((speed[following] > 3.5) & (speed[following] < 5.0))
+    gap = np.asarray(trajectory.obstacle_position[0, :, 0, 0]) - np.asarray(trajectory.vehicle.x[0]) - 2.0
+    before = np.asarray(trajectory.obstacle_position[0, :, 2, 0]) > np.asarray(trajectory.vehicle.x[0])
+    assert np.min(gap[before]) > ja.Params().planner.follow_buffer
+    assert np.all(np.asarray(trajectory.vehicle.y[0])[before] < 1.75)
+
+
+def test_without_edges_the_lane_rules_do_nothing():
+    """The same scene in an open area: changing every lane parameter changes no metric."""
+    scenario = _scene(*PASS_SCENE, edges=False)
+    changed = ja.Params().replace(**{"planner.gap_range": 0.0, "planner.lane_width": 1.0, "planner.wait_buffer": 0.0,
+                                     "planner.follow_decel": 9.0, "planner.follow_buffer": 0.0})
+    first, _ = _run(scenario, ja.Params())
+    second, _ = _run(scenario, changed)
+    for name in type(first.metrics).__dataclass_fields__:
+        np.testing.assert_array_equal(np.asarray(getattr(first.metrics, name)),
+                                      np.asarray(getattr(second.metrics, name)), err_msg=name)
+
+
+def test_values_and_gradients_stay_finite_through_the_lane_rules():
+    """At a slack of exactly 0, a car exactly at the follow buffer, and through the relaxed decision where the
+    lane is kept: finite values and gradients."""
+    time = (np.sqrt(224.0) - 10.0) / 2.0
+    at_zero = 8.0 * (time + 2.0) + 3.0 + 31.0  # the oncoming car's distance that gives slack 0
+
+    def judged(shift):
+        view = _view(jnp.asarray([[20.0, 0.0], [at_zero, 3.5]]) + shift[None, :], [[0.0, 0.0], [-8.0, 0.0]])
+        return jnp.sum(jnp.where(jnp.isfinite(view.slack), view.slack, 0.0))
+
+    value, gradient = jax.value_and_grad(judged)(jnp.zeros(2))
+    assert np.isfinite(float(value)) and np.all(np.isfinite(np.asarray(gradient)))
+    follow = jax.grad(lambda x: _view(jnp.stack([x, jnp.float32(0.0)])[None], [[4.0, 0.0]]).follow_limit)
+    assert np.isfinite(float(follow(jnp.float32(5.0))))  # surface gap 4 = r_v + buffer: the √ at 0
+    waiting = _scene([[20.0, 0.0], [60.0, 3.5]], [[0.0, 0.0], [-8.0, 0.0]])  # the lane is kept: both blended
+    config = ja.SimConfig(obstacle_capacity=3, planner_mode="relaxed")
+
+    def loss(params):
+        control = ja.loop.decide(waiting, params, config).control
+        return control.accel + control.steer_rate
+
+    grads = jax.grad(loss)(ja.Params())
+    assert all(np.isfinite(np.asarray(leaf)).all() for leaf in jax.tree_util.tree_leaves(grads))
