@@ -494,7 +494,8 @@ def _lane_edges(a, b, ok, width):
 
 
 def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm):
-    """Spec "Lanes and gaps": (keep_lane, follow_limit) for the vehicle at p, obstacles at their current q, u."""
+    """Spec "Lanes and gaps": (keep_lane, follow_limit, returning) for the vehicle at p, obstacles at their current
+    q, u; returning (N,) bool marks the oncoming rows the planner leaves out (out of the lane, slack < 0)."""
     veh, pl = prm["vehicle"], prm["planner"]
     r_v, width = veh["radius"], pl["lane_width"]
     corridor = 2.0 * r_v + pl["edge_margin"]
@@ -526,16 +527,18 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm):
     travel = gain + lead * time
     allowed = True
     follow = math.inf
+    returning = np.zeros(len(r), dtype=bool)
     for i, (along, forward, right, surface, sensed) in enumerate(rows):
         closing = -forward
         if (valid[i] and surface <= pl["gap_range"] and right > width and closing > 0.5
                 and along + r[i] + r_v > 0.0):
             slack = along - closing * (time + pl["gap_margin"]) - (r[i] + r_v + pl["safety_margin"]) - travel
             allowed = allowed and slack >= 0.0
+            returning[i] = (not in_lane) and slack < 0.0
         if sensed and right - r[i] < width and forward > 0.5 and along > 0.0 and in_lane:
             room = min(surface - r_v - pl["follow_buffer"], 1e6)
             follow = min(follow, forward + (math.sqrt(2.0 * pl["follow_decel"] * room) if room > 1e-9 else 0.0))
-    return in_lane and not allowed, follow
+    return in_lane and not allowed, follow, returning
 
 
 def edge_intervals(p, theta, v, edge_start, edge_end, edge_valid, prm=None):
@@ -934,14 +937,15 @@ def simulate(
 
         # 2. planner at the obstacles' current positions
         keep_lane, follow = False, math.inf
-        step_edges = edges
+        step_edges, seen = edges, ok
         if has_road:  # spec "Lanes and gaps": gap acceptance keeps the car to its lane
-            keep_lane, follow = _lane_rules(p, theta, v, q, u, r, ok, *edges, prm)
+            keep_lane, follow, returning = _lane_rules(p, theta, v, q, u, r, ok, *edges, prm)
+            seen = ok & ~returning  # returning has priority: these rows leave the planner's view
             if keep_lane:
                 step_edges = _lane_edges(*edges, pl["lane_width"])
         edge_rows = _edge_intervals(p, theta, v, *step_edges, prm) if has_road else None  # spec "Road edges"
         road = (*step_edges, rho) if has_road else None
-        plan = _planner(p, theta, v, q, u, r, ok, phi_d, phi_prev, prm, candidates, edge_rows, road)
+        plan = _planner(p, theta, v, q, u, r, seen, phi_d, phi_prev, prm, candidates, edge_rows, road)
         phi_s, has = plan["direction"], plan["has_candidate"]
         if edge_rows is not None and not has:  # spec "Road edges": brake along the road
             phi_s = _road_direction(p, *step_edges, phi_prev)
@@ -953,7 +957,7 @@ def simulate(
         v_ref = min(max(trk["speed_gain"] * rho * math.cos(dphi), 0.0), veh["max_speed"]) if moves else 0.0
         if edge_rows is not None:
             decel, buffer = (pl["follow_decel"], pl["wait_buffer"]) if keep_lane else (None, None)
-            v_ref = min(v_ref, _closed_road_speed(p, theta, v, q, u, r, ok, *step_edges, prm, decel, buffer), follow)
+            v_ref = min(v_ref, _closed_road_speed(p, theta, v, q, u, r, seen, *step_edges, prm, decel, buffer), follow)
 
         # 4. low-level mapping
         a_cmd = trk["accel_gain"] * (v_ref - v)

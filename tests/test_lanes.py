@@ -12,6 +12,7 @@ import pytest
 import jaxavoid as ja
 from jaxavoid.model.obstacles import Obstacles
 from jaxavoid.model.road import edges_from_polylines
+from jaxavoid.planners import free_sectors
 from jaxavoid.planners.road_rules import lane_line, lane_view, pass_time
 from tests import numpy_reference
 
@@ -177,3 +178,20 @@ def test_values_and_gradients_stay_finite_through_the_lane_rules():
 
     grads = jax.grad(loss)(ja.Params())
     assert all(np.isfinite(np.asarray(leaf)).all() for leaf in jax.tree_util.tree_leaves(grads))
+
+
+def test_out_of_its_lane_the_car_returns_before_an_oncoming_car():
+    """The car starts in the oncoming lane at 8 m/s beside its own lane, a car parked in its lane 20 m ahead, an
+    oncoming car 60 m ahead at 8 m/s. Its slack is negative, so the oncoming car leaves the planner's rows (returning
+    has priority: braking for it in its lane only waits for it): the car slips back into its lane past the parked car
+    and reaches the goal. (Planning around the oncoming car instead, it braked in the oncoming lane and was hit.)"""
+    scenario = ja.from_arrays(STRAIGHT, [[60.0, 3.5], [20.0, 0.0]], [[-8.0, 0.0], [0.0, 0.0]], [1.0, 1.0], capacity=3,
+                              start_speed=8.0, start_position=[0.0, 3.5], left_edge=LEFT, right_edge=RIGHT)
+    state = scenario.vehicle
+    situation = ja.loop.situation_of(scenario.path, scenario.subtarget_s, state, scenario.obstacles, state.heading,
+                                     ja.Params())[0]
+    lane, seen = free_sectors.lane_rules(situation, ja.Params(), scenario.edges)
+    assert not bool(lane.in_lane) and float(lane.slack[0]) < 0.0
+    np.testing.assert_array_equal(np.asarray(seen.obstacles.valid), [False, True, False])
+    episode, _ = _run(scenario, ja.Params())
+    assert bool(episode.metrics.success[0]) and not bool(episode.metrics.collision[0])

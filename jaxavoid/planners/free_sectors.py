@@ -372,12 +372,18 @@ def soft_sector_choice(position, heading, speed, obstacles: Obstacles, target_di
 
 def lane_rules(situation: Situation, params: Params, edges):
     """On a road: the lane rules' judgement (:func:`~jaxavoid.planners.road_rules.lane_view`, the road's direction
-    from :func:`~jaxavoid.model.road.road_heading`); None without edges."""
+    from :func:`~jaxavoid.model.road.road_heading`) and the situation the planner then sees; (None, situation)
+    without edges. Out of its lane with an oncoming car whose slack is negative, returning has priority: such cars
+    keep to their lane and do not react, so braking for them there only waits for them; they leave the planner's
+    rows, and the car steers back toward its sub-target in its lane."""
     if edges is None:
-        return None
-    state = situation.state
+        return None, situation
+    state, obstacles = situation.state, situation.obstacles
     direction = road_heading(edges, state.position, state.heading)
-    return lane_view(state.position, state.speed, situation.obstacles, params, edges, direction)
+    lane = lane_view(state.position, state.speed, obstacles, params, edges, direction)
+    returning = ~lane.in_lane & (lane.slack < 0.0)
+    seen = dataclasses.replace(obstacles, valid=obstacles.valid & ~returning)
+    return lane, dataclasses.replace(situation, obstacles=seen)
 
 
 def _speed_limit(heading, rows, params: Params, edges, lane, kept=None):
@@ -400,8 +406,9 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
     higher, so φ_T is the unobstructed choice whenever k1 ≥ k2 + k3, as in the defaults and VFH+. On a road, where
     gap acceptance refuses to leave the lane, the lane line is the road's left edge (:mod:`~jaxavoid.planners.
     road_rules`)."""
-    state, edges = situation.state, context.edges
-    lane = lane_rules(situation, params, edges)
+    edges = context.edges
+    lane, situation = lane_rules(situation, params, edges)
+    state = situation.state
     if lane is not None:
         edges = restricted_edges(edges, lane.restrict, params)
     rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, edges)
@@ -436,7 +443,7 @@ def relaxed_decision(situation: Situation, own, params: Params, context: Context
     with the lane's are blended by the soft gap acceptance's weight k (:func:`~jaxavoid.planners.road_rules.
     soft_restriction`): the controls linearly, the directions as unit vectors, h linearly."""
     edges = context.edges
-    lane = lane_rules(situation, params, edges)
+    lane, situation = lane_rules(situation, params, edges)
     soft, control = _relaxed_on(situation, params, config, edges, lane)
     if lane is not None:
         keep = soft_restriction(lane, params)
