@@ -44,6 +44,7 @@ and the speed reference is V_ref·h (the hard planner brakes, V_ref = 0, without
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -60,14 +61,17 @@ from jaxavoid.core.geometry import (
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.model.obstacles import Obstacles, sensed_predicted_offsets
 from jaxavoid.model.params import Params, SimConfig
-from jaxavoid.model.road import (
-    closed_distance,
-    edge_lookahead,
-    edge_rows,
-    obstacle_room,
-    road_heading,
-)
+from jaxavoid.model.road import edge_rows, obstacle_room, road_heading
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction, product, soft_argmin
+from jaxavoid.planners.road_rules import (
+    ObstacleRows,
+    close_to_edges,
+    lane_view,
+    passage_speed_limit,
+    restricted_edges,
+    soft_restriction,
+    target_reachable,
+)
 
 
 @pytree_dataclass
@@ -87,30 +91,6 @@ class BlockedIntervals:
     active: Any
     wrap_left_end: Any
     wrap_right_start: Any
-
-
-@pytree_dataclass
-class ObstacleRows:
-    """Step 1's obstacle rows of one decision, computed once and shared by the gap search, the sub-target test
-    and the closed-road speed limit (N rows).
-
-    Attributes:
-        low, high: (N,) blocked interval [β_i − γ_i, β_i + γ_i], vehicle frame, not yet clipped to the view; on a
-            road widened to the view's edge on a side that leaves no corridor (:func:`close_to_edges`).
-        sensed: (N,) bool.
-        offset_x, offset_y: (N,) predicted offsets q̂_i − p, world frame (eq 10).
-        grown: (N,) r_i + d_safe, the obstacle radius grown by the safety margin, m.
-        room: (N, 2) room the disc grown by the safety margin leaves to the (left, right) edge, m
-            (:func:`~jaxavoid.model.road.obstacle_room`); None off road.
-    """
-
-    low: Any
-    high: Any
-    sensed: Any
-    offset_x: Any
-    offset_y: Any
-    grown: Any
-    room: Any = None
 
 
 @pytree_dataclass
@@ -147,13 +127,14 @@ class SectorAnalysis:
 
 def obstacle_rows(position, heading, speed, obstacles: Obstacles, params: Params, edges=None) -> ObstacleRows:
     """Step 1's obstacle rows for one vehicle at ``position`` (2,) with world ``heading`` and ``speed``
-    (:class:`ObstacleRows`).
+    (:class:`~jaxavoid.planners.road_rules.ObstacleRows`).
 
     Obstacle i is sensed when valid and ‖q_i − p‖ − r_i ≤ sensing range. It is seen at q_i + τ_i·u_i with
     τ_i = min(max(‖q_i − p‖ − r_i − r_v, 0) / max(v, v_min), prediction horizon) (eq 10), at centre angle β_i and
     distance d_i in the vehicle frame, and blocks [β_i − γ_i, β_i + γ_i], γ_i = asin(R_i/d_i) (π/2 when d_i ≤ R_i,
     the vehicle inside the enlarged disc). On a road (``edges``) an interval is widened to the view's edge on a
-    side where the obstacle leaves no corridor to the road's edge (:func:`close_to_edges`).
+    side where the obstacle leaves no corridor to the road's edge
+    (:func:`~jaxavoid.planners.road_rules.close_to_edges`).
 
     Components are handled separately (x and y, no (…, 2) reductions) and the centre angle comes from rotating
     the offset into the vehicle frame, so no angle needs wrapping: both matter for speed on the CPU.
@@ -203,56 +184,6 @@ def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Pa
         start=jnp.where(active, start, half_fov), end=jnp.where(active, end, half_fov), active=active,
         wrap_left_end=jnp.maximum(wrap_left_end, -half_fov), wrap_right_start=jnp.minimum(wrap_right_start, half_fov),
     )
-
-
-def passage_speed_limit(heading, rows: ObstacleRows, params: Params, edges):
-    """The speed from which the vehicle can still stop before a closed road, m/s (+inf when the road ahead is
-    open; None without edges): √(2·a_max·max(D − r_v − ``stop_buffer``, 0)), D the distance of the nearest
-    obstacle ahead that leaves no corridor for the vehicle beside it (:func:`~jaxavoid.model.road.
-    passage_stop_distance`, obstacles as the sector analysis sees them: its ``rows``, :func:`obstacle_rows`).
-    Without it a closed passage is found only when its free sector vanishes, nearer than the braking distance."""
-    if edges is None:
-        return None
-    planner, vehicle = params.planner, params.vehicle
-    ex, ey = rows.offset_x, rows.offset_y
-    ahead = jnp.cos(heading) * ex + jnp.sin(heading) * ey > 0.0
-    corridor = 2.0 * vehicle.radius + planner.edge_margin
-    distance = closed_distance(ex, ey, rows.room, rows.grown, rows.sensed & ahead, corridor)
-    room = jnp.minimum(distance - vehicle.radius - planner.stop_buffer, 1e6)
-    positive = room > 1e-9  # √ has an infinite slope at 0: its gradient would be NaN there
-    return jnp.where(positive, jnp.sqrt(2.0 * vehicle.max_accel * jnp.where(positive, room, 1.0)), 0.0)
-
-
-def close_to_edges(low, high, room, params: Params):
-    """Obstacle intervals [low, high] (N,) widened to the view's edge on each side where the obstacle, grown by the
-    safety margin, leaves less than the vehicle's corridor 2·r_v + ``edge_margin`` to the road's edge (``room``
-    (N, 2), :func:`~jaxavoid.model.road.obstacle_room`): nothing passes there, however free the directions between
-    the obstacle and the edge look within the edges' look-ahead. (The road's left is the vehicle's left while it
-    drives along the road.)"""
-    planner = params.planner
-    corridor = 2.0 * params.vehicle.radius + planner.edge_margin
-    half_fov = 0.5 * planner.fov
-    high = jnp.where(room[:, 0] < corridor, jnp.maximum(high, half_fov), high)
-    low = jnp.where(room[:, 1] < corridor, jnp.minimum(low, -half_fov), low)
-    return low, high
-
-
-def target_reachable(position, heading, speed, rows: ObstacleRows, target, target_distance, params: Params, edges):
-    """Whether the ray toward the sub-target (vehicle-frame angle ``target``) is clear as far as the sub-target: no
-    sensed obstacle interval of step 1 holds it, and neither road side within min(L(v), ρ) does. The gap search
-    looks for the edges up to L(v) in every direction, so the ray toward a sub-target nearer than L(v) is judged
-    beyond it: after an avoidance on a straight road, the way back to the lane meets the far edge past the
-    sub-target and is refused, and the car stays in the oncoming lane. The relaxed planner has no
-    counterpart: its sub-target weight comes from the gaps alone. ``rows``: step 1's (:func:`obstacle_rows`)."""
-    low, high, sensed = rows.low, rows.high, rows.sensed
-    lookahead = jnp.minimum(edge_lookahead(speed, params), target_distance)
-    centre, half, edge_sensed = edge_rows(position, heading, speed, edges, params, lookahead)
-    low = jnp.concatenate([low, centre - half])
-    high = jnp.concatenate([high, centre + half])
-    sensed = jnp.concatenate([sensed, edge_sensed])
-    covered = functools.reduce(jnp.logical_or, [(low <= angle) & (angle <= high)
-                                                for angle in (target, target + TWO_PI, target - TWO_PI)])
-    return ~jnp.any(sensed & covered) & (jnp.abs(target) <= 0.5 * params.planner.fov)
 
 
 def free_gaps(blocked: BlockedIntervals, half_fov, *, unroll: bool = True):
@@ -439,35 +370,91 @@ def soft_sector_choice(position, heading, speed, obstacles: Obstacles, target_di
                       candidate_weight=weight, probability=probability)
 
 
+def lane_rules(situation: Situation, params: Params, edges):
+    """On a road: the lane rules' judgement (:func:`~jaxavoid.planners.road_rules.lane_view`, the road's direction
+    from :func:`~jaxavoid.model.road.road_heading`) and the situation the planner then sees; (None, situation)
+    without edges. Out of its lane with an oncoming car whose slack is negative, returning has priority: such cars
+    keep to their lane and do not react, so braking for them there only waits for them; they leave the planner's
+    rows, and the car steers back toward its sub-target in its lane."""
+    if edges is None:
+        return None, situation
+    state, obstacles = situation.state, situation.obstacles
+    direction = road_heading(edges, state.position, state.heading)
+    lane = lane_view(state.position, state.speed, obstacles, params, edges, direction)
+    returning = ~lane.in_lane & (lane.slack < 0.0)
+    seen = dataclasses.replace(obstacles, valid=obstacles.valid & ~returning)
+    return lane, dataclasses.replace(situation, obstacles=seen)
+
+
+def _speed_limit(heading, rows, params: Params, edges, lane, kept=None):
+    """The road's speed caps: a closed road ahead (:func:`~jaxavoid.planners.road_rules.passage_speed_limit`,
+    braking at ``follow_decel`` to ``wait_buffer`` where the lane is ``kept``) and car following
+    (``lane.follow_limit``); None without edges."""
+    if lane is None:
+        return passage_speed_limit(heading, rows, params, edges)
+    kept = lane.restrict if kept is None else kept
+    planner = params.planner
+    decel = jnp.where(kept, planner.follow_decel, params.vehicle.max_accel)
+    buffer = jnp.where(kept, planner.wait_buffer, planner.stop_buffer)
+    return jnp.minimum(passage_speed_limit(heading, rows, params, edges, decel, buffer), lane.follow_limit)
+
+
 def hard_decision(situation: Situation, own, params: Params, context: Context, config: SimConfig) -> Decision:
     """The paper's decision (eq 18–20, hard argmin), then the tracking law toward φ_s (eq 6–7). ``own`` is
     ``params.planner``. It deviates when φ_s is more than ``config.avoid_tolerance`` from φ_T: with every angle
     free φ_T is a candidate, and eq 20 gives every other candidate a cost at least (k1 − k2 − k3)·Δ(φ_c, φ_T)
-    higher, so φ_T is the unobstructed choice whenever k1 ≥ k2 + k3, as in the defaults and VFH+."""
+    higher, so φ_T is the unobstructed choice whenever k1 ≥ k2 + k3, as in the defaults and VFH+. On a road, where
+    gap acceptance refuses to leave the lane, the lane line is the road's left edge (:mod:`~jaxavoid.planners.
+    road_rules`)."""
+    edges = context.edges
+    lane, situation = lane_rules(situation, params, edges)
     state = situation.state
-    rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, context.edges)
+    if lane is not None:
+        edges = restricted_edges(edges, lane.restrict, params)
+    rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, edges)
     sectors = analyse_sectors(state.position, state.heading, state.speed, situation.obstacles,
                               situation.target_direction, situation.previous_direction, params,
-                              candidates=config.candidates, edges=context.edges, target_distance=situation.rho,
-                              rows=rows)
+                              candidates=config.candidates, edges=edges, target_distance=situation.rho, rows=rows)
     deviates = angle_difference(sectors.direction, situation.target_direction) > config.avoid_tolerance
-    limit = passage_speed_limit(state.heading, rows, params, context.edges)
-    control = follow_direction(situation, sectors.direction, sectors.has_candidate, params, speed_limit=limit)
+    limit = _speed_limit(state.heading, rows, params, edges, lane)
+    # Kept to its lane, the car without a candidate still drives on along the lane up to the road rules' caps:
+    # whatever stands in the lane closes it, and the closed-road cap stops the car behind it.
+    moves = sectors.has_candidate if lane is None else sectors.has_candidate | lane.restrict
+    control = follow_direction(situation, sectors.direction, moves, params, speed_limit=limit)
     return Decision(control=control, direction=sectors.direction, has_candidate=sectors.has_candidate,
                     deviates=deviates, diagnostics=sectors)
 
 
-def relaxed_decision(situation: Situation, own, params: Params, context: Context, config: SimConfig) -> Decision:
-    """The relaxed decision: the soft argmin direction, V_ref·h; has_candidate is h > ½, and deviates compares φ_s
-    with φ_T (a diagnostic: the relaxed metrics judge nothing)."""
+def _relaxed_on(situation: Situation, params: Params, config: SimConfig, edges, lane, kept=False):
+    """The relaxed choice and its control with the road ``edges`` (SoftChoice, Control), ``kept``: the lane's."""
     state = situation.state
-    rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, context.edges)
+    rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, edges)
     soft = soft_sector_choice(state.position, state.heading, state.speed, situation.obstacles,
                               situation.target_direction, situation.previous_direction, params,
-                              candidates=config.candidates, edges=context.edges, rows=rows)
-    limit = passage_speed_limit(state.heading, rows, params, context.edges)
-    control = follow_direction(situation, soft.direction, True, params, speed_weight=soft.has_weight,
-                               speed_limit=limit)
+                              candidates=config.candidates, edges=edges, rows=rows)
+    limit = _speed_limit(state.heading, rows, params, edges, lane, kept)
+    weight = 1.0 if kept else soft.has_weight  # kept to its lane the car drives on up to the caps, as the hard one
+    return soft, follow_direction(situation, soft.direction, True, params, speed_weight=weight, speed_limit=limit)
+
+
+def relaxed_decision(situation: Situation, own, params: Params, context: Context, config: SimConfig) -> Decision:
+    """The relaxed decision: the soft argmin direction, V_ref·h; has_candidate is h > ½, and deviates compares φ_s
+    with φ_T (a diagnostic: the relaxed metrics judge nothing). On a road the decisions with the road's edges and
+    with the lane's are blended by the soft gap acceptance's weight k (:func:`~jaxavoid.planners.road_rules.
+    soft_restriction`): the controls linearly, the directions as unit vectors, h linearly."""
+    edges = context.edges
+    lane, situation = lane_rules(situation, params, edges)
+    soft, control = _relaxed_on(situation, params, config, edges, lane)
+    if lane is not None:
+        keep = soft_restriction(lane, params)
+        kept, kept_control = _relaxed_on(situation, params, config, restricted_edges(edges, True, params), lane,
+                                         True)
+        control = jax.tree_util.tree_map(lambda road, own_lane: (1.0 - keep) * road + keep * own_lane,
+                                         control, kept_control)
+        x = (1.0 - keep) * jnp.cos(soft.direction) + keep * jnp.cos(kept.direction)
+        y = (1.0 - keep) * jnp.sin(soft.direction) + keep * jnp.sin(kept.direction)
+        soft = dataclasses.replace(soft, direction=safe_atan2(y, x, fallback=soft.direction),
+                                   has_weight=(1.0 - keep) * soft.has_weight + keep * kept.has_weight)
     deviates = angle_difference(soft.direction, situation.target_direction) > config.avoid_tolerance
     return Decision(control=control, direction=soft.direction, has_candidate=soft.has_weight > 0.5,
                     deviates=deviates, diagnostics=soft)
