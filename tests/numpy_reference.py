@@ -1303,7 +1303,8 @@ DWA_PARAMS = {
     "safety_margin": 0.5,  # m, d_safe
     "edge_weight": 0.5,  # 1/s, w_e
     "edge_stop_margin": 0.0,  # m
-    "curve_share": 0.0,  # lambda, on a road: share of the curve clearance of the obstacles at rest
+    "curve_share": 1.0,  # lambda, on a road: share of the curve clearance of the obstacles at rest
+    "gap_acceptance": 1.0,  # g, on a road: gap acceptance keeps the lane (lane line as left edge) when g > 0
 }
 
 
@@ -1344,6 +1345,10 @@ def dwa_samples(x, y, heading, speed, steer, position, velocity, radius, valid, 
     v_ref = min(max(trk["speed_gain"] * rho * math.cos(_delta(heading, phi_t)), 0.0), veh["max_speed"])
     edges = _edges(edge_start, edge_end, edge_valid)
     road = edges is not None and bool(np.any(edges[2]))
+    if road and d["gap_acceptance"] > 0.0:  # step 7: kept to its lane, the lane line is the left edge
+        keep_lane, _, _ = _lane_rules(p0, heading, speed, q, u, r, ok, *edges, prm)
+        if keep_lane:
+            edges = _lane_edges(*edges, prm["planner"]["lane_width"])
     rows = {name: [] for name in ("accel", "steer_rate", "clearance", "window", "off_time", "score", "at_rest")}
     for a_m, w_m in zip(accel, rate, strict=True):
         delta = min(max(steer + dt * w_m, -veh["max_steer"]), veh["max_steer"])

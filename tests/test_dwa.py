@@ -305,6 +305,8 @@ def _road_scenes(dtype):
         "carriageway-blocked": (_state(speed=11.0), rows(wall, radius=0.6), straight),
         "at-rest-nose-at-the-edge": (_state(y=3.9, heading=0.5, speed=0.0, steer=0.1), rows([[40.0, 0.0]]),
                                      straight),
+        "oncoming-car-closes-the-gap": (_state(), rows([[25.0, 0.2], [55.0, 3.5]], velocity=[[0.0, 0.0], [-10.0, 0.0]]),
+                                        straight),
     }
 
 
@@ -324,7 +326,8 @@ def _reference_rows(state, obstacles, edges, params, config):
 
 @pytest.mark.parametrize("share", [0.0, 1.0])
 @pytest.mark.parametrize("name", ["parked-car-in-the-lane", "heading-at-the-right-edge", "curved-road-parked-car",
-                                  "no-sample-stops-on-the-road", "carriageway-blocked", "at-rest-nose-at-the-edge"])
+                                  "no-sample-stops-on-the-road", "carriageway-blocked", "at-rest-nose-at-the-edge",
+                                  "oncoming-car-closes-the-gap"])
 def test_road_decision_matches_the_reference(name, share):
     """On a road the chosen sample is the best one that can still stop on the road and misses every obstacle,
     with the edge term (and ``curve_share`` of the curve clearance) in its score; without one the planner follows
@@ -367,12 +370,37 @@ def test_road_scenes_exercise_every_case():
     assert outcome["carriageway-blocked"][0] is False and outcome["carriageway-blocked"][2]
 
 
+def test_gap_acceptance_keeps_the_lane_only_when_the_oncoming_car_leaves_no_time():
+    """Parked car in the lane, an oncoming car 55 m ahead at 10 m/s: gap acceptance (spec "Road edges", DWA 7) refuses
+    every sample that crosses the lane line within its stopping distance, and only those: the admissible samples
+    with it are those without it whose stopping window stays right of the lane line. Without the oncoming car the
+    lane is not kept and nothing changes."""
+    from tests import numpy_reference as ref
+    params = jaxavoid.Params()
+    with jax.enable_x64(True):
+        state, obstacles, edges = _road_scenes(jnp.float64)["oncoming-car-closes-the-gap"]
+        free = dataclasses.replace(params, dwa=dataclasses.replace(params.dwa, gap_acceptance=0.0))
+        kept, _, _ = _reference_rows(state, obstacles, edges, params, CONFIG)
+        road, _, _ = _reference_rows(state, obstacles, edges, free, CONFIG)
+        lane = ref._lane_edges(np.asarray(edges.start), np.asarray(edges.end), np.asarray(edges.valid), 3.5)
+        lane_rows, _, _ = ref.dwa_samples(0.0, 0.0, 0.0, 10.0, 0.0, np.asarray(obstacles.position),
+                                          np.asarray(obstacles.velocity), np.asarray(obstacles.radius),
+                                          np.asarray(obstacles.valid), np.asarray(_target(state)), *lane,
+                                          dwa={"gap_acceptance": 0.0})
+        assert kept["admissible"].sum() < road["admissible"].sum()
+        np.testing.assert_array_equal(kept["admissible"], lane_rows["admissible"])
+        alone = dataclasses.replace(obstacles, valid=obstacles.valid.at[1].set(False))
+        alone_kept, _, _ = _reference_rows(state, alone, edges, params, CONFIG)
+        alone_road, _, _ = _reference_rows(state, alone, edges, free, CONFIG)
+        np.testing.assert_array_equal(alone_kept["admissible"], alone_road["admissible"])
+
+
 def test_road_off_decisions_ignore_the_edge_parameters():
     """Without edges the new parameters change nothing (the road-off planner is the one before the road)."""
     state, obstacles = SCENES["wall-with-gap"]
     params = jaxavoid.Params()
     other = dataclasses.replace(params, dwa=dataclasses.replace(params.dwa, edge_weight=7.0, edge_stop_margin=9.0,
-                                                                 curve_share=0.7))
+                                                                 curve_share=0.7, gap_acceptance=0.3))
     first = dwa_control(state, obstacles, _target(state), jnp.asarray(0.0), params, CONFIG)
     second = dwa_control(state, obstacles, _target(state), jnp.asarray(0.0), other, CONFIG)
     for a, b in zip(jax.tree_util.tree_leaves(first), jax.tree_util.tree_leaves(second), strict=True):

@@ -174,8 +174,11 @@ class DWAParams:
     edge_weight: Any = _param(0.5, NON_NEGATIVE, "1/s", "weight of the predicted time off the road")
     edge_stop_margin: Any = _param(0.0, NON_NEGATIVE, "m",
                                    "a sample must stay on the road for its stopping distance plus this")
-    curve_share: Any = _param(0.0, Interval(0.0, 1.0), "",
+    curve_share: Any = _param(1.0, Interval(0.0, 1.0), "",
                               "on a road, share of the clearance scored along each sample's curve (obstacles at rest)")
+    gap_acceptance: Any = _param(1.0, Interval(0.0, 1.0), "",
+                                 "on a road, weight of gap acceptance: kept to its lane (lane line as left edge) when "
+                                 "oncoming traffic leaves no time to pass; 0: never")
 
 
 @pytree_dataclass

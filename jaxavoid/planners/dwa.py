@@ -86,7 +86,18 @@ K = ``config.dwa_prediction_steps``, T = ``params.dwa.prediction_time`` and h = 
    ``curve_share`` λ scores, on a road, the clearance of each sample's curve to the obstacles at rest instead
    (:func:`curve_blend`, Fox et al.'s dist): the parked car in the lane is then passed, but the 2.5 s prediction
    also takes the car into the oncoming lane ahead of oncoming traffic it cannot see coming in time (the same 4,096
-   roads, λ = 1: 46.4 % success, 8.5 % collisions, 1.9 % off the road, 43.2 % timeouts), so λ stays 0.
+   roads, λ = 1: 46.4 % success, 8.5 % collisions, 1.9 % off the road, 43.2 % timeouts). With step 7's gap
+   acceptance λ = 1 is the default (below).
+7. **Gap acceptance** (on a road, ``gap_acceptance`` g > 0). In its lane, when an oncoming car would not leave
+   time to pass what blocks the lane (:func:`~jaxavoid.planners.road_rules.lane_view`, the paper planner's rule),
+   steps 5–6 see the lane line as the road's left edge (:func:`keeps_lane`): a swerve into the oncoming lane is
+   refused like one off the road, and the car waits behind the parked car. On the first 1,024 roads of
+   ``random_road(key(0), 4096, road=True)``: λ = 0, g = 0: 23.3 % success, 2.3 % collisions, 0.8 % off the
+   road, 73.5 % timeouts; λ = 0, g = 1: 20.0 / 1.1 / 1.0 / 77.9; λ = 1, g = 1: 40.8 / 2.5 / 1.1 / 55.6 (the
+   defaults). What still stops the car: stopped behind a parked car with the wheels turned to the right lock, every
+   accelerating sample holds nearly that angle (one period changes δ by Δt·Ω_max = 0.05 rad) and its curve hits
+   the car or leaves the road, so only the samples at rest are admissible, and among them the curve term prefers
+   the steering rate that keeps the wheels turned away from the car.
 
 The direction reported for the metrics is the bearing from p to the chosen sample's predicted end point p_{m,K}
 (the current heading when that point coincides with p, at standstill).
@@ -99,7 +110,9 @@ gradient is zero almost everywhere; the reported direction is differentiable thr
 **The relaxed decision** (``SimConfig(planner_mode="relaxed")``, for gradients only). The argmax over the
 samples becomes the same soft argmin of the scores at ``dwa_temperature`` (colliding samples weighted by
 σ((c_m − d_safe)/σ_c) instead of refused; on a road by σ(min(c_m − d_safe, c^e_window)/σ_c), and t^e_m counts
-the points off the road with the products of σ(c^e/σ_c) in place of the indicators).
+the points off the road with the products of σ(c^e/σ_c) in place of the indicators). Step 7 blends the edge terms
+computed with the road's edges and with the lane's, (1 − k)·(road) + k·(lane), k = g times the soft gap
+acceptance's weight (:func:`~jaxavoid.planners.road_rules.soft_restriction`), the window clearances capped first.
 """
 
 from __future__ import annotations
@@ -115,8 +128,9 @@ from jaxavoid.model.dynamics import Control, VehicleState, bicycle_step, clip_co
 from jaxavoid.model.obstacles import Obstacles, sensed_mask
 from jaxavoid.model.params import Params, SimConfig
 from jaxavoid.model.path import tracking_law
-from jaxavoid.model.road import signed_edge_distance
+from jaxavoid.model.road import RoadEdges, road_heading, signed_edge_distance
 from jaxavoid.planners.base import CLEARANCE_CAP, Context, Decision, Planner, Situation, soft_argmin
+from jaxavoid.planners.road_rules import lane_view, restricted_edges, soft_restriction
 
 
 def _unit_grid(count: int) -> np.ndarray:
@@ -258,6 +272,18 @@ def predicted_edge_clearance(xs, ys, speeds, state: VehicleState, controls: Cont
     return jnp.min(jnp.where(window, clearance, jnp.inf), axis=0), off_time
 
 
+def keeps_lane(state: VehicleState, obstacles: Obstacles, params: Params, edges: RoadEdges, relaxed=False):
+    """Step 7, gap acceptance: the weight g·[lane kept] with which the lane line replaces the road's left edge in
+    the edge terms, g = ``dwa.gap_acceptance``. The lane is kept when the vehicle is in its lane and an oncoming car
+    would not leave time to pass what blocks it (the ``restrict`` of :func:`~jaxavoid.planners.road_rules.
+    lane_view`, the road's direction from :func:`~jaxavoid.model.road.road_heading`); ``relaxed``: the soft gap
+    acceptance's weight (:func:`~jaxavoid.planners.road_rules.soft_restriction`) in place of the indicator."""
+    position = jnp.stack([state.x, state.y])
+    view = lane_view(position, state.speed, obstacles, params, edges, road_heading(edges, position, state.heading))
+    kept = view.restrict.astype(jnp.result_type(state.x)) if not relaxed else soft_restriction(view, params)
+    return params.dwa.gap_acceptance * kept
+
+
 def curve_blend(xs, ys, state: VehicleState, obstacles: Obstacles, clearance, params: Params, config: SimConfig):
     """On a road, the clearance that enters the score (M,): (1 − λ)·ĉ_m + λ·min(ĉ_m, ĉ^curve_m), λ =
     ``dwa.curve_share``, ĉ = min(·, c_cap). c^curve_m is the clearance to the obstacles at rest (zero velocity) of the
@@ -287,6 +313,8 @@ def dwa_scores(state: VehicleState, obstacles: Obstacles, target, target_directi
     w_e·t^e_m; ``edge_clearance`` is then the stopping-window edge clearance (+inf without edges)."""
     dtype = jnp.result_type(state.x)
     dwa = params.dwa
+    if edges is not None:
+        edges = restricted_edges(edges, keeps_lane(state, obstacles, params, edges) > 0.0, params)
     controls = sample_controls(params, config, dtype)
     xs, ys, speeds, end = predict(state, controls, params, config)
     clearance = predicted_clearance(xs, ys, state, obstacles, params, config)
@@ -361,6 +389,14 @@ def soft_dwa(state: VehicleState, obstacles: Obstacles, target, target_direction
     v_ref = reference_speed(state, target, target_direction, params)
     edge_clearance, off_time = predicted_edge_clearance(xs, ys, speeds, state, controls, edges, params, config,
                                                         relax.clearance_softness)
+    if edges is not None:  # step 7 relaxed: the edge terms of the road and of the lane, blended by the kept weight
+        kept = keeps_lane(state, obstacles, params, edges, relaxed=True)
+        lane_clearance, lane_time = predicted_edge_clearance(xs, ys, speeds, state, controls,
+                                                             restricted_edges(edges, True, params), params, config,
+                                                             relax.clearance_softness)
+        edge_clearance = ((1.0 - kept) * jnp.minimum(edge_clearance, CLEARANCE_CAP)
+                          + kept * jnp.minimum(lane_clearance, CLEARANCE_CAP))
+        off_time = (1.0 - kept) * off_time + kept * lane_time
     off_time = None if edges is None else off_time
     scored = clearance if edges is None else curve_blend(xs, ys, state, obstacles, clearance, params, config)
     # colliding samples are down-weighted below
