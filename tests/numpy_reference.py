@@ -125,6 +125,7 @@ DEFAULT_PARAMS = {
         "follow_buffer": 3.0,  # m, car following: gap kept behind a car ahead in the lane
         "wait_buffer": 8.0,  # m, kept to its lane: the closed-road cap's buffer
         "follow_decel": 2.0,  # m/s^2, car following and the kept lane's closed-road cap brake at this
+        "passage_slack": 0.5,  # m, closed road ahead: passages narrower than the corridor plus this close it
     },
     "apf": {
         "attraction_gain": 1.0,
@@ -482,7 +483,7 @@ def _closed_road_speed(p, theta, v, q, u, r, valid, a, b, ok, prm, decel=None, b
         if offset[0] * math.cos(theta) + offset[1] * math.sin(theta) <= 0.0:
             continue  # not ahead
         grown = r[i] + pl["safety_margin"]
-        corridor = 2.0 * r_v + pl["edge_margin"]
+        corridor = 2.0 * r_v + pl["edge_margin"] + pl["passage_slack"]
         rooms = [dist - grown for _, dist in _nearest_per_side(predicted, a, b, ok)]
         if all(room < corridor for room in rooms):
             nearest = min(nearest, float(np.hypot(*offset)) - grown)

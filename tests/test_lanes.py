@@ -195,3 +195,18 @@ def test_out_of_its_lane_the_car_returns_before_an_oncoming_car():
     np.testing.assert_array_equal(np.asarray(seen.obstacles.valid), [False, True, False])
     episode, _ = _run(scenario, ja.Params())
     assert bool(episode.metrics.success[0]) and not bool(episode.metrics.collision[0])
+
+
+def test_barely_open_passage_closes_the_road():
+    """A parked car (r = 1.09) 0.78 m left of the path leaves 2.38 m between its disc grown by the 1 m margin and
+    the left edge: the corridor 2·r_v + edge_margin = 2.25 m fits, but the free sector through it is narrower than
+    θ_min until the car is on top of it, and without ``passage_slack`` the car drives into the parked car. With the
+    default slack (0.5 m: 2.38 < 2.75) the passage closes the road, and the car stops before it, on the road."""
+    scene = ja.from_arrays(STRAIGHT, [[40.0, 0.78]], [[0.0, 0.0]], [1.09], capacity=1, start_speed=10.0,
+                           left_edge=LEFT, right_edge=RIGHT)
+    scenarios, config = ja.stack_scenarios([scene]), ja.SimConfig(horizon=150, obstacle_capacity=1)
+    loose = ja.evaluate(scenarios, ja.Params().replace(**{"planner.passage_slack": 0.0}), config).metrics
+    kept = ja.evaluate(scenarios, ja.Params(), config).metrics
+    assert bool(loose.collision[0])
+    assert not bool(kept.collision[0]) and not bool(kept.off_road[0]) and bool(kept.timeout[0])
+    assert float(kept.min_clearance[0]) > 0.1

@@ -106,6 +106,8 @@ class PlannerParams:
     follow_buffer: Any = _param(3.0, NON_NEGATIVE, "m", "car following: gap kept behind a car ahead in the lane")
     wait_buffer: Any = _param(8.0, NON_NEGATIVE, "m", "kept to its lane: wait this far behind what closes it")
     follow_decel: Any = _param(2.0, POSITIVE, "m/s²", "car following and keeping to the lane: braking in the caps")
+    passage_slack: Any = _param(0.5, NON_NEGATIVE, "m",
+                                "closed road ahead: a passage narrower than the corridor plus this closes the road")
 
 
 @pytree_dataclass

@@ -58,13 +58,16 @@ def passage_speed_limit(heading, rows: ObstacleRows, params: Params, edges, dece
     obstacle ahead that leaves no corridor for the vehicle beside it (:func:`~jaxavoid.model.road.
     passage_stop_distance`, obstacles as the sector analysis sees them: its ``rows``,
     :func:`~jaxavoid.planners.free_sectors.obstacle_rows`).
-    Without it a closed passage is found only when its free sector vanishes, nearer than the braking distance."""
+    Without it a closed passage is found only when its free sector vanishes, nearer than the braking distance.
+    A passage closes when it leaves less than the corridor 2·r_v + ``edge_margin`` plus ``passage_slack``: one that
+    leaves the corridor barely has a free sector narrower than θ_min until the car is on top of it, and the car
+    drove into it and met the obstacle."""
     if edges is None:
         return None
     planner, vehicle = params.planner, params.vehicle
     ex, ey = rows.offset_x, rows.offset_y
     ahead = jnp.cos(heading) * ex + jnp.sin(heading) * ey > 0.0
-    corridor = 2.0 * vehicle.radius + planner.edge_margin
+    corridor = 2.0 * vehicle.radius + planner.edge_margin + planner.passage_slack
     distance = closed_distance(ex, ey, rows.room, rows.grown, rows.sensed & ahead, corridor)
     buffer = planner.stop_buffer if buffer is None else buffer
     room = jnp.minimum(distance - vehicle.radius - buffer, 1e6)
