@@ -521,14 +521,18 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm):
     along_unit = np.array([math.cos(road), math.sin(road)])
     in_lane = _right_distance(p, a, b, ok) < width
     candidates = []  # (along, index) of the rows that block the lane
+    closed = False
     rows = []
     for i in range(len(r)):
         e = q[i] - p
         along, forward = float(e @ along_unit), float(u[i] @ along_unit)
-        right = _right_distance(q[i], a, b, ok)
+        sides = _nearest_per_side(np.asarray(q[i], dtype=np.float64), a, b, ok)
+        right = sides[1][1]
         surface = float(np.hypot(*e)) - r[i]
         sensed = bool(valid[i]) and surface <= pl["sensing_range"]
         grown = r[i] + pl["safety_margin"]
+        if sensed and along > 0.0 and max(sides[0][1], right) - grown < corridor + pl["passage_slack"]:
+            closed = True  # spec "Lanes and gaps" 3: what closes the road ahead keeps the car in its lane
         rows.append((along, forward, right, surface, sensed))
         if sensed and along > 0.0 and right - grown < corridor and width - right - grown < corridor:
             candidates.append((along, i))
@@ -556,7 +560,7 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm):
         if sensed and right - r[i] < width and forward > 0.5 and along > 0.0 and in_lane:
             room = min(surface - r_v - pl["follow_buffer"], 1e6)
             follow = min(follow, forward + (math.sqrt(2.0 * pl["follow_decel"] * room) if room > 1e-9 else 0.0))
-    return in_lane and not allowed, follow, returning
+    return in_lane and not (allowed and not closed), follow, returning
 
 
 def edge_intervals(p, theta, v, edge_start, edge_end, edge_valid, prm=None):

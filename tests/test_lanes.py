@@ -210,3 +210,19 @@ def test_barely_open_passage_closes_the_road():
     assert bool(loose.collision[0])
     assert not bool(kept.collision[0]) and not bool(kept.off_road[0]) and bool(kept.timeout[0])
     assert float(kept.min_clearance[0]) > 0.1
+
+
+def test_what_closes_the_road_keeps_the_car_in_its_lane():
+    """A disc (r = 1) on the lane line 20 m ahead, grown by the 1 m margin, leaves 1.5 m to either edge, less than
+    the corridor 2.25 m plus passage_slack 0.5 m: it closes the road, so the lane is kept with no oncoming car at
+    all. A pedestrian (r = 0.4) crossing from the oncoming lane at 1.4 m/s closes it while it is on the road: the
+    car's centre stays in its lane (it reached 1.84 m left of the path, in the oncoming lane, without this rule)
+    and the car reaches the goal."""
+    view = _view([[20.0, 1.75]], [[0.0, 0.0]])
+    assert float(view.opening[0]) == pytest.approx(1.5 - 2.25 - 0.5, abs=1e-5)
+    assert bool(view.closed) and bool(view.allowed) and bool(view.restrict)
+    scene = ja.from_arrays(STRAIGHT, [[40.0, 3.5]], [[0.0, -1.4]], [0.4], capacity=3, start_speed=10.0,
+                           left_edge=LEFT, right_edge=RIGHT)
+    episode, _ = _run(scene, ja.Params())
+    assert bool(episode.metrics.success[0])
+    assert float(np.max(np.asarray(episode.trajectory.vehicle.y[0]))) < 1.75

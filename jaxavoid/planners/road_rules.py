@@ -120,6 +120,9 @@ class LaneView:
         allowed: bool, every slack ≥ 0: the oncoming traffic leaves time to pass.
         restrict: bool, in its lane and not allowed: the lane line becomes the road's left edge.
         follow_limit: the car-following speed cap, m/s (+inf without a car ahead in the lane).
+        opening: (N,) how far each sensed row ahead leaves the road open, m: the larger room to an edge beside its
+            disc grown by the safety margin, less the corridor plus ``passage_slack`` (+inf for the other rows).
+        closed: bool, some opening < 0: what closes the road ahead cannot be passed in either lane.
     """
 
     in_lane: Any
@@ -127,6 +130,8 @@ class LaneView:
     allowed: Any
     restrict: Any
     follow_limit: Any
+    opening: Any = None
+    closed: Any = None
 
 
 def lane_line(edges: RoadEdges, width) -> RoadEdges:
@@ -168,6 +173,9 @@ def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: Road
     (:func:`pass_time`, ``pass_accel``), during which the vehicle covers X + w_B·T. An oncoming car j (valid,
     within ``gap_range``, e_R(q_j) > ``lane_width``, closing at c_j = −u_j·dir > 0.5 m/s, not yet passed) moves by
     eq 10 at constant velocity; its slack is ℓ_j − c_j·(T + ``gap_margin``) − (r_j + r_v + d_safe) − (X + w_B·T).
+    The lane is also kept while a sensed row ahead closes the road (``LaneView.closed``: less than the corridor plus
+    ``passage_slack`` to either edge beside it, grown by the safety margin): it cannot be passed in either lane, and
+    swerving before it (a pedestrian crossing from the oncoming lane) only leads into the oncoming lane.
 
     Car following: behind a car ahead in the lane (sensed, e_R(q_i) − r_i < ``lane_width``, u_i·dir = w_i > 0.5
     m/s), v ≤ w_i + √(2·b·max(g_i − ``follow_buffer``, 0)), g_i its current surface distance, b =
@@ -180,7 +188,8 @@ def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: Road
     dx, dy = obstacles.position[:, 0] - position[0], obstacles.position[:, 1] - position[1]
     along = cos_d * dx + sin_d * dy
     forward = cos_d * obstacles.velocity[:, 0] + sin_d * obstacles.velocity[:, 1]
-    right = jax.vmap(lambda point: side_edge_distances(edges, point)[1])(obstacles.position)
+    rooms = jax.vmap(lambda point: side_edge_distances(edges, point))(obstacles.position)
+    left_room, right = rooms[:, 0], rooms[:, 1]
     sensed = sensed_mask(obstacles, position, planner.sensing_range)
     grown = obstacles.radius + planner.safety_margin
     blocking = sensed & (along > 0.0) & (right - grown < corridor) & (width - right - grown < corridor)
@@ -204,13 +213,17 @@ def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: Road
     positive = room > 1e-9  # √ has an infinite slope at 0
     cap = forward + jnp.where(positive, jnp.sqrt(2.0 * planner.follow_decel * jnp.where(positive, room, 1.0)), 0.0)
     follow_limit = jnp.min(jnp.where(ahead, cap, jnp.inf))
-    return LaneView(in_lane=in_lane, slack=slack, allowed=allowed, restrict=in_lane & ~allowed,
-                    follow_limit=follow_limit)
+    opening = jnp.where(sensed & (along > 0.0),
+                        jnp.maximum(left_room, right) - grown - corridor - planner.passage_slack, jnp.inf)
+    closed = jnp.any(opening < 0.0)
+    return LaneView(in_lane=in_lane, slack=slack, allowed=allowed, restrict=in_lane & ~(allowed & ~closed),
+                    follow_limit=follow_limit, opening=opening, closed=closed)
 
 
 def soft_restriction(view: LaneView, params: Params):
-    """The relaxed gap acceptance: the weight that the lane is kept, [in lane]·(1 − Π_j σ(slack_j / s)),
-    s = ``relaxation.gap_softness`` (slack +inf: factor 1); it tends to ``view.restrict`` as s → 0."""
-    scaled = jnp.minimum(view.slack, CLEARANCE_CAP) / params.relaxation.gap_softness
+    """The relaxed gap acceptance: the weight that the lane is kept, [in lane]·(1 − Π_j σ(slack_j / s)·Π_i
+    σ(opening_i / s)), s = ``relaxation.gap_softness`` (+inf: factor 1); it tends to ``view.restrict`` as s → 0."""
+    softness = params.relaxation.gap_softness
+    scaled = jnp.minimum(jnp.concatenate([view.slack, view.opening]), CLEARANCE_CAP) / softness
     allowed = product(jax.nn.sigmoid(scaled))
     return jnp.where(view.in_lane, 1.0 - allowed, 0.0)
