@@ -125,6 +125,7 @@ DEFAULT_PARAMS = {
         "follow_buffer": 3.0,  # m, car following: gap kept behind a car ahead in the lane
         "wait_buffer": 8.0,  # m, kept to its lane: the closed-road cap's buffer
         "follow_decel": 2.0,  # m/s^2, car following and the kept lane's closed-road cap brake at this
+        "passage_slack": 0.5,  # m, closed road ahead: passages narrower than the corridor plus this close it
     },
     "apf": {
         "attraction_gain": 1.0,
@@ -482,7 +483,7 @@ def _closed_road_speed(p, theta, v, q, u, r, valid, a, b, ok, prm, decel=None, b
         if offset[0] * math.cos(theta) + offset[1] * math.sin(theta) <= 0.0:
             continue  # not ahead
         grown = r[i] + pl["safety_margin"]
-        corridor = 2.0 * r_v + pl["edge_margin"]
+        corridor = 2.0 * r_v + pl["edge_margin"] + pl["passage_slack"]
         rooms = [dist - grown for _, dist in _nearest_per_side(predicted, a, b, ok)]
         if all(room < corridor for room in rooms):
             nearest = min(nearest, float(np.hypot(*offset)) - grown)
@@ -520,14 +521,18 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm):
     along_unit = np.array([math.cos(road), math.sin(road)])
     in_lane = _right_distance(p, a, b, ok) < width
     candidates = []  # (along, index) of the rows that block the lane
+    closed = False
     rows = []
     for i in range(len(r)):
         e = q[i] - p
         along, forward = float(e @ along_unit), float(u[i] @ along_unit)
-        right = _right_distance(q[i], a, b, ok)
+        sides = _nearest_per_side(np.asarray(q[i], dtype=np.float64), a, b, ok)
+        right = sides[1][1]
         surface = float(np.hypot(*e)) - r[i]
         sensed = bool(valid[i]) and surface <= pl["sensing_range"]
         grown = r[i] + pl["safety_margin"]
+        if sensed and along > 0.0 and max(sides[0][1], right) - grown < corridor + pl["passage_slack"]:
+            closed = True  # spec "Lanes and gaps" 3: what closes the road ahead keeps the car in its lane
         rows.append((along, forward, right, surface, sensed))
         if sensed and along > 0.0 and right - grown < corridor and width - right - grown < corridor:
             candidates.append((along, i))
@@ -555,7 +560,7 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm):
         if sensed and right - r[i] < width and forward > 0.5 and along > 0.0 and in_lane:
             room = min(surface - r_v - pl["follow_buffer"], 1e6)
             follow = min(follow, forward + (math.sqrt(2.0 * pl["follow_decel"] * room) if room > 1e-9 else 0.0))
-    return in_lane and not allowed, follow, returning
+    return in_lane and not (allowed and not closed), follow, returning
 
 
 def edge_intervals(p, theta, v, edge_start, edge_end, edge_valid, prm=None):
