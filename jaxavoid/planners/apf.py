@@ -88,7 +88,7 @@ from jaxavoid.model.road import (
     road_heading,
     side_edge_distances,
 )
-from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction
+from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction, stopping_speed
 
 # ρ_floor (m): surface distances below it use the floor's repulsion, so the force stays finite on contact.
 DISTANCE_FLOOR = 0.1
@@ -262,9 +262,7 @@ def corridor_speed(position, speed, direction, obstacles: Obstacles, params: Par
     met = sensed & (along > 0.0) & (jnp.abs(across) < reach)
     entry = jnp.sqrt(jnp.where(met, reach * reach - across * across, 1.0))
     distance = jnp.min(jnp.where(met, along - entry, 1e6))
-    room = distance - params.planner.stop_buffer
-    positive = room > 1e-9  # √ has an infinite slope at 0
-    return jnp.where(positive, jnp.sqrt(2.0 * params.vehicle.max_accel * jnp.where(positive, room, 1.0)), 0.0)
+    return stopping_speed(distance - params.planner.stop_buffer, params.vehicle.max_accel)
 
 
 def _filtered_direction(force_x, force_y, heading, previous_direction, params: Params):

@@ -162,6 +162,13 @@ def product(factors, axis=None):
     return jnp.exp(jnp.sum(jnp.log(jnp.maximum(factors, TINY_WEIGHT)), axis=axis))
 
 
+def stopping_speed(room, decel):
+    """√(2·b·room), the speed from which braking at b stops within ``room`` m; 0 when room ≤ 10⁻⁹ (√ has an
+    infinite slope at 0: its gradient would be NaN there)."""
+    positive = room > 1e-9
+    return jnp.where(positive, jnp.sqrt(2.0 * decel * jnp.where(positive, room, 1.0)), 0.0)
+
+
 def soft_argmin(cost, weight, temperature):
     """Soft argmin over K candidates of ``cost`` (K,) that exist with weights ``weight`` (K,) in [0, 1]:
 

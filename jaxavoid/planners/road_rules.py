@@ -24,7 +24,7 @@ from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.model.obstacles import Obstacles, sensed_mask
 from jaxavoid.model.params import Params
 from jaxavoid.model.road import RoadEdges, closed_distance, edge_lookahead, edge_rows, side_edge_distances
-from jaxavoid.planners.base import CLEARANCE_CAP, product
+from jaxavoid.planners.base import CLEARANCE_CAP, product, stopping_speed
 
 
 @pytree_dataclass
@@ -70,10 +70,8 @@ def passage_speed_limit(heading, rows: ObstacleRows, params: Params, edges, dece
     corridor = 2.0 * vehicle.radius + planner.edge_margin + planner.passage_slack
     distance = closed_distance(ex, ey, rows.room, rows.grown, rows.sensed & ahead, corridor)
     buffer = planner.stop_buffer if buffer is None else buffer
-    room = jnp.minimum(distance - vehicle.radius - buffer, 1e6)
-    positive = room > 1e-9  # √ has an infinite slope at 0: its gradient would be NaN there
     decel = vehicle.max_accel if decel is None else decel
-    return jnp.where(positive, jnp.sqrt(2.0 * decel * jnp.where(positive, room, 1.0)), 0.0)
+    return stopping_speed(jnp.minimum(distance - vehicle.radius - buffer, 1e6), decel)
 
 
 def close_to_edges(low, high, room, params: Params):
@@ -209,9 +207,8 @@ def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: Road
     slack = jnp.where(oncoming, along - closing * (time + planner.gap_margin) - reach - travel, jnp.inf)
     allowed = jnp.all(slack >= 0.0)
     ahead = sensed & (right - obstacles.radius < width) & (forward > 0.5) & (along > 0.0) & in_lane
-    room = jnp.minimum(surface - vehicle.radius - planner.follow_buffer, 1e6)
-    positive = room > 1e-9  # √ has an infinite slope at 0
-    cap = forward + jnp.where(positive, jnp.sqrt(2.0 * planner.follow_decel * jnp.where(positive, room, 1.0)), 0.0)
+    cap = forward + stopping_speed(jnp.minimum(surface - vehicle.radius - planner.follow_buffer, 1e6),
+                                   planner.follow_decel)
     follow_limit = jnp.min(jnp.where(ahead, cap, jnp.inf))
     opening = jnp.where(sensed & (along > 0.0),
                         jnp.maximum(left_room, right) - grown - corridor - planner.passage_slack, jnp.inf)
