@@ -511,10 +511,13 @@ def _lane_edges(a, b, ok, width):
     return np.stack([a[1] + shift, a[1]]), np.stack([b[1] + shift, b[1]]), np.stack([ok[1], ok[1]])
 
 
-def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm):
+def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm, margin=None, closure=True):
     """Spec "Lanes and gaps": (keep_lane, follow_limit, returning) for the vehicle at p, obstacles at their current
-    q, u; returning (N,) bool marks the oncoming rows the planner leaves out (out of the lane, slack < 0)."""
+    q, u; returning (N,) bool marks the oncoming rows the planner leaves out (out of the lane, slack < 0).
+    ``margin``: the safety margin of the rules (default planner.safety_margin); ``closure=False``: keep_lane
+    ignores closed (DWA's step 7 gives both)."""
     veh, pl = prm["vehicle"], prm["planner"]
+    margin = pl["safety_margin"] if margin is None else margin
     r_v, width = veh["radius"], pl["lane_width"]
     corridor = 2.0 * r_v + pl["edge_margin"]
     road = _road_direction(p, a, b, ok, theta)
@@ -530,7 +533,7 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm):
         right = sides[1][1]
         surface = float(np.hypot(*e)) - r[i]
         sensed = bool(valid[i]) and surface <= pl["sensing_range"]
-        grown = r[i] + pl["safety_margin"]
+        grown = r[i] + margin
         if sensed and along > 0.0 and max(sides[0][1], right) - grown < corridor + pl["passage_slack"]:
             closed = True  # spec "Lanes and gaps" 3: what closes the road ahead keeps the car in its lane
         rows.append((along, forward, right, surface, sensed))
@@ -540,7 +543,7 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm):
     if candidates:
         nearest = min(along for along, _ in candidates)
         first = [i for along, i in candidates if along == nearest]
-        gain = max(rows[i][0] + r[i] + pl["safety_margin"] for i in first) + r_v + pl["pass_return"]
+        gain = max(rows[i][0] + r[i] + margin for i in first) + r_v + pl["pass_return"]
         lead = max(0.0, max(rows[i][1] for i in first))
     w = v - lead
     root = w * w + 2.0 * pl["pass_accel"] * gain
@@ -554,13 +557,13 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm):
         closing = -forward
         if (valid[i] and surface <= pl["gap_range"] and right > width and closing > 0.5
                 and along + r[i] + r_v > 0.0):
-            slack = along - closing * (time + pl["gap_margin"]) - (r[i] + r_v + pl["safety_margin"]) - travel
+            slack = along - closing * (time + pl["gap_margin"]) - (r[i] + r_v + margin) - travel
             allowed = allowed and slack >= 0.0
             returning[i] = (not in_lane) and slack < 0.0
         if sensed and right - r[i] < width and forward > 0.5 and along > 0.0 and in_lane:
             room = min(surface - r_v - pl["follow_buffer"], 1e6)
             follow = min(follow, forward + (math.sqrt(2.0 * pl["follow_decel"] * room) if room > 1e-9 else 0.0))
-    return in_lane and not (allowed and not closed), follow, returning
+    return in_lane and not (allowed and not (closed and closure)), follow, returning
 
 
 def edge_intervals(p, theta, v, edge_start, edge_end, edge_valid, prm=None):
@@ -1351,7 +1354,8 @@ def dwa_samples(x, y, heading, speed, steer, position, velocity, radius, valid, 
     edges = _edges(edge_start, edge_end, edge_valid)
     road = edges is not None and bool(np.any(edges[2]))
     if road and d["gap_acceptance"] > 0.0:  # step 7: kept to its lane, the lane line is the left edge
-        keep_lane, _, _ = _lane_rules(p0, heading, speed, q, u, r, ok, *edges, prm)
+        keep_lane, _, _ = _lane_rules(p0, heading, speed, q, u, r, ok, *edges, prm, margin=d["safety_margin"],
+                                      closure=False)
         if keep_lane:
             edges = _lane_edges(*edges, prm["planner"]["lane_width"])
     rows = {name: [] for name in ("accel", "steer_rate", "clearance", "window", "off_time", "score", "at_rest")}

@@ -226,3 +226,37 @@ def test_what_closes_the_road_keeps_the_car_in_its_lane():
     episode, _ = _run(scene, ja.Params())
     assert bool(episode.metrics.success[0])
     assert float(np.max(np.asarray(episode.trajectory.vehicle.y[0]))) < 1.75
+
+
+def test_the_closure_is_judged_with_the_callers_margin():
+    """A parked disc of radius 1 at (30, 0.9): 5.25 − 0.9 = 4.35 m from its centre to the left edge, so its opening
+    is 4.35 − (1 + d) − (2·1 + 0.25) − 0.5 = 0.6 − d: closed with the free-sector planner's d = 1 m (−0.4), open
+    with DWA's d = 0.5 m (+0.1)."""
+    parked = ([[30.0, 0.9]], [[0.0, 0.0]])
+    paper, dwa = _view(*parked), lane_view(jnp.zeros(2), jnp.float32(10.0), _obstacles(*parked), ja.Params(),
+                                           _edges(), jnp.float32(0.0), margin=0.5)
+    assert float(paper.opening[0]) == pytest.approx(-0.4, abs=1e-5) and bool(paper.closed) and bool(paper.restrict)
+    assert float(dwa.opening[0]) == pytest.approx(0.1, abs=1e-5) and not bool(dwa.closed) and not bool(dwa.restrict)
+
+
+@pytest.mark.parametrize("relaxed", [False, True])
+def test_dwa_keeps_its_lane_for_oncoming_traffic_only(relaxed):
+    """DWA's gap acceptance ignores the closed-road rule: with DWA's margin raised to 1 m the parked car of the test
+    above closes the road, yet the lane is not kept. An oncoming car 60 m ahead closing at 10 m/s keeps it: the pass
+    gains X = 30 + 1.5 + 1 + 8 = 40.5 m from 10 m/s at 2 m/s², T = (√(100 + 162) − 10)/2 = 3.09 s, and the car's
+    slack is 60 − 10·(3.09 + 2) − 2.5 − 40.5 = −33.9 m. Relaxed (gap softness 0.1 m): the same within 1e-6."""
+    import dataclasses
+
+    from jaxavoid.model.dynamics import VehicleState
+    from jaxavoid.planners.dwa import keeps_lane
+
+    params = ja.Params()
+    params = dataclasses.replace(params, dwa=dataclasses.replace(params.dwa, safety_margin=1.0),
+                                 relaxation=dataclasses.replace(params.relaxation, gap_softness=0.1))
+    state = VehicleState(*(jnp.float32(value) for value in (0.0, 0.0, 0.0, 10.0, 0.0)))
+    parked = _obstacles([[30.0, 0.9]], [[0.0, 0.0]])
+    assert bool(lane_view(jnp.zeros(2), jnp.float32(10.0), parked, params, _edges(), jnp.float32(0.0),
+                          margin=1.0).closed)
+    assert float(keeps_lane(state, parked, params, _edges(), relaxed)) == pytest.approx(0.0, abs=1e-6)
+    oncoming = _obstacles([[30.0, 0.9], [60.0, 3.5]], [[0.0, 0.0], [-10.0, 0.0]])
+    assert float(keeps_lane(state, oncoming, params, _edges(), relaxed)) == pytest.approx(1.0, abs=1e-6)

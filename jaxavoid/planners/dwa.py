@@ -89,7 +89,8 @@ K = ``config.dwa_prediction_steps``, T = ``params.dwa.prediction_time`` and h = 
    roads, λ = 1: 46.4 % success, 8.5 % collisions, 1.9 % off the road, 43.2 % timeouts). With step 7's gap
    acceptance λ = 1 is the default (below).
 7. **Gap acceptance** (on a road, ``gap_acceptance`` g > 0). In its lane, when an oncoming car would not leave
-   time to pass what blocks the lane (:func:`~jaxavoid.planners.road_rules.lane_view`, the paper planner's rule),
+   time to pass what blocks the lane (:func:`~jaxavoid.planners.road_rules.lane_view`, the paper planner's rule,
+   judged with DWA's own d_safe and without its closed-road part),
    steps 5–6 see the lane line as the road's left edge (:func:`keeps_lane`): a swerve into the oncoming lane is
    refused like one off the road, and the car waits behind the parked car. On the first 1,024 roads of
    ``random_road(key(0), 4096, road=True)``: λ = 0, g = 0: 23.3 % success, 2.3 % collisions, 0.8 % off the
@@ -275,12 +276,24 @@ def predicted_edge_clearance(xs, ys, speeds, state: VehicleState, controls: Cont
 def keeps_lane(state: VehicleState, obstacles: Obstacles, params: Params, edges: RoadEdges, relaxed=False):
     """Step 7, gap acceptance: the weight g·[lane kept] with which the lane line replaces the road's left edge in
     the edge terms, g = ``dwa.gap_acceptance``. The lane is kept when the vehicle is in its lane and an oncoming car
-    would not leave time to pass what blocks it (the ``restrict`` of :func:`~jaxavoid.planners.road_rules.
-    lane_view`, the road's direction from :func:`~jaxavoid.model.road.road_heading`); ``relaxed``: the soft gap
-    acceptance's weight (:func:`~jaxavoid.planners.road_rules.soft_restriction`) in place of the indicator."""
+    would not leave time to pass what blocks it (``in_lane`` and not ``allowed`` of
+    :func:`~jaxavoid.planners.road_rules.lane_view` with DWA's clearance d_safe = ``dwa.safety_margin``, the road's
+    direction from :func:`~jaxavoid.model.road.road_heading`); ``relaxed``: the soft gap acceptance's weight
+    (:func:`~jaxavoid.planners.road_rules.soft_restriction` without the openings) in place of the indicator.
+
+    The free-sector planner also keeps its lane while something closes the road ahead (``LaneView.closed``); DWA
+    does not need that rule, since each of its samples must stop short of every obstacle (its stopping window).
+    Judged with the free-sector planner's 1 m margin, the rule closed passages that DWA's samples pass and DWA
+    waited behind them: on all 4,096 roads of ``random_road(key(0), 4096, road=True)``, 30.6 % success with the
+    rule and that margin, 35.1 % with the rule and DWA's margin, 41.2 % without the rule and with DWA's margin
+    (collisions 2.2, 2.2 and 2.7 %)."""
     position = jnp.stack([state.x, state.y])
-    view = lane_view(position, state.speed, obstacles, params, edges, road_heading(edges, position, state.heading))
-    kept = view.restrict.astype(jnp.result_type(state.x)) if not relaxed else soft_restriction(view, params)
+    view = lane_view(position, state.speed, obstacles, params, edges, road_heading(edges, position, state.heading),
+                     margin=params.dwa.safety_margin)
+    if relaxed:
+        kept = soft_restriction(view, params, closure=False)
+    else:
+        kept = (view.in_lane & ~view.allowed).astype(jnp.result_type(state.x))
     return params.dwa.gap_acceptance * kept
 
 

@@ -159,7 +159,8 @@ def pass_time(distance, relative_speed, accel, top_speed):
     return jnp.maximum(accelerating, distance / jnp.maximum(top_speed, 0.1))
 
 
-def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: RoadEdges, direction) -> LaneView:
+def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: RoadEdges, direction,
+              margin=None) -> LaneView:
     """Gap acceptance and car following for one vehicle (:class:`LaneView`); ``direction`` the road's world
     direction at the vehicle (:func:`~jaxavoid.model.road.road_heading`), obstacles at their current positions
     q_i with velocities u_i, lanes told by the signed distance e_R to the right edge (N rows).
@@ -178,8 +179,12 @@ def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: Road
     Car following: behind a car ahead in the lane (sensed, e_R(q_i) − r_i < ``lane_width``, u_i·dir = w_i > 0.5
     m/s), v ≤ w_i + √(2·b·max(g_i − ``follow_buffer``, 0)), g_i its current surface distance, b =
     ``follow_decel`` (below a_max: the tracking law lags behind a cap that falls at a_max).
+
+    ``margin``: d_safe, the clearance the calling planner keeps to obstacles (default the free-sector planner's
+    ``planner.safety_margin``; DWA judges its lane with its own ``dwa.safety_margin``).
     """
     planner, vehicle = params.planner, params.vehicle
+    margin = planner.safety_margin if margin is None else margin
     width, corridor = planner.lane_width, 2.0 * vehicle.radius + planner.edge_margin
     cos_d, sin_d = jnp.cos(direction), jnp.sin(direction)
     in_lane = side_edge_distances(edges, position)[1] < width
@@ -189,7 +194,7 @@ def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: Road
     rooms = jax.vmap(lambda point: side_edge_distances(edges, point))(obstacles.position)
     left_room, right = rooms[:, 0], rooms[:, 1]
     sensed = sensed_mask(obstacles, position, planner.sensing_range)
-    grown = obstacles.radius + planner.safety_margin
+    grown = obstacles.radius + margin
     blocking = sensed & (along > 0.0) & (right - grown < corridor) & (width - right - grown < corridor)
     nearest = jnp.min(jnp.where(blocking, along, jnp.inf))
     first = blocking & (along == nearest)
@@ -203,7 +208,7 @@ def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: Road
     closing = -forward
     oncoming = (obstacles.valid & (surface <= planner.gap_range) & (right > width) & (closing > 0.5)
                 & (along + obstacles.radius + vehicle.radius > 0.0))
-    reach = obstacles.radius + vehicle.radius + planner.safety_margin
+    reach = obstacles.radius + vehicle.radius + margin
     slack = jnp.where(oncoming, along - closing * (time + planner.gap_margin) - reach - travel, jnp.inf)
     allowed = jnp.all(slack >= 0.0)
     ahead = sensed & (right - obstacles.radius < width) & (forward > 0.5) & (along > 0.0) & in_lane
@@ -217,10 +222,12 @@ def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: Road
                     follow_limit=follow_limit, opening=opening, closed=closed)
 
 
-def soft_restriction(view: LaneView, params: Params):
+def soft_restriction(view: LaneView, params: Params, closure: bool = True):
     """The relaxed gap acceptance: the weight that the lane is kept, [in lane]·(1 − Π_j σ(slack_j / s)·Π_i
-    σ(opening_i / s)), s = ``relaxation.gap_softness`` (+inf: factor 1); it tends to ``view.restrict`` as s → 0."""
+    σ(opening_i / s)), s = ``relaxation.gap_softness`` (+inf: factor 1); it tends to ``view.restrict`` as s → 0.
+    ``closure=False`` leaves the openings out: the weight then tends to [in lane]·[not allowed]."""
     softness = params.relaxation.gap_softness
-    scaled = jnp.minimum(jnp.concatenate([view.slack, view.opening]), CLEARANCE_CAP) / softness
+    rows = jnp.concatenate([view.slack, view.opening]) if closure else view.slack
+    scaled = jnp.minimum(rows, CLEARANCE_CAP) / softness
     allowed = product(jax.nn.sigmoid(scaled))
     return jnp.where(view.in_lane, 1.0 - allowed, 0.0)
