@@ -1,7 +1,7 @@
 """Throughput of the closed loop against the NumPy reference, in one run, on this machine.
 
     python sweeps/throughput.py            # the full table (about 9 minutes on 2 cores)
-    python sweeps/throughput.py --quick    # small sizes, a smoke run
+    python sweeps/throughput.py --quick    # small sizes and 100-step episodes, a smoke run
     python sweeps/throughput.py --json     # ... and a last line holding a JSON object of the headline figures
     python sweeps/throughput.py --recorded-only [--commonroad DIR]   # only the recorded-traffic section
 
@@ -13,7 +13,7 @@ at a time on the same scenarios, checked to give the same metrics.
 Speed claims are ratios measured here, in this run; timings are medians of repeated runs.
 
 The main figure (``vehicle_steps_per_s`` in the JSON, also ``edges_vehicle_steps_per_s``) is the paper's method at
-batch 4,096 (1,024 with ``--quick``) with 8 obstacles and the road's edges; ``no_edges_vehicle_steps_per_s`` is the
+batch 4,096 (256 with ``--quick``) with 8 obstacles and the road's edges; ``no_edges_vehicle_steps_per_s`` is the
 same without edges, the table's figure and the one the NumPy reference's ``ratio`` compares with.
 ``crowded_vehicle_steps_per_s`` times crowded roads at the same batch: ``random_road`` with 32 to 64 obstacles
 (capacity 64), edges on, the planner looking at the K = 16 nearest (``SimConfig.planner_obstacles``).
@@ -64,31 +64,31 @@ def scenarios_for(batch: int, obstacles: int, seed: int = 0):
                                 capacity=obstacles)
 
 
-def road_cost(batch: int, methods, repeats: int) -> list[dict[str, float]]:
+def road_cost(batch: int, methods, repeats: int, horizon: int = HORIZON) -> list[dict[str, float]]:
     """Vehicle-steps per second of each method on the same ``batch`` random roads (8 obstacles) without and with
     the carriageway's edges, measured back to back in this process, and their ratio."""
     rows = []
     for method in methods:
-        config = jaxavoid.SimConfig(horizon=HORIZON, method=method)
+        config = jaxavoid.SimConfig(horizon=horizon, method=method)
         rates = {}
         for road in (False, True):
             scenarios = jaxavoid.random_road(jax.random.key(0), batch, num_obstacles=(4, 8), capacity=8, road=road)
             _, run_s = time_evaluate(scenarios, jaxavoid.Params(), config, repeats)
-            rates[road] = batch * HORIZON / run_s
+            rates[road] = batch * horizon / run_s
         rows.append({"method": method, "batch": batch, "without_edges": rates[False], "with_edges": rates[True],
                      "with_over_without": rates[True] / rates[False]})
     return rows
 
 
-def crowded_rate(batch: int, repeats: int, obstacles: int = 64) -> float:
+def crowded_rate(batch: int, repeats: int, obstacles: int = 64, horizon: int = HORIZON) -> float:
     """Vehicle-steps per second of the paper's method on ``batch`` crowded random roads with edges: ``obstacles``/2 …
     ``obstacles`` rows of capacity ``obstacles``, the planner seeing the K = ``SimConfig.planner_obstacles`` (16)
     nearest."""
     scenarios = jaxavoid.random_road(jax.random.key(0), batch, num_obstacles=(obstacles // 2, obstacles),
                                      capacity=obstacles, road=True)
-    config = jaxavoid.SimConfig(horizon=HORIZON, obstacle_capacity=obstacles)
+    config = jaxavoid.SimConfig(horizon=horizon, obstacle_capacity=obstacles)
     _, run_s = time_evaluate(scenarios, jaxavoid.Params(), config, repeats)
-    return batch * HORIZON / run_s
+    return batch * horizon / run_s
 
 
 def recorded_scenes(batch: int, discs: int, steps: int, seed: int = 0):
@@ -115,13 +115,15 @@ def commonroad_scenes(folder: str, batch: int):
 
 
 def recorded_rows(methods, batches, params, config, repeats: int, commonroad: str | None) -> list[dict]:
-    """The recorded-traffic section (module docstring): one row per method, disc rows and batch."""
+    """The recorded-traffic section (module docstring): one row per method, disc rows and batch, episodes of
+    ``config.horizon`` steps."""
+    horizon = config.horizon
     print(f"recorded traffic: replayed obstacles, road edges, planners see the K = {config.planner_obstacles} "
-          f"nearest discs, {HORIZON} steps")
+          f"nearest discs, {horizon} steps")
     print(f"{'method':>6} {'scenes':>18} {'discs':>6} {'batch':>7} {'compile s':>10} {'run s':>8} "
           f"{'vehicle-steps/s':>16}")
     sources = [("synthetic (CV)", lambda b: scenarios_for(b, 8))]  # the same run's yardstick
-    sources += [("replay + edges", lambda b, d=discs: recorded_scenes(b, d, HORIZON)) for discs in (64, 192)]
+    sources += [("replay + edges", lambda b, d=discs: recorded_scenes(b, d, horizon)) for discs in (64, 192)]
     if commonroad:
         sources.append(("commonroad files", lambda b: commonroad_scenes(commonroad, b)[0]))
     rows = []
@@ -132,7 +134,7 @@ def recorded_rows(methods, batches, params, config, repeats: int, commonroad: st
                 capacity = scenarios.obstacles.capacity
                 cfg = config.replace(obstacle_capacity=capacity, method=method)
                 compile_s, run_s = time_evaluate(scenarios, params, cfg, repeats)
-                rate = batch * HORIZON / run_s
+                rate = batch * horizon / run_s
                 rows.append({"method": method, "scenes": label, "obstacles": capacity, "batch": batch,
                              "planner_obstacles": config.planner_obstacles, "compile_s": compile_s,
                              "run_s": run_s, "vehicle_steps_per_s": rate})
@@ -299,12 +301,14 @@ def main(argv=None) -> int:
     if unknown or "paper" not in methods:
         parser.error(f"--methods must list 'paper' and only known planners {list(METHODS)}, "
                      f"got {args.methods!r}")
-    batches = [1, 64, 1024] if args.quick else [1, 64, 1024, 4096, 16384, 65536]
+    # --quick: a smoke run, its time mostly XLA compiling; 100-step episodes and batches up to 256 keep the runs short
+    horizon = 100 if args.quick else HORIZON
+    batches = [1, 64, 256] if args.quick else [1, 64, 1024, 4096, 16384, 65536]
     # The reference planners are timed up to 4,096 vehicles (DWA predicts 45 samples per decision).
     reference_batches = [1, 64] if args.quick else [1, 64, 1024, 4096]
     capacities = [8] if args.quick else [8, 32]
     params = jaxavoid.Params()
-    config = jaxavoid.SimConfig(horizon=HORIZON)
+    config = jaxavoid.SimConfig(horizon=horizon)
     # Recorded scenes are few and large (a 401 x 192 recording is 0.6 MB per scene): batches up to 256.
     recorded_methods, recorded_batches = (["paper"], [64]) if args.quick else (methods, [64, 256])
     if args.recorded_only:
@@ -315,7 +319,7 @@ def main(argv=None) -> int:
 
     print(f"jaxavoid {jaxavoid.__version__}, jax {jax.__version__}, {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPU cores, devices: {len(jax.devices())} x {jax.devices()[0].platform}")
-    print(f"closed loop, {HORIZON} steps, metrics only")
+    print(f"closed loop, {horizon} steps, metrics only")
     print(f"{'method':>6} {'obstacles':>9} {'batch':>7} {'compile s':>10} {'run s':>8} {'vehicle-steps/s':>16}")
     rows = []
     for method in methods:
@@ -324,34 +328,35 @@ def main(argv=None) -> int:
                 scenarios = scenarios_for(batch, capacity)
                 cfg = config.replace(obstacle_capacity=capacity, method=method)
                 compile_s, run_s = time_evaluate(scenarios, params, cfg, args.repeats if batch <= 16384 else 1)
-                rate = batch * HORIZON / run_s
+                rate = batch * horizon / run_s
                 rows.append({"method": method, "obstacles": capacity, "batch": batch, "compile_s": compile_s,
                              "run_s": run_s, "vehicle_steps_per_s": rate})
                 print(f"{method:>6} {capacity:>9} {batch:>7} {compile_s:>10.2f} {run_s:>8.3f} {rate:>16.3g}",
                       flush=True)
 
     headline = next(r for r in rows if r["method"] == "paper" and r["obstacles"] == 8
-                    and r["batch"] == (1024 if args.quick else 4096))
-    road_batch = 1024 if args.quick else 4096
-    road_rows = road_cost(road_batch, ["paper"] if args.quick else methods, args.repeats)
+                    and r["batch"] == (256 if args.quick else 4096))
+    road_batch = 256 if args.quick else 4096
+    road_rows = road_cost(road_batch, ["paper"] if args.quick else methods, args.repeats, horizon)
     print(f"road edges, batch {road_batch}, 8 obstacles (same roads, back to back):")
     for row in road_rows:
         print(f"  {row['method']:>6}: {row['without_edges']:.3g} without, {row['with_edges']:.3g} with edges "
               f"vehicle-steps/s: {100 * (1 - row['with_over_without']):.0f} % cost")
     paper_road = next(row for row in road_rows if row["method"] == "paper")
-    crowded = crowded_rate(road_batch, args.repeats)
+    crowded = crowded_rate(road_batch, args.repeats, horizon=horizon)
     print(f"crowded roads, batch {road_batch}, 32-64 obstacles, edges, K = {config.planner_obstacles} nearest: "
           f"{crowded:.3g} vehicle-steps/s, {crowded / paper_road['with_edges']:.2f}x the 8-obstacle figure with edges")
     decision_us = single_decision_us()
     print(f"single decision (1 vehicle, 8 obstacles, jit): {decision_us:.1f} us (median of 200)")
-    gradient_batch = 256 if args.quick else 1024
-    costs = gradient_costs(gradient_batch, 100 if args.quick else HORIZON, args.repeats)
+    gradient_batch = 64 if args.quick else 1024
+    costs = gradient_costs(gradient_batch, horizon, args.repeats)
     over_relaxed = costs["relaxed_value_and_grad"] / costs["relaxed_forward"]
     over_hard = costs["relaxed_value_and_grad"] / costs["hard_forward"]
     print(f"relaxed objective, batch {gradient_batch}: value_and_grad {1e6 * costs['relaxed_value_and_grad']:.2f} us, "
           f"forward {1e6 * costs['relaxed_forward']:.2f} us, hard forward {1e6 * costs['hard_forward']:.2f} us per "
           f"vehicle-step: value_and_grad = {over_relaxed:.2f}x the relaxed forward pass, {over_hard:.2f}x the hard one")
-    memory_batch, memory_horizon = (4096, 100) if args.quick else (65536, HORIZON)
+    # --quick: the headline's batch and horizon, so that a persistent compilation cache (the test suite's) serves it
+    memory_batch, memory_horizon = (256, horizon) if args.quick else (65536, HORIZON)
     memory = peak_memory_mb(memory_batch, memory_horizon)
     print(f"peak memory, batch {memory_batch} x {memory_horizon} steps, metrics only: {memory:.0f} MB")
     ref_rate, agree, count = reference_comparison(4 if args.quick else 16, 200 if args.quick else HORIZON)
