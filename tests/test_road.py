@@ -226,7 +226,8 @@ def test_values_and_gradients_are_finite_on_an_edge():
         centre, half, _ = edge_rows(point, jnp.float32(0.0), jnp.float32(0.0), _edges(), ja.Params())
         return distance + jnp.sum(centre) + jnp.sum(half)
 
-    value, gradient = jax.value_and_grad(measures)(on_edge)
+    # under jit, as everywhere else in the package: op-by-op (eager) differentiation compiles every primitive
+    value, gradient = jax.jit(jax.value_and_grad(measures))(on_edge)
     assert np.isfinite(float(value)) and np.all(np.isfinite(np.asarray(gradient)))
     # and through a whole relaxed rollout started on the edge
     scenario = ja.from_arrays(STRAIGHT, start_speed=5.0, start_position=[0.0, -1.75], left_edge=LEFT,
@@ -236,7 +237,7 @@ def test_values_and_gradients_are_finite_on_an_edge():
     def loss(params):
         return ja.loop.rollout_unchecked(scenario, params, config).soft.episode_return
 
-    grads = jax.grad(loss)(ja.Params())
+    grads = jax.jit(jax.grad(loss))(ja.Params())
     assert all(np.isfinite(np.asarray(leaf)).all() for leaf in jax.tree_util.tree_leaves(grads))
 
 
