@@ -170,10 +170,12 @@ def test_cli_refuses_bad_options(argv, message, capsys, tmp_path):
 
 def test_cli_end_to_end(tmp_path, capsys):
     out = tmp_path / "tuned"
-    # the settings of the multi-start test, so that the compiled step is reused (and its compile count checked)
+    # the settings of the multi-start test, so that the compiled step is reused (and its compile count checked):
+    # its roads too, without edges (--no-road). The command's default roads, edges on, are built by
+    # test_estimators.test_cli_diagnose_end_to_end.
     status = cli.main(["tune", "--out", str(out), "--train", "16", "--validation", "8", "--heldout", "8",
                        "--steps", "3", "--batch", "8", "--horizon", str(HORIZON), "--eval-every", "2", "--quiet",
-                       "--params", ",".join(NAMES)])
+                       "--params", ",".join(NAMES), "--no-road"])
     assert status == 0
     printed = capsys.readouterr().out
     assert "after - before (paired)" in printed and "objective change after − before" in printed
