@@ -20,7 +20,6 @@ less than ``planner.lane_width`` from the right edge, else in the *oncoming* one
 
 from __future__ import annotations
 
-import argparse
 import collections
 import sys
 import time
@@ -75,23 +74,16 @@ def table(title: str, counts: collections.Counter, total: int) -> None:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenarios", type=int, default=1024, help="random roads (default 1024)")
-    parser.add_argument("--methods", default="paper,apf,dwa", help="comma-separated planners")
-    args = parser.parse_args(argv)
-    if args.scenarios < 1:
-        parser.error(f"--scenarios must be >= 1, got {args.scenarios}")
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    unknown = sorted(set(methods) - set(jaxavoid.planners.METHODS))
-    if unknown or not methods:
-        parser.error(f"--methods must list known planners {list(jaxavoid.planners.METHODS)}, got {args.methods!r}")
+    from road_outcomes import road_arguments  # the sibling script, on sys.path when this one runs as a script
+
+    count, methods = road_arguments(argv, __doc__.splitlines()[0], 1024, "paper,apf,dwa")
     params = jaxavoid.Params()
-    roads = jaxavoid.random_road(jax.random.key(0), args.scenarios, road=True)
+    roads = jaxavoid.random_road(jax.random.key(0), count, road=True)
     kinds = obstacle_kinds(roads)
     closed = margin_closed(roads, params)
     valid = np.asarray(roads.obstacles.valid)
     width = float(params.planner.lane_width)
-    print(f"random_road(key(0), {args.scenarios}, road=True), default parameters")
+    print(f"random_road(key(0), {count}, road=True), default parameters")
     print(f"roads with a margin-closed parked car: {int(closed.any(axis=1).sum())} "
           f"({100 * closed.any(axis=1).mean():.1f} %)")
     for method in methods:
@@ -102,7 +94,7 @@ def main(argv=None) -> int:
         speed = np.asarray(trajectory.vehicle.speed)
         lane = lanes(roads, x, y, width)
         last = np.asarray(metrics.steps) - 1
-        rows = np.arange(args.scenarios)
+        rows = np.arange(count)
         outcomes = {name: np.asarray(getattr(metrics, name)) for name in ("success", "collision", "off_road",
                                                                           "timeout")}
         print(f"\n{method}: " + ", ".join(f"{name} {100 * value.mean():.1f} %" for name, value in outcomes.items())
@@ -110,7 +102,7 @@ def main(argv=None) -> int:
         hit = np.asarray(metrics.collision_obstacle)
         collisions = collections.Counter(
             (kinds[i, hit[i]], lane[i, last[i]]) for i in np.flatnonzero(outcomes["collision"]))
-        table("collisions: kind hit / car's lane", collisions, args.scenarios)
+        table("collisions: kind hit / car's lane", collisions, count)
         positions = np.asarray(trajectory.obstacle_position)[rows, last]  # (S, N, 2) at each episode's last step
         heading = np.asarray(trajectory.vehicle.heading)[rows, last]
         ahead_counts, behind_margin = collections.Counter(), 0
@@ -126,9 +118,9 @@ def main(argv=None) -> int:
             stopped = speed[i, last[i]] < STOPPED
             ahead_counts[(kinds[i, j], lane[i, last[i]], "stopped" if stopped else "moving")] += 1
             behind_margin += bool(stopped and closed[i, j])
-        table("timeouts: nearest ahead / car's lane / stopped", ahead_counts, args.scenarios)
+        table("timeouts: nearest ahead / car's lane / stopped", ahead_counts, count)
         print(f"  timeouts stopped behind a margin-closed parked car: {behind_margin} "
-              f"({100 * behind_margin / args.scenarios:.1f} % of episodes)", flush=True)
+              f"({100 * behind_margin / count:.1f} % of episodes)", flush=True)
     return 0
 
 

@@ -30,21 +30,28 @@ def closed_roads(scenarios, vehicle_radius: float) -> np.ndarray:
         scenarios.edges, obstacles.position, obstacles.radius, static, vehicle_radius))
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenarios", type=int, default=4096, help="random roads (default 4096)")
-    parser.add_argument("--methods", default="paper,apf,dwa,direct", help="comma-separated planners")
+def road_arguments(argv, description: str, scenarios: int, methods: str) -> tuple[int, list[str]]:
+    """The road scripts' options: ``--scenarios S`` (≥ 1) and ``--methods a,b`` (known planners), with these
+    defaults; a bad value ends the script with one line and exit 2 (argparse)."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--scenarios", type=int, default=scenarios, help=f"random roads (default {scenarios})")
+    parser.add_argument("--methods", default=methods, help="comma-separated planners")
     args = parser.parse_args(argv)
     if args.scenarios < 1:
         parser.error(f"--scenarios must be >= 1, got {args.scenarios}")
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    unknown = sorted(set(methods) - set(jaxavoid.planners.METHODS))
-    if unknown or not methods:
+    chosen = [m.strip() for m in args.methods.split(",") if m.strip()]
+    unknown = sorted(set(chosen) - set(jaxavoid.planners.METHODS))
+    if unknown or not chosen:
         parser.error(f"--methods must list known planners {list(jaxavoid.planners.METHODS)}, got {args.methods!r}")
-    roads = jaxavoid.random_road(jax.random.key(0), args.scenarios, road=True)
+    return args.scenarios, chosen
+
+
+def main(argv=None) -> int:
+    count, methods = road_arguments(argv, __doc__.splitlines()[0], 4096, "paper,apf,dwa,direct")
+    roads = jaxavoid.random_road(jax.random.key(0), count, road=True)
     closed = closed_roads(roads, float(jaxavoid.Params().vehicle.radius))
-    print(f"random_road(key(0), {args.scenarios}, road=True), default parameters; rates in %")
-    print(f"roads closed by parked cars to the vehicle's disc: {int(closed.sum())} of {args.scenarios} "
+    print(f"random_road(key(0), {count}, road=True), default parameters; rates in %")
+    print(f"roads closed by parked cars to the vehicle's disc: {int(closed.sum())} of {count} "
           f"({100 * closed.mean():.1f} %)")
     print(f"{'method':>7} {'roads':>6} {'success':>8} {'collision':>10} {'off-road':>9} {'timeout':>8}")
     for method in methods:

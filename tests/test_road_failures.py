@@ -1,25 +1,19 @@
 """sweeps/road_failures.py: its obstacle kinds and its margin-closed parked cars, on hand-made straight roads."""
 
-import importlib.util
-from pathlib import Path
-
 import jax
 import numpy as np
 import pytest
 
 import jaxavoid
+from tests.sweep_scripts import load_sweep
 
-SCRIPT = Path(__file__).resolve().parent.parent / "sweeps" / "road_failures.py"
 PATH = [[0.0, 0.0], [150.0, 0.0]]
 LEFT, RIGHT = [[0.0, 5.25], [150.0, 5.25]], [[0.0, -1.75], [150.0, -1.75]]  # random_road's carriageway
 
 
 @pytest.fixture(scope="module")
 def failures():
-    spec = importlib.util.spec_from_file_location("road_failures", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_sweep("road_failures")
 
 
 def batch(position, velocity, radius):

@@ -1,7 +1,6 @@
 """sweeps/throughput.py: the benchmark runs at its --quick sizes with every headline figure, and its profile
 attributes XLA's kernels to the right functions."""
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -9,15 +8,14 @@ from pathlib import Path
 
 import pytest
 
+from tests.sweep_scripts import load_sweep
+
 SCRIPT = Path(__file__).resolve().parent.parent / "sweeps" / "throughput.py"
 
 
 @pytest.fixture(scope="module")
 def throughput():
-    spec = importlib.util.spec_from_file_location("throughput", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_sweep("throughput")
 
 
 def test_quick_run_reports_every_headline_figure_and_agrees_with_numpy():

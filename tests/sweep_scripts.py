@@ -1,0 +1,14 @@
+"""The scripts under sweeps/ as modules, for tests of their functions (they are scripts, not a package)."""
+
+import importlib.util
+from pathlib import Path
+
+SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
+
+
+def load_sweep(name: str):
+    """sweeps/NAME.py, executed as a fresh module named NAME (its ``main`` is not run)."""
+    spec = importlib.util.spec_from_file_location(name, SWEEPS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
