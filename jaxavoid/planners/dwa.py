@@ -95,10 +95,11 @@ K = ``config.dwa_prediction_steps``, T = ``params.dwa.prediction_time`` and h = 
    refused like one off the road, and the car waits behind the parked car. On the first 1,024 roads of
    ``random_road(key(0), 4096, road=True)``: λ = 0, g = 0: 23.3 % success, 2.3 % collisions, 0.8 % off the
    road, 73.5 % timeouts; λ = 0, g = 1: 20.0 / 1.1 / 1.0 / 77.9; λ = 1, g = 1: 40.8 / 2.5 / 1.1 / 55.6 (the
-   defaults). What still stops the car: stopped behind a parked car with the wheels turned to the right lock, every
-   accelerating sample holds nearly that angle (one period changes δ by Δt·Ω_max = 0.05 rad) and its curve hits
-   the car or leaves the road, so only the samples at rest are admissible, and among them the curve term prefers
-   the steering rate that keeps the wheels turned away from the car.
+   defaults, measured before the closed-road rule joined the lane rules; the figures since are in
+   :func:`keeps_lane`). What still stops the car: stopped behind a parked car with the wheels turned to the right
+   lock, every accelerating sample holds nearly that angle (one period changes δ by Δt·Ω_max = 0.05 rad) and its
+   curve hits the car or leaves the road, so only the samples at rest are admissible, and among them the curve
+   term prefers the steering rate that keeps the wheels turned away from the car.
 
 The direction reported for the metrics is the bearing from p to the chosen sample's predicted end point p_{m,K}
 (the current heading when that point coincides with p, at standstill).
