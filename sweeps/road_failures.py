@@ -35,15 +35,19 @@ CROSSING_RADIUS = 0.7  # m: between the generator's pedestrians and cyclists (â‰
 STOPPED = 0.3  # m/s
 
 
+def at_rest(obstacles) -> np.ndarray:
+    """(S, N) bool: rows whose initial velocity is zero (the generator's parked cars, and padding rows)."""
+    return np.all(np.asarray(obstacles.velocity) == 0.0, axis=-1)
+
+
 def obstacle_kinds(roads) -> np.ndarray:
     """(S, N) str: parked, crossing, oncoming or same, from each row's initial velocity and radius."""
     obstacles = roads.obstacles
     heading = jax.vmap(jax.vmap(road_heading, in_axes=(None, 0, None)), in_axes=(0, 0, None))(
         roads.edges, obstacles.position, 0.0)
     along = np.asarray(jnp.cos(heading) * obstacles.velocity[..., 0] + jnp.sin(heading) * obstacles.velocity[..., 1])
-    speed = np.hypot(*np.moveaxis(np.asarray(obstacles.velocity), -1, 0))
-    return np.where(speed == 0.0, "parked", np.where(np.asarray(obstacles.radius) < CROSSING_RADIUS, "crossing",
-                                                      np.where(along < 0.0, "oncoming", "same")))
+    return np.where(at_rest(obstacles), "parked", np.where(np.asarray(obstacles.radius) < CROSSING_RADIUS, "crossing",
+                                                            np.where(along < 0.0, "oncoming", "same")))
 
 
 def margin_closed(roads, params) -> np.ndarray:
@@ -53,16 +57,13 @@ def margin_closed(roads, params) -> np.ndarray:
     larger = rooms.max(axis=-1)
     corridor = 2.0 * float(vehicle.radius) + float(planner.edge_margin)
     needed = corridor + float(planner.safety_margin) + float(planner.passage_slack)
-    parked = np.asarray(roads.obstacles.valid) & (np.hypot(*np.moveaxis(np.asarray(roads.obstacles.velocity), -1, 0))
-                                                  == 0.0)
+    parked = np.asarray(roads.obstacles.valid) & at_rest(roads.obstacles)
     return parked & (larger >= corridor) & (larger < needed)
 
 
-def lanes(roads, x, y, width: float) -> np.ndarray:
-    """(S, H) str own / oncoming of the car's centre along its trajectory."""
-    points = np.stack([x, y], axis=-1)
-    right = np.asarray(jax.vmap(jax.vmap(lambda e, p: side_edge_distances(e, p)[1], in_axes=(None, 0)))(
-        roads.edges, points))
+def lanes(roads, points, width: float) -> np.ndarray:
+    """(S,) str own / oncoming of the car's centre ``points`` (S, 2), one per road."""
+    right = np.asarray(jax.vmap(lambda e, p: side_edge_distances(e, p)[1])(roads.edges, points))
     return np.where(right < width, "own", "oncoming")
 
 
@@ -90,24 +91,24 @@ def main(argv=None) -> int:
         start = time.perf_counter()
         episode = jaxavoid.evaluate(roads, params, jaxavoid.SimConfig(method=method, record=True))
         metrics, trajectory = episode.metrics, episode.trajectory
-        x, y = np.asarray(trajectory.vehicle.x), np.asarray(trajectory.vehicle.y)
-        speed = np.asarray(trajectory.vehicle.speed)
-        lane = lanes(roads, x, y, width)
         last = np.asarray(metrics.steps) - 1
-        rows = np.arange(count)
+        rows = np.arange(count)  # each episode's values at its last step: (S,) after [rows, last]
+        x, y = np.asarray(trajectory.vehicle.x)[rows, last], np.asarray(trajectory.vehicle.y)[rows, last]
+        speed = np.asarray(trajectory.vehicle.speed)[rows, last]
+        lane = lanes(roads, np.stack([x, y], axis=-1), width)
         outcomes = {name: np.asarray(getattr(metrics, name)) for name in ("success", "collision", "off_road",
                                                                           "timeout")}
         print(f"\n{method}: " + ", ".join(f"{name} {100 * value.mean():.1f} %" for name, value in outcomes.items())
               + f" ({time.perf_counter() - start:.0f} s)")
         hit = np.asarray(metrics.collision_obstacle)
         collisions = collections.Counter(
-            (kinds[i, hit[i]], lane[i, last[i]]) for i in np.flatnonzero(outcomes["collision"]))
+            (kinds[i, hit[i]], lane[i]) for i in np.flatnonzero(outcomes["collision"]))
         table("collisions: kind hit / car's lane", collisions, count)
         positions = np.asarray(trajectory.obstacle_position)[rows, last]  # (S, N, 2) at each episode's last step
         heading = np.asarray(trajectory.vehicle.heading)[rows, last]
         ahead_counts, behind_margin = collections.Counter(), 0
         for i in np.flatnonzero(outcomes["timeout"]):
-            offset = positions[i] - np.array([x[i, last[i]], y[i, last[i]]])
+            offset = positions[i] - np.array([x[i], y[i]])
             along = offset @ np.array([np.cos(heading[i]), np.sin(heading[i])])
             side = offset @ np.array([-np.sin(heading[i]), np.cos(heading[i])])
             ahead = valid[i] & (along > 0.0) & (np.abs(side) < 2.0 * width)
@@ -115,8 +116,8 @@ def main(argv=None) -> int:
                 ahead_counts[("nothing ahead",)] += 1
                 continue
             j = int(np.flatnonzero(ahead)[np.argmin(np.hypot(along, side)[ahead])])
-            stopped = speed[i, last[i]] < STOPPED
-            ahead_counts[(kinds[i, j], lane[i, last[i]], "stopped" if stopped else "moving")] += 1
+            stopped = speed[i] < STOPPED
+            ahead_counts[(kinds[i, j], lane[i], "stopped" if stopped else "moving")] += 1
             behind_margin += bool(stopped and closed[i, j])
         table("timeouts: nearest ahead / car's lane / stopped", ahead_counts, count)
         print(f"  timeouts stopped behind a margin-closed parked car: {behind_margin} "
