@@ -13,7 +13,7 @@ at a time on the same scenarios, checked to give the same metrics.
 Speed claims are ratios measured here, in this run; timings are medians of repeated runs.
 
 The main figure (``vehicle_steps_per_s`` in the JSON, also ``edges_vehicle_steps_per_s``) is the paper's method at
-batch 4,096 (256 with ``--quick``) with 8 obstacles and the road's edges; ``no_edges_vehicle_steps_per_s`` is the
+batch 4,096 (64 with ``--quick``) with 8 obstacles and the road's edges; ``no_edges_vehicle_steps_per_s`` is the
 same without edges, the table's figure and the one the NumPy reference's ``ratio`` compares with.
 ``crowded_vehicle_steps_per_s`` times crowded roads at the same batch: ``random_road`` with 32 to 64 obstacles
 (capacity 64), edges on, the planner looking at the K = 16 nearest (``SimConfig.planner_obstacles``).
@@ -57,6 +57,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from tests import numpy_reference as reference  # noqa: E402  (the independent NumPy reference of the test suite)
 
 HORIZON = 400
+QUICK_BATCH = 64  # --quick: every section's batch (main()'s comment says why one)
 
 
 def scenarios_for(batch: int, obstacles: int, seed: int = 0):
@@ -150,10 +151,12 @@ def time_evaluate(scenarios, params, config, repeats: int):
     return max(timing.first - run, 0.0), run
 
 
-def single_decision_us(calls: int = 200, config: jaxavoid.SimConfig | None = None) -> float:
-    """Median wall-clock of one planner decision for one vehicle under jit (8 obstacles), microseconds."""
+def single_decision_us(calls: int = 200, config: jaxavoid.SimConfig | None = None, scenario=None) -> float:
+    """Median wall-clock of one planner decision for one vehicle under jit (8 obstacles), microseconds; at
+    ``scenario`` (unbatched), by default the one road of ``scenarios_for(1, 8)``."""
     config = jaxavoid.SimConfig() if config is None else config
-    times = decision_latency(scenarios_for(1, 8)[0], jaxavoid.Params(), config, calls)
+    scenario = scenarios_for(1, 8)[0] if scenario is None else scenario
+    times = decision_latency(scenario, jaxavoid.Params(), config, calls)
     return 1e6 * float(np.median(times))
 
 
@@ -301,16 +304,21 @@ def main(argv=None) -> int:
     if unknown or "paper" not in methods:
         parser.error(f"--methods must list 'paper' and only known planners {list(METHODS)}, "
                      f"got {args.methods!r}")
-    # --quick: a smoke run, its time mostly XLA compiling; 100-step episodes and batches up to 256 keep the runs short
+    # --quick: a smoke run whose time is almost all XLA compiling (about 10 s per distinct program), so every section
+    # runs at one batch, QUICK_BATCH, and 100-step episodes: then the road rows without edges, the hard forward pass
+    # of the gradient section, the synthetic recorded-traffic row and the peak-memory process draw the headline
+    # row's roads and evaluate its very program (jit's own cache in this process, the persistent cache where one is
+    # set) instead of compiling their own; random_road compiles once per batch and obstacle shape, about as long
+    # as the closed loop.
     horizon = 100 if args.quick else HORIZON
-    batches = [1, 64, 256] if args.quick else [1, 64, 1024, 4096, 16384, 65536]
+    batches = [QUICK_BATCH] if args.quick else [1, 64, 1024, 4096, 16384, 65536]
     # The reference planners are timed up to 4,096 vehicles (DWA predicts 45 samples per decision).
-    reference_batches = [1, 64] if args.quick else [1, 64, 1024, 4096]
+    reference_batches = [QUICK_BATCH] if args.quick else [1, 64, 1024, 4096]
     capacities = [8] if args.quick else [8, 32]
     params = jaxavoid.Params()
     config = jaxavoid.SimConfig(horizon=horizon)
     # Recorded scenes are few and large (a 401 x 192 recording is 0.6 MB per scene): batches up to 256.
-    recorded_methods, recorded_batches = (["paper"], [64]) if args.quick else (methods, [64, 256])
+    recorded_methods, recorded_batches = (["paper"], [QUICK_BATCH]) if args.quick else (methods, [64, 256])
     if args.recorded_only:
         recorded = recorded_rows(recorded_methods, recorded_batches, params, config, args.repeats, args.commonroad)
         if args.json:
@@ -335,8 +343,8 @@ def main(argv=None) -> int:
                       flush=True)
 
     headline = next(r for r in rows if r["method"] == "paper" and r["obstacles"] == 8
-                    and r["batch"] == (256 if args.quick else 4096))
-    road_batch = 256 if args.quick else 4096
+                    and r["batch"] == (QUICK_BATCH if args.quick else 4096))
+    road_batch = QUICK_BATCH if args.quick else 4096
     road_rows = road_cost(road_batch, ["paper"] if args.quick else methods, args.repeats, horizon)
     print(f"road edges, batch {road_batch}, 8 obstacles (same roads, back to back):")
     for row in road_rows:
@@ -346,9 +354,11 @@ def main(argv=None) -> int:
     crowded = crowded_rate(road_batch, args.repeats, horizon=horizon)
     print(f"crowded roads, batch {road_batch}, 32-64 obstacles, edges, K = {config.planner_obstacles} nearest: "
           f"{crowded:.3g} vehicle-steps/s, {crowded / paper_road['with_edges']:.2f}x the 8-obstacle figure with edges")
-    decision_us = single_decision_us()
+    # --quick: the first of the headline's roads, whose drawing is compiled already (random_road compiles once per
+    # batch size, as long as a closed loop)
+    decision_us = single_decision_us(scenario=scenarios_for(QUICK_BATCH, 8)[0] if args.quick else None)
     print(f"single decision (1 vehicle, 8 obstacles, jit): {decision_us:.1f} us (median of 200)")
-    gradient_batch = 64 if args.quick else 1024
+    gradient_batch = QUICK_BATCH if args.quick else 1024
     costs = gradient_costs(gradient_batch, horizon, args.repeats)
     over_relaxed = costs["relaxed_value_and_grad"] / costs["relaxed_forward"]
     over_hard = costs["relaxed_value_and_grad"] / costs["hard_forward"]
@@ -356,7 +366,7 @@ def main(argv=None) -> int:
           f"forward {1e6 * costs['relaxed_forward']:.2f} us, hard forward {1e6 * costs['hard_forward']:.2f} us per "
           f"vehicle-step: value_and_grad = {over_relaxed:.2f}x the relaxed forward pass, {over_hard:.2f}x the hard one")
     # --quick: the headline's batch and horizon, so that a persistent compilation cache (the test suite's) serves it
-    memory_batch, memory_horizon = (256, horizon) if args.quick else (65536, HORIZON)
+    memory_batch, memory_horizon = (QUICK_BATCH, horizon) if args.quick else (65536, HORIZON)
     memory = peak_memory_mb(memory_batch, memory_horizon)
     print(f"peak memory, batch {memory_batch} x {memory_horizon} steps, metrics only: {memory:.0f} MB")
     ref_rate, agree, count = reference_comparison(4 if args.quick else 16, 200 if args.quick else HORIZON)
