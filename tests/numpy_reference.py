@@ -168,8 +168,11 @@ def _delta(a, b):
 
 
 def _norm(v):
+    """|v| over the last axis (length 2): sqrt(v_x^2 + v_y^2), written out (np.sum on two numbers is the same sum,
+    only slower)."""
     v = np.asarray(v, dtype=np.float64)
-    return np.sqrt(np.sum(v * v, axis=-1))
+    x, y = v[..., 0], v[..., 1]
+    return np.sqrt(x * x + y * y)
 
 
 def _merge_params(params):
@@ -295,27 +298,26 @@ def _segment_geometry(p, a, b):
     with np.errstate(all="ignore"):  # padding segments may hold anything; callers mask them
         u = b - a
         pa = p - a
-        uu = np.sum(u * u, axis=-1)
+        ux, uy, px, py = u[..., 0], u[..., 1], pa[..., 0], pa[..., 1]
+        uu = ux * ux + uy * uy
         small = uu < 1e-12
-        t = np.where(small, 0.0, np.clip(np.sum(pa * u, axis=-1) / np.where(small, 1.0, uu), 0.0, 1.0))
+        t = np.where(small, 0.0, np.clip((px * ux + py * uy) / np.where(small, 1.0, uu), 0.0, 1.0))
         q = a + t[..., None] * u
         dist = _norm(p - q)
-        cross = u[..., 0] * pa[..., 1] - u[..., 1] * pa[..., 0]
+        cross = ux * py - uy * px
     return t, q, dist, cross
 
 
+def _signed_edge_distances(points, a, b, ok):
+    """e(p) (spec "Road edges", signed edge distance) of each of the (M, 2) ``points``: (M,), the smaller of the
+    two sides' signed distances (``_nearest_many``); +inf when no side has a valid segment."""
+    e = _nearest_many(points, a, b, ok)[1]
+    return np.minimum(e[:, 0], e[:, 1])
+
+
 def _signed_edge_distance(p, a, b, ok):
-    """e(p) (spec "Road edges", signed edge distance); +inf when no side has a valid segment."""
-    e = math.inf
-    for side in (0, 1):
-        if not np.any(ok[side]):
-            continue
-        _, _, dist, cross = _segment_geometry(p, a[side], b[side])
-        dist = np.where(ok[side], dist, np.inf)
-        k = int(np.argmin(dist))  # k* = argmin over valid k, the first on ties
-        e_s = float(dist[k]) if _SIGMA[side] * float(cross[k]) >= 0.0 else -float(dist[k])
-        e = min(e, e_s)
-    return e
+    """e(p) of one (2,) point p (float)."""
+    return float(_signed_edge_distances(np.reshape(p, (1, 2)), a, b, ok)[0])
 
 
 def signed_edge_distance(p, edge_start, edge_end, edge_valid):
@@ -364,12 +366,15 @@ def _clip_to_disc(p, a, b, lh):
         return a + t_lo[..., None] * u, a + t_hi[..., None] * u, active
 
 
-def _side_interval(p, cos_h, sin_h, a, b, ok, lh, big_r):
-    """One side's blocked interval (spec "Road edges", free sectors 1-3): (low_s, high_s, active)."""
+def _side_intervals(p, cos_h, sin_h, a, b, ok, lh, big_r):
+    """Both sides' blocked intervals (spec "Road edges", free sectors 1-3), the (2, K) segments of both sides
+    evaluated together: [(low_0, high_0, active_0), (low_1, high_1, active_1)], (0.0, 0.0, False) for a side with
+    no active segment."""
     a1, b1, clipped = _clip_to_disc(p, a, b, lh)
-    active = ok & clipped
-    if not np.any(active):
-        return 0.0, 0.0, False
+    active = ok & clipped  # (2, K)
+    any_active = np.any(active, axis=-1)
+    if not np.any(any_active):
+        return [(0.0, 0.0, False), (0.0, 0.0, False)]
     with np.errstate(all="ignore"):  # inactive rows may hold anything; they are masked below
         # 2. nearest point of the clipped segment, its bearing; a segment within R blocks a half plane
         _, q, dq, _ = _segment_geometry(p, a1, b1)
@@ -390,14 +395,14 @@ def _side_interval(p, cos_h, sin_h, a, b, ok, lh, big_r):
         hi = np.where(
             inside, beta_n + math.pi / 2, beta_n + np.maximum(ends[0][0] + ends[0][1], ends[1][0] + ends[1][1])
         )
-        # 3. the side's interval around the bearing of its nearest active segment (first on ties)
-        k = int(np.argmin(np.where(active, dq, np.inf)))
-        beta_s = float(beta_n[k])
+        # 3. each side's interval around the bearing of its nearest active segment (first on ties)
+        k = np.argmin(np.where(active, dq, np.inf), axis=-1)  # (2,)
+        beta_s = np.take_along_axis(beta_n, k[:, None], axis=-1)  # (2, 1)
         centre, half = (lo + hi) / 2.0, (hi - lo) / 2.0
         rel = wrap(centre - beta_s)
-        low = beta_s + float(np.min((rel - half)[active]))
-        high = beta_s + float(np.max((rel + half)[active]))
-    return low, high, True
+        low = beta_s[:, 0] + np.min(np.where(active, rel - half, np.inf), axis=-1)
+        high = beta_s[:, 0] + np.max(np.where(active, rel + half, -np.inf), axis=-1)
+    return [(float(low[s]), float(high[s]), True) if any_active[s] else (0.0, 0.0, False) for s in (0, 1)]
 
 
 def _edge_intervals(p, theta, v, a, b, ok, prm):
@@ -407,21 +412,30 @@ def _edge_intervals(p, theta, v, a, b, ok, prm):
     )
     big_r = prm["vehicle"]["radius"] + prm["planner"]["edge_margin"]
     cos_h, sin_h = math.cos(theta), math.sin(theta)
-    return [_side_interval(p, cos_h, sin_h, a[s], b[s], ok[s], lh, big_r) for s in (0, 1)]
+    return _side_intervals(p, cos_h, sin_h, a, b, ok, lh, big_r)
+
+
+def _nearest_many(points, a, b, ok):
+    """Every side's nearest valid segment for each of the (M, 2) ``points`` at once: (k, e), both (M, 2) (point,
+    side). k is the index of the side's nearest valid segment (first on ties; -1 for a side without one) and e
+    = +dist_k when sigma_s * cross_k >= 0 (the point on the road's side of that edge), else -dist_k; +inf for a
+    side without a valid segment. The geometry is evaluated on the (M, 2, K) grid of points x sides x segments."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if a.shape[1] == 0:  # no segment at all (argmin needs one): both sides without a valid segment
+        return np.full((points.shape[0], 2), -1), np.full((points.shape[0], 2), np.inf)
+    _, _, dist, cross = _segment_geometry(points[:, None, None, :], a, b)  # (M, 2, K) each
+    k = np.argmin(np.where(ok, dist, np.inf), axis=-1)  # (M, 2), the first on ties
+    d_k = np.take_along_axis(dist, k[..., None], axis=-1)[..., 0]
+    c_k = np.take_along_axis(cross, k[..., None], axis=-1)[..., 0]
+    e = np.where(np.array(_SIGMA) * c_k >= 0.0, d_k, -d_k)
+    has = np.any(ok, axis=-1)  # (2,)
+    return np.where(has, k, -1), np.where(has, e, np.inf)
 
 
 def _nearest_per_side(p, a, b, ok):
     """For each side: index of its nearest valid segment (first on ties) and its signed distance, or (None, inf)."""
-    _, _, dist, cross = _segment_geometry(p, a, b)
-    out = []
-    for side in range(2):
-        if not np.any(ok[side]):
-            out.append((None, math.inf))
-            continue
-        k = int(np.argmin(np.where(ok[side], dist[side], np.inf)))
-        sign = 1.0 if _SIGMA[side] * cross[side, k] >= 0.0 else -1.0
-        out.append((k, sign * float(dist[side, k])))
-    return out
+    k, e = _nearest_many(np.reshape(p, (1, 2)), a, b, ok)
+    return [(None, math.inf) if k[0, side] < 0 else (int(k[0, side]), float(e[0, side])) for side in range(2)]
 
 
 def _target_reachable(t, p, theta, v, obstacle_rows, road, prm):
@@ -436,8 +450,7 @@ def _target_reachable(t, p, theta, v, obstacle_rows, road, prm):
     big_r = prm["vehicle"]["radius"] + pl["edge_margin"]
     cos_h, sin_h = math.cos(theta), math.sin(theta)
     lows, highs, sensed = (list(x) for x in obstacle_rows)
-    for side in range(2):
-        low, high, active = _side_interval(p, cos_h, sin_h, a[side], b[side], ok[side], lh, big_r)
+    for low, high, active in _side_intervals(p, cos_h, sin_h, a, b, ok, lh, big_r):
         lows.append(low)
         highs.append(high)
         sensed.append(active)
@@ -470,6 +483,7 @@ def _closed_road_speed(p, theta, v, q, u, r, valid, a, b, ok, prm, decel=None, b
     veh, pl = prm["vehicle"], prm["planner"]
     r_v = veh["radius"]
     nearest = math.inf
+    ahead = []  # (row, predicted position, offset) of the sensed rows predicted ahead of the car
     for i in range(len(r)):
         if not valid[i]:
             continue
@@ -482,11 +496,14 @@ def _closed_road_speed(p, theta, v, q, u, r, valid, a, b, ok, prm, decel=None, b
         offset = predicted - p
         if offset[0] * math.cos(theta) + offset[1] * math.sin(theta) <= 0.0:
             continue  # not ahead
-        grown = r[i] + pl["safety_margin"]
+        ahead.append((i, predicted, offset))
+    if ahead:  # both sides' signed distances of every predicted position, in one evaluation
+        sides = _nearest_many(np.array([predicted for _, predicted, _ in ahead]), a, b, ok)[1]
         corridor = 2.0 * r_v + pl["edge_margin"] + pl["passage_slack"]
-        rooms = [dist - grown for _, dist in _nearest_per_side(predicted, a, b, ok)]
-        if all(room < corridor for room in rooms):
-            nearest = min(nearest, float(np.hypot(*offset)) - grown)
+        for (i, _, offset), (e_left, e_right) in zip(ahead, sides, strict=True):
+            grown = r[i] + pl["safety_margin"]
+            if e_left - grown < corridor and e_right - grown < corridor:
+                nearest = min(nearest, float(np.hypot(*offset)) - grown)
     if not math.isfinite(nearest):
         return math.inf
     decel = veh["max_accel"] if decel is None else decel
@@ -522,19 +539,20 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm, margin=None, closure
     corridor = 2.0 * r_v + pl["edge_margin"]
     road = _road_direction(p, a, b, ok, theta)
     along_unit = np.array([math.cos(road), math.sin(road)])
-    in_lane = _right_distance(p, a, b, ok) < width
+    # signed side distances of the car (row 0) and of every obstacle (rows 1..N), in one evaluation
+    sides = _nearest_many(np.concatenate([np.reshape(p, (1, 2)), np.reshape(q, (-1, 2))]), a, b, ok)[1]
+    in_lane = float(sides[0, 1]) < width
     candidates = []  # (along, index) of the rows that block the lane
     closed = False
     rows = []
     for i in range(len(r)):
         e = q[i] - p
         along, forward = float(e @ along_unit), float(u[i] @ along_unit)
-        sides = _nearest_per_side(np.asarray(q[i], dtype=np.float64), a, b, ok)
-        right = sides[1][1]
+        left, right = float(sides[i + 1, 0]), float(sides[i + 1, 1])
         surface = float(np.hypot(*e)) - r[i]
         sensed = bool(valid[i]) and surface <= pl["sensing_range"]
         grown = r[i] + margin
-        if sensed and along > 0.0 and max(sides[0][1], right) - grown < corridor + pl["passage_slack"]:
+        if sensed and along > 0.0 and max(left, right) - grown < corridor + pl["passage_slack"]:
             closed = True  # spec "Lanes and gaps" 3: what closes the road ahead keeps the car in its lane
         rows.append((along, forward, right, surface, sensed))
         if sensed and along > 0.0 and right - grown < corridor and width - right - grown < corridor:
@@ -617,12 +635,11 @@ def _planner(p, theta, v, q, u, r, valid, phi_t, phi_prev, prm, candidates, edge
         w_half = pl["fov"] / 2.0
         if road is not None:  # spec "Road edges", free sectors 6: no corridor beside an obstacle closes that side
             corridor = 2.0 * r_v + pl["edge_margin"]
-            for i in range(len(r)):
-                sides = _nearest_per_side(p + eh[i], *road[:3])
-                if sides[0][1] - (r[i] + pl["safety_margin"]) < corridor:
-                    hi[i] = max(hi[i], w_half)
-                if sides[1][1] - (r[i] + pl["safety_margin"]) < corridor:
-                    lo[i] = min(lo[i], -w_half)
+            if len(r):
+                sides = _nearest_many(p + eh, *road[:3])[1]  # (N, 2): left, right
+                grown = r + pl["safety_margin"]
+                hi = np.where(sides[:, 0] - grown < corridor, np.maximum(hi, w_half), hi)
+                lo = np.where(sides[:, 1] - grown < corridor, np.minimum(lo, -w_half), lo)
         obstacle_rows = (lo.copy(), hi.copy(), sensed.copy())
         if edge_rows is not None:
             # Road edges: each side is one more row, centre (low + high)/2, half width (high - low)/2,
@@ -1058,6 +1075,7 @@ def simulate(
     terminate = road_departure == "terminate"
     edges = _edges(edge_start, edge_end, edge_valid)
     has_road = edges is not None and bool(np.any(edges[2]))  # all segments invalid: the road is skipped
+    lane_edges = _lane_edges(*edges, pl["lane_width"]) if has_road else None  # per road, not per step
     lanes = None if lane_points is None else _Lanes(lane_points, lane_start, lane_speed, lane_follows)
     if lanes is not None:
         q, u = lanes.apply(q, u, 0.0)
@@ -1132,7 +1150,7 @@ def simulate(
             keep_lane, follow, returning = _lane_rules(p, theta, v, q, u, r, ok, *edges, prm)
             seen = ok & ~returning  # returning has priority: these rows leave the planner's view
             if keep_lane:
-                step_edges = _lane_edges(*edges, pl["lane_width"])
+                step_edges = lane_edges
         edge_rows = _edge_intervals(p, theta, v, *step_edges, prm) if has_road else None  # spec "Road edges"
         road = (*step_edges, rho) if has_road else None
         plan = _planner(p, theta, v, q, u, r, seen, phi_d, phi_prev, prm, candidates, edge_rows, road)
@@ -1393,7 +1411,7 @@ def dwa_samples(x, y, heading, speed, steer, position, velocity, radius, valid, 
         if road:
             v_next = min(max(speed + dt * a_m, 0.0), veh["max_speed"])
             reach = dt * speed + v_next * v_next / (2.0 * veh["max_accel"]) + d["edge_stop_margin"]
-            edge = [_signed_edge_distance(point, *edges) - veh["radius"] for point in points]
+            edge = [float(c) for c in _signed_edge_distances(points, *edges) - veh["radius"]]
             window = min([c for c, before in zip(edge, travelled, strict=True) if before <= reach], default=math.inf)
             first_off = next((k for k, c in enumerate(edge) if c < 0.0), steps)
             off_time = h * (steps - first_off)
