@@ -165,9 +165,11 @@ def test_values_and_gradients_stay_finite_through_the_lane_rules():
         view = _view(jnp.asarray([[20.0, 0.0], [at_zero, 3.5]]) + shift[None, :], [[0.0, 0.0], [-8.0, 0.0]])
         return jnp.sum(jnp.where(jnp.isfinite(view.slack), view.slack, 0.0))
 
-    value, gradient = jax.value_and_grad(judged)(jnp.zeros(2))
+    # under jit, as the package runs them: op-by-op (eager) differentiation compiles every primitive on its own
+    # (the same slack, -3.8e-6 in float32, either way)
+    value, gradient = jax.jit(jax.value_and_grad(judged))(jnp.zeros(2))
     assert np.isfinite(float(value)) and np.all(np.isfinite(np.asarray(gradient)))
-    follow = jax.grad(lambda x: _view(jnp.stack([x, jnp.float32(0.0)])[None], [[4.0, 0.0]]).follow_limit)
+    follow = jax.jit(jax.grad(lambda x: _view(jnp.stack([x, jnp.float32(0.0)])[None], [[4.0, 0.0]]).follow_limit))
     assert np.isfinite(float(follow(jnp.float32(5.0))))  # surface gap 4 = r_v + buffer: the √ at 0
     waiting = _scene([[20.0, 0.0], [60.0, 3.5]], [[0.0, 0.0], [-8.0, 0.0]])  # the lane is kept: both blended
     config = ja.SimConfig(obstacle_capacity=3, planner_mode="relaxed")
@@ -176,7 +178,7 @@ def test_values_and_gradients_stay_finite_through_the_lane_rules():
         control = ja.loop.decide(waiting, params, config).control
         return control.accel + control.steer_rate
 
-    grads = jax.grad(loss)(ja.Params())
+    grads = jax.jit(jax.grad(loss))(ja.Params())
     assert all(np.isfinite(np.asarray(leaf)).all() for leaf in jax.tree_util.tree_leaves(grads))
 
 
