@@ -514,11 +514,6 @@ def _closed_road_speed(p, theta, v, q, u, r, valid, a, b, ok, prm, decel=None, b
 # ----------------------------------------------------------------------------------------------
 # spec "Lanes and gaps" (method "paper" on a road): gap acceptance and car following
 # ----------------------------------------------------------------------------------------------
-def _right_distance(point, a, b, ok):
-    """e_R: the signed distance of ``point`` to the right edge (+inf without a valid right segment)."""
-    return _nearest_per_side(np.asarray(point, dtype=np.float64), a, b, ok)[1][1]
-
-
 def _lane_edges(a, b, ok, width):
     """The road with its left edge replaced by the lane line: every right segment shifted ``width`` along its own
     left normal (the right edge unchanged)."""
