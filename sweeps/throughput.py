@@ -308,8 +308,8 @@ def main(argv=None) -> int:
     # runs at one batch, QUICK_BATCH, and 100-step episodes: then the road rows without edges, the hard forward pass
     # of the gradient section, the synthetic recorded-traffic row and the peak-memory process draw the headline
     # row's roads and evaluate its very program (jit's own cache in this process, the persistent cache where one is
-    # set) instead of compiling their own; random_road compiles once per batch and obstacle shape, about as long
-    # as the closed loop.
+    # set) instead of compiling their own; random_road compiles once per batch and obstacle shape (about 3 s on an
+    # idle 2-core machine, a third of a closed loop).
     horizon = 100 if args.quick else HORIZON
     batches = [QUICK_BATCH] if args.quick else [1, 64, 1024, 4096, 16384, 65536]
     # The reference planners are timed up to 4,096 vehicles (DWA predicts 45 samples per decision).
@@ -355,7 +355,7 @@ def main(argv=None) -> int:
     print(f"crowded roads, batch {road_batch}, 32-64 obstacles, edges, K = {config.planner_obstacles} nearest: "
           f"{crowded:.3g} vehicle-steps/s, {crowded / paper_road['with_edges']:.2f}x the 8-obstacle figure with edges")
     # --quick: the first of the headline's roads, whose drawing is compiled already (random_road compiles once per
-    # batch size, as long as a closed loop)
+    # batch size)
     decision_us = single_decision_us(scenario=scenarios_for(QUICK_BATCH, 8)[0] if args.quick else None)
     print(f"single decision (1 vehicle, 8 obstacles, jit): {decision_us:.1f} us (median of 200)")
     gradient_batch = QUICK_BATCH if args.quick else 1024

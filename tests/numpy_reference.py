@@ -807,7 +807,7 @@ def _apf_edge_force(p, v, a, b, ok, prm):
 
 def _side_distances(x, a, b, ok):
     """e_s(x) for both sides (+inf for a side without a valid segment)."""
-    return [d for _, d in _nearest_per_side(np.asarray(x, dtype=np.float64), a, b, ok)]
+    return [float(e) for e in _nearest_many(np.reshape(x, (1, 2)), a, b, ok)[1][0]]
 
 
 def apf_planner(
