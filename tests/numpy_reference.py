@@ -126,6 +126,11 @@ DEFAULT_PARAMS = {
         "wait_buffer": 8.0,  # m, kept to its lane: the closed-road cap's buffer
         "follow_decel": 2.0,  # m/s^2, car following and the kept lane's closed-road cap brake at this
         "passage_slack": 0.5,  # m, closed road ahead: passages narrower than the corridor plus this close it
+        "squeeze_range": 20.0,  # m, spec "Squeezing past": a squeezable parked obstacle this near ahead
+        "squeeze_clearance": 0.3,  # m, its passage leaves at least this on each side of the vehicle
+        "squeeze_preview": 4.0,  # m, the pass line is aimed at at least this far ahead
+        "squeeze_aim": 1.0,  # m, approaching, the pass line is aimed at this far before the obstacle
+        "squeeze_speed": 6.0,  # m/s, the speed cap while squeezing
     },
     "apf": {
         "attraction_gain": 1.0,
@@ -500,8 +505,9 @@ def _closed_road_speed(p, theta, v, q, u, r, valid, a, b, ok, prm, decel=None, b
     if ahead:  # both sides' signed distances of every predicted position, in one evaluation
         sides = _nearest_many(np.array([predicted for _, predicted, _ in ahead]), a, b, ok)[1]
         corridor = 2.0 * r_v + pl["edge_margin"] + pl["passage_slack"]
+        margin = np.broadcast_to(pl["safety_margin"], np.shape(r))  # spec "Squeezing past": one per row
         for (i, _, offset), (e_left, e_right) in zip(ahead, sides, strict=True):
-            grown = r[i] + pl["safety_margin"]
+            grown = r[i] + margin[i]
             if e_left - grown < corridor and e_right - grown < corridor:
                 nearest = min(nearest, float(np.hypot(*offset)) - grown)
     if not math.isfinite(nearest):
@@ -523,13 +529,13 @@ def _lane_edges(a, b, ok, width):
     return np.stack([a[1] + shift, a[1]]), np.stack([b[1] + shift, b[1]]), np.stack([ok[1], ok[1]])
 
 
-def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm, margin=None, closure=True):
+def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm, margin=None, closure=True, parts=False):
     """Spec "Lanes and gaps": (keep_lane, follow_limit, returning) for the vehicle at p, obstacles at their current
     q, u; returning (N,) bool marks the oncoming rows the planner leaves out (out of the lane, slack < 0).
     ``margin``: the safety margin of the rules (default planner.safety_margin); ``closure=False``: keep_lane
-    ignores closed (DWA's step 7 gives both)."""
+    ignores closed (DWA's step 7 gives both); ``parts=True``: (in_lane, allowed, closed) instead."""
     veh, pl = prm["vehicle"], prm["planner"]
-    margin = pl["safety_margin"] if margin is None else margin
+    margin = np.broadcast_to(pl["safety_margin"] if margin is None else margin, np.shape(r))  # one per row
     r_v, width = veh["radius"], pl["lane_width"]
     corridor = 2.0 * r_v + pl["edge_margin"]
     road = _road_direction(p, a, b, ok, theta)
@@ -546,7 +552,7 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm, margin=None, closure
         left, right = float(sides[i + 1, 0]), float(sides[i + 1, 1])
         surface = float(np.hypot(*e)) - r[i]
         sensed = bool(valid[i]) and surface <= pl["sensing_range"]
-        grown = r[i] + margin
+        grown = r[i] + margin[i]
         if sensed and along > 0.0 and max(left, right) - grown < corridor + pl["passage_slack"]:
             closed = True  # spec "Lanes and gaps" 3: what closes the road ahead keeps the car in its lane
         rows.append((along, forward, right, surface, sensed))
@@ -556,7 +562,7 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm, margin=None, closure
     if candidates:
         nearest = min(along for along, _ in candidates)
         first = [i for along, i in candidates if along == nearest]
-        gain = max(rows[i][0] + r[i] + margin for i in first) + r_v + pl["pass_return"]
+        gain = max(rows[i][0] + r[i] + margin[i] for i in first) + r_v + pl["pass_return"]
         lead = max(0.0, max(rows[i][1] for i in first))
     w = v - lead
     root = w * w + 2.0 * pl["pass_accel"] * gain
@@ -570,13 +576,79 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm, margin=None, closure
         closing = -forward
         if (valid[i] and surface <= pl["gap_range"] and right > width and closing > 0.5
                 and along + r[i] + r_v > 0.0):
-            slack = along - closing * (time + pl["gap_margin"]) - (r[i] + r_v + margin) - travel
+            slack = along - closing * (time + pl["gap_margin"]) - (r[i] + r_v + margin[i]) - travel
             allowed = allowed and slack >= 0.0
             returning[i] = (not in_lane) and slack < 0.0
         if sensed and right - r[i] < width and forward > 0.5 and along > 0.0 and in_lane:
             room = min(surface - r_v - pl["follow_buffer"], 1e6)
             follow = min(follow, forward + (math.sqrt(2.0 * pl["follow_decel"] * room) if room > 1e-9 else 0.0))
+    if parts:
+        return in_lane, allowed, closed
     return in_lane and not (allowed and not (closed and closure)), follow, returning
+
+
+def _squeeze(p, theta, v, q, u, r, valid, a, b, ok, prm):
+    """Spec "Squeezing past": (squeezing, phi_q, margin) for the vehicle at p, obstacles at their current q, u;
+    margin (N,) is the safety margin of each row for this step's planner."""
+    veh, pl = prm["vehicle"], prm["planner"]
+    r_v, d_safe = veh["radius"], pl["safety_margin"]
+    corridor = 2.0 * r_v + pl["edge_margin"]
+    road = _road_direction(p, a, b, ok, theta)
+    unit = np.array([math.cos(road), math.sin(road)])
+    sides = _nearest_many(np.concatenate([np.reshape(p, (1, 2)), np.reshape(q, (-1, 2))]), a, b, ok)[1]
+    fitted = np.full(len(r), d_safe)
+    squeezable = np.zeros(len(r), dtype=bool)
+    along = np.zeros(len(r))
+    near = []  # (along, pass line, front) of the squeezable rows near ahead
+    for i in range(len(r)):
+        e = q[i] - p
+        along[i] = float(e @ unit)
+        room_left, room_right = float(sides[i + 1, 0]) - r[i], float(sides[i + 1, 1]) - r[i]
+        passage = max(room_left, room_right)
+        fit = passage - corridor - pl["passage_slack"]
+        sensed = bool(valid[i]) and float(np.hypot(*e)) - r[i] <= pl["sensing_range"]
+        if not (sensed and u[i][0] == 0.0 and u[i][1] == 0.0 and passage >= 2.0 * (r_v + pl["squeeze_clearance"])
+                and fit < d_safe):
+            continue
+        squeezable[i] = True
+        fitted[i] = fit - 0.05  # the passage left 5 cm open
+        if -(r[i] + r_v) < along[i] < pl["squeeze_range"]:
+            line = float(sides[i + 1, 1]) + r[i] + room_left / 2.0 if room_left >= room_right else room_right / 2.0
+            near.append((along[i], line, along[i] - r[i]))
+    keep_plain = np.where(squeezable & (along <= 0.0), np.maximum(fitted, 0.0), d_safe)
+    if not near:
+        return False, None, keep_plain
+    nearest = min(row[0] for row in near)
+    line = max(row[1] for row in near if row[0] == nearest)
+    front = max(row[2] for row in near if row[0] == nearest)
+    reach = max(front - pl["squeeze_aim"], pl["squeeze_preview"])
+    phi_q = road + math.atan2(line - float(sides[0, 1]), reach)
+    # held: another sensed row's step 2.a interval (predicted, the full margin, no widening) holds phi_q
+    t = float(wrap(phi_q - theta))
+    for i in range(len(r)):
+        if squeezable[i] or not valid[i]:
+            continue
+        e = q[i] - p
+        d_now = float(np.hypot(*e))
+        if d_now - r[i] > pl["sensing_range"]:
+            continue
+        tau = min(max(d_now - r[i] - r_v, 0.0) / max(v, prm["tracking"]["min_steer_speed"]), pl["prediction_horizon"])
+        eh = q[i] + tau * u[i] - p
+        d = float(np.hypot(*eh))
+        big_r = r[i] + r_v + d_safe
+        beta = float(wrap(math.atan2(eh[1], eh[0]) - theta)) if d > 1e-9 else 0.0
+        gamma = math.asin(big_r / d) if big_r < d else math.pi / 2
+        if any(beta - gamma <= angle <= beta + gamma for angle in (t, t + _TWO_PI, t - _TWO_PI)):
+            return False, None, keep_plain
+    # leaving the lane: gap acceptance with the full margin at a top speed of squeeze_speed, and nothing closed
+    # ahead with the fitted margins
+    slow_prm = {**prm, "vehicle": {**veh, "max_speed": min(veh["max_speed"], pl["squeeze_speed"])}}
+    in_lane, allowed, _ = _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, slow_prm, parts=True)
+    fitted_prm = {**prm, "planner": {**pl, "safety_margin": fitted}}
+    _, _, closed = _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, fitted_prm, parts=True)
+    if in_lane and not (allowed and not closed):
+        return False, None, keep_plain
+    return True, phi_q, np.where(squeezable, fitted, d_safe)
 
 
 def edge_intervals(p, theta, v, edge_start, edge_end, edge_valid, prm=None):
@@ -1053,8 +1125,8 @@ def simulate(
 
     Returns (trajectory, metrics).  trajectory holds the POST-step values, one row per step (rows
     repeat the frozen state once done): x, y, heading, speed, steer, subtarget_s, direction (phi_s),
-    has_candidate, accel, steer_rate (clipped controls), reward (0 after done), obstacle_position
-    (H, N, 2), done.  metrics is a dict of python scalars (see the spec's "Metrics"); with edge arrays given
+    has_candidate, squeezing (spec "Squeezing past"), accel, steer_rate (clipped controls), reward (0 after done),
+    obstacle_position (H, N, 2), done.  metrics is a dict of python scalars (see the spec's "Metrics"); with edge arrays given
     it also holds off_road, min_edge_clearance and time_off_road (spec "Road edges", Metrics).
     """
     prm = _merge_params(params)
@@ -1111,6 +1183,7 @@ def simulate(
             "subtarget_s",
             "direction",
             "has_candidate",
+            "squeezing",
             "accel",
             "steer_rate",
             "reward",
@@ -1139,19 +1212,23 @@ def simulate(
         phi_d_dot = (rel[0] * rel_dot[1] - rel[1] * rel_dot[0]) / max(rho2, 0.25)
 
         # 2. planner at the obstacles' current positions
-        keep_lane, follow = False, math.inf
+        keep_lane, follow, squeezing, step_prm = False, math.inf, False, prm
         step_edges, seen = edges, ok
-        if has_road:  # spec "Lanes and gaps": gap acceptance keeps the car to its lane
-            keep_lane, follow, returning = _lane_rules(p, theta, v, q, u, r, ok, *edges, prm)
+        if has_road:  # spec "Squeezing past", then "Lanes and gaps": gap acceptance keeps the car to its lane
+            squeezing, phi_q, margin = _squeeze(p, theta, v, q, u, r, ok, *edges, prm)
+            step_prm = {**prm, "planner": {**pl, "safety_margin": margin}}
+            keep_lane, follow, returning = _lane_rules(p, theta, v, q, u, r, ok, *edges, step_prm)
             seen = ok & ~returning  # returning has priority: these rows leave the planner's view
             if keep_lane:
                 step_edges = lane_edges
         edge_rows = _edge_intervals(p, theta, v, *step_edges, prm) if has_road else None  # spec "Road edges"
         road = (*step_edges, rho) if has_road else None
-        plan = _planner(p, theta, v, q, u, r, seen, phi_d, phi_prev, prm, candidates, edge_rows, road)
+        plan = _planner(p, theta, v, q, u, r, seen, phi_d, phi_prev, step_prm, candidates, edge_rows, road)
         phi_s, has = plan["direction"], plan["has_candidate"]
         if edge_rows is not None and not has:  # spec "Road edges": brake along the road
             phi_s = _road_direction(p, *step_edges, phi_prev)
+        if squeezing:  # spec "Squeezing past": the pass line replaces the free-sector choice
+            phi_s, has = phi_q, True
 
         # 3. tracking law (eq 6-7); with the lane kept the car drives on without a candidate (spec "Lanes and gaps")
         dphi = float(wrap(phi_s - theta))
@@ -1160,7 +1237,10 @@ def simulate(
         v_ref = min(max(trk["speed_gain"] * rho * math.cos(dphi), 0.0), veh["max_speed"]) if moves else 0.0
         if edge_rows is not None:
             decel, buffer = (pl["follow_decel"], pl["wait_buffer"]) if keep_lane else (None, None)
-            v_ref = min(v_ref, _closed_road_speed(p, theta, v, q, u, r, seen, *step_edges, prm, decel, buffer), follow)
+            v_ref = min(v_ref, _closed_road_speed(p, theta, v, q, u, r, seen, *step_edges, step_prm, decel, buffer),
+                        follow)
+            if squeezing:
+                v_ref = min(v_ref, pl["squeeze_speed"])
 
         # 4. low-level mapping
         a_cmd = trk["accel_gain"] * (v_ref - v)
@@ -1262,6 +1342,7 @@ def simulate(
             "subtarget_s": s,
             "direction": phi_s,
             "has_candidate": has,
+            "squeezing": squeezing,  # spec "Squeezing past" (the JAX trajectory does not record it)
             "accel": acc,
             "steer_rate": rate,
             "reward": rew["total"],
@@ -1271,7 +1352,7 @@ def simulate(
         for key, value in last.items():
             rows[key].append(value)
 
-    bool_keys = ("has_candidate", "done")
+    bool_keys = ("has_candidate", "squeezing", "done")
     trajectory = {
         key: (np.array(vals, dtype=bool) if key in bool_keys else np.array(vals, dtype=np.float64))
         for key, vals in rows.items()

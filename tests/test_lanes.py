@@ -1,5 +1,5 @@
-"""Gap acceptance and car following of the paper's planner on a road (``jaxavoid.planners.road_rules``, spec
-"Lanes and gaps"): hand-computed judgements, small hand-built scenes against the NumPy reference, the collision each
+"""Gap acceptance, car following and squeezing past parked cars of the paper's planner on a road
+(``jaxavoid.planners.road_rules``, spec "Lanes and gaps" and "Squeezing past"): hand-computed judgements, small hand-built scenes against the NumPy reference, the collision each
 rule prevents, and nothing without edges."""
 
 from __future__ import annotations
@@ -192,26 +192,133 @@ def test_out_of_its_lane_the_car_returns_before_an_oncoming_car():
     state = scenario.vehicle
     situation = ja.loop.situation_of(scenario.path, scenario.subtarget_s, state, scenario.obstacles, state.heading,
                                      ja.Params())[0]
-    lane, seen = free_sectors.lane_rules(situation, ja.Params(), scenario.edges)
+    lane, seen = road_rules.lane_rules(situation, ja.Params(), scenario.edges)
     assert not bool(lane.in_lane) and float(lane.slack[0]) < 0.0
     np.testing.assert_array_equal(np.asarray(seen.obstacles.valid), [False, True, False])
     episode, _ = _run(scenario, ja.Params())
     assert bool(episode.metrics.success[0]) and not bool(episode.metrics.collision[0])
 
 
+NO_SQUEEZE = {"planner.squeeze_range": 0.0}  # spec "Squeezing past" off: margin-closed passages are waited at
+
+
 def test_barely_open_passage_closes_the_road():
     """A parked car (r = 1.09) 0.78 m left of the path leaves 2.38 m between its disc grown by the 1 m margin and
     the left edge: the corridor 2·r_v + edge_margin = 2.25 m fits, but the free sector through it is narrower than
     θ_min until the car is on top of it, and without ``passage_slack`` the car drives into the parked car. With the
-    default slack (0.5 m: 2.38 < 2.75) the passage closes the road, and the car stops before it, on the road."""
+    default slack (0.5 m: 2.38 < 2.75) the passage closes the road, and, without squeezing past it, the car stops
+    before it, on the road."""
     scene = ja.from_arrays(STRAIGHT, [[40.0, 0.78]], [[0.0, 0.0]], [1.09], capacity=1, start_speed=10.0,
                            left_edge=LEFT, right_edge=RIGHT)
-    scenarios, config = ja.stack_scenarios([scene]), ja.SimConfig(horizon=150, obstacle_capacity=1)
-    loose = ja.evaluate(scenarios, ja.Params().replace(**{"planner.passage_slack": 0.0}), config).metrics
-    kept = ja.evaluate(scenarios, ja.Params(), config).metrics
-    assert bool(loose.collision[0])
-    assert not bool(kept.collision[0]) and not bool(kept.off_road[0]) and bool(kept.timeout[0])
-    assert float(kept.min_clearance[0]) > 0.1
+    scenarios, config = ja.stack_scenarios([scene]), ja.SimConfig(horizon=150, obstacle_capacity=1, record=True)
+    loose = ja.evaluate(scenarios, ja.Params().replace(**{"planner.passage_slack": 0.0}, **NO_SQUEEZE), config)
+    kept = ja.evaluate(scenarios, ja.Params().replace(**NO_SQUEEZE), config)
+    assert bool(loose.metrics.collision[0])
+    metrics = kept.metrics
+    assert not bool(metrics.collision[0]) and not bool(metrics.off_road[0]) and bool(metrics.timeout[0])
+    assert float(metrics.min_clearance[0]) > 0.1
+    assert float(np.max(np.asarray(kept.trajectory.vehicle.x[0]))) < 40.0 - 1.09 - 1.0  # stopped before it
+
+
+# The parked car of the barely open passage, and the vehicle 15 m before it: rooms l = 5.25 − 0.78 − 1.09 = 3.38 m
+# (left) and g = 0.78 + 1.75 − 1.09 = 1.44 m (right), passage P = 3.38 m ≥ 2·(1 + 0.3), f = 3.38 − 2.25 − 0.5 = 0.63 m
+# below the 1 m margin: squeezable, fitted margin 0.58 m.
+SQUEEZE_CAR = ([40.0, 0.78], 1.09)
+
+
+def _squeeze_scene(others=(), velocities=(), start=(25.0, 0.0), **options):
+    position, radius = SQUEEZE_CAR
+    return ja.from_arrays(STRAIGHT, [position, *others], [[0.0, 0.0], *velocities], [radius] + [1.0] * len(others),
+                          capacity=3, start_position=list(start), left_edge=LEFT, right_edge=RIGHT,
+                          **{"start_speed": 10.0} | options)
+
+
+def _squeeze_rules(scene):
+    state = scene.vehicle
+    situation = ja.loop.situation_of(scene.path, scene.subtarget_s, state, scene.obstacles, state.heading,
+                                     ja.Params())[0]
+    return free_sectors.squeeze_rules(situation, ja.Params(), scene.edges)
+
+
+def test_squeeze_plan_by_hand():
+    """The pass line is the middle of the left room, y* = e_R(q) + r + l/2 = 2.53 + 1.09 + 1.69 = 5.31 m from the
+    right edge; the vehicle at e_R = 1.75 m aims at it D = max(15 − 1.09 − 1, 4) = 12.91 m ahead:
+    φ = atan2(3.56, 12.91). The car squeezes (nothing else in view), and sees the parked car with the fitted margin
+    f − 0.05 = 0.58 m. A moving obstacle, a wider passage (f ≥ 1 m) and a narrower one (P < 2.6 m) are not
+    squeezable."""
+    plan, squeezing, params = _squeeze_rules(_squeeze_scene())
+    assert bool(plan.active) and bool(squeezing)
+    np.testing.assert_array_equal(np.asarray(plan.squeezable), [True, False, False])
+    assert float(plan.direction) == pytest.approx(np.arctan2(5.31 - 1.75, 12.91), abs=1e-5)
+    assert float(params.planner.safety_margin[0]) == pytest.approx(0.63 - 0.05, abs=1e-5)
+    assert float(params.planner.safety_margin[1]) == 1.0
+    # a slow car (0.2 m/s), a passage of 4.38 m (f = 1.63 m: open with the margin), one of 2.5 m (too narrow)
+    scene = ja.from_arrays(STRAIGHT, [[40.0, 0.78], [40.0, -0.22], [40.0, 1.66]], [[0.2, 0.0], [0.0, 0.0], [0.0, 0.0]],
+                           [1.09, 1.09, 1.09], capacity=3, start_speed=10.0, start_position=[25.0, 0.0],
+                           left_edge=LEFT, right_edge=RIGHT)
+    plan, squeezing, _ = _squeeze_rules(scene)
+    np.testing.assert_array_equal(np.asarray(plan.squeezable), [False, False, False])
+    assert not bool(plan.active) and not bool(squeezing)
+
+
+def test_what_stands_in_the_pass_line_or_comes_toward_it_stops_the_squeeze():
+    """A slow obstacle (r = 1 at 0.3 m/s, so not squeezable) 6 m ahead on the pass line's direction (3.56 m left
+    over 12.91 m) holds it: no squeeze. An oncoming car 50 m ahead at 8 m/s leaves no time to pass at squeeze_speed:
+    no squeeze either (gap acceptance), and the parked car keeps the full margin."""
+    _, squeezing, _ = _squeeze_rules(_squeeze_scene([[31.0, 6.0 * 3.56 / 12.91]], [[0.0, 0.3]]))
+    assert not bool(squeezing)
+    plan, squeezing, params = _squeeze_rules(_squeeze_scene([[75.0, 3.5]], [[-8.0, 0.0]]))
+    assert bool(plan.active) and not bool(squeezing)
+    assert float(params.planner.safety_margin[0]) == 1.0
+
+
+def test_the_car_squeezes_past_a_margin_closed_parked_car():
+    """The barely open passage from 0 m at 10 m/s: with squeezing on (the default) the car passes the parked car on
+    its pass line, at most squeeze_speed beside it, and reaches the goal without touching it or the edge; with it
+    off it waits before the car until the time runs out. The NumPy reference (spec "Squeezing past") drives the
+    same trajectory, squeezing on some steps."""
+    scene = _squeeze_scene(start=(0.0, 0.0))
+    waiting, _ = _run(scene, ja.Params().replace(**NO_SQUEEZE))
+    assert bool(waiting.metrics.timeout[0])
+    episode, config = _run(scene, ja.Params())
+    metrics, trajectory = episode.metrics, episode.trajectory
+    assert bool(metrics.success[0]) and not bool(metrics.collision[0]) and not bool(metrics.off_road[0])
+    assert float(metrics.min_clearance[0]) > 0.1 and float(metrics.min_edge_clearance[0]) > 0.1
+    x, speed = np.asarray(trajectory.vehicle.x[0]), np.asarray(trajectory.vehicle.speed[0])
+    beside = np.abs(x - 40.0) < 2.0
+    # V_ref is capped at squeeze_speed; the speed follows V_ref through the first-order low-level loop, from above
+    assert np.any(beside) and np.all(speed[beside] <= 6.0 + 0.01)
+    with jax.enable_x64(True):
+        scene64 = _squeeze_scene(start=(0.0, 0.0))
+        episode64, _ = _run(scene64, ja.Params())
+        reference, reference_metrics = numpy_reference.simulate(
+            np.asarray(scene64.path.points), np.asarray(scene64.obstacles.position),
+            np.asarray(scene64.obstacles.velocity), np.asarray(scene64.obstacles.radius),
+            np.asarray(scene64.obstacles.valid),
+            {"x": 0.0, "y": 0.0, "heading": 0.0, "speed": 10.0, "steer": 0.0}, float(scene64.subtarget_s),
+            horizon=config.horizon, dt=config.dt, edge_start=np.asarray(scene64.edges.start),
+            edge_end=np.asarray(scene64.edges.end), edge_valid=np.asarray(scene64.edges.valid))
+    for field in ("x", "y", "speed"):
+        np.testing.assert_allclose(np.asarray(getattr(episode64.trajectory.vehicle, field)[0]), reference[field],
+                                   rtol=1e-6, atol=1e-6, err_msg=field)
+    assert reference_metrics["success"] and np.sum(reference["squeezing"]) > 20
+
+
+def test_gradients_stay_finite_while_squeezing():
+    """The relaxed decision of the paper's planner while it squeezes (the vehicle 15 m before the parked car, at the
+    squeeze speed and heading along the pass line, so that no control saturates): finite gradients with respect to
+    every parameter, and the pass line's aim D = front − squeeze_aim shapes the steering."""
+    scene = _squeeze_scene(start_speed=6.0, start_heading=float(np.arctan2(3.56, 12.91)))
+    config = ja.SimConfig(obstacle_capacity=3, planner_mode="relaxed")
+
+    def loss(params):
+        control = ja.loop.decide(scene, params, config).control
+        return control.accel + control.steer_rate
+
+    grads = jax.jit(jax.grad(loss))(ja.Params())
+    leaves = jax.tree_util.tree_leaves(grads)
+    assert all(np.isfinite(np.asarray(leaf)).all() for leaf in leaves)
+    assert float(jnp.abs(grads.planner.squeeze_aim)) > 0.0
 
 
 def test_what_closes_the_road_keeps_the_car_in_its_lane():

@@ -144,14 +144,20 @@ def test_a_closed_road_is_found_obstacle_by_obstacle():
 def test_a_closed_road_is_braked_for_in_time():
     """One parked car that closes the road (1.15 m and 1.65 m of room beside its grown disc) 30 m ahead of a car at
     12 m/s, whose braking distance is 24 m: the speed limit √(2·a_max·(D − r_v − stop_buffer)) makes it stop
-    before the car, without a collision."""
+    before the car, without a collision. (Its 2.65 m on the right fit the vehicle with 0.33 m a side: by default
+    the car squeezes past it there, without touching it or the edge; the cap is checked with squeezing off.)"""
     scenario = ja.from_arrays(STRAIGHT, [[31.0, 2.0]], [[0.0, 0.0]], [1.1], start_speed=12.0, left_edge=LEFT,
                               right_edge=RIGHT, capacity=1)
     config = ja.SimConfig(horizon=300, obstacle_capacity=1, record=True)
-    episode = ja.evaluate(ja.stack_scenarios([scenario]), ja.Params(), config)
+    episode = ja.evaluate(ja.stack_scenarios([scenario]), ja.Params().replace(**{"planner.squeeze_range": 0.0}),
+                          config)
     assert not bool(episode.metrics.collision[0]) and not bool(episode.metrics.off_road[0])
     assert float(episode.trajectory.vehicle.speed[0, -1]) < 0.1
     assert float(episode.metrics.min_clearance[0]) > 0.5
+    squeezed = ja.evaluate(ja.stack_scenarios([scenario]), ja.Params(), config)
+    assert not bool(squeezed.metrics.collision[0]) and not bool(squeezed.metrics.off_road[0])
+    assert float(np.max(np.asarray(squeezed.trajectory.vehicle.x[0]))) > 31.0 + 1.1 + 1.0  # past it
+    assert float(squeezed.metrics.min_clearance[0]) > 0.1 and float(squeezed.metrics.min_edge_clearance[0]) > 0.1
 
 
 def test_parked_cars_close_the_road_only_as_a_chain_without_a_gap():

@@ -68,8 +68,11 @@ from jaxavoid.planners.road_rules import (
     close_to_edges,
     lane_view,
     passage_speed_limit,
+    lane_rules,
     restricted_edges,
     soft_restriction,
+    squeeze_plan,
+    with_margin,
     target_reachable,
 )
 
@@ -370,20 +373,37 @@ def soft_sector_choice(position, heading, speed, obstacles: Obstacles, target_di
                       candidate_weight=weight, probability=probability)
 
 
-def lane_rules(situation: Situation, params: Params, edges):
-    """On a road: the lane rules' judgement (:func:`~jaxavoid.planners.road_rules.lane_view`, the road's direction
-    from :func:`~jaxavoid.model.road.road_heading`) and the situation the planner then sees; (None, situation)
-    without edges. Out of its lane with an oncoming car whose slack is negative, returning has priority: such cars
-    keep to their lane and do not react, so braking for them there only waits for them; they leave the planner's
-    rows, and the car steers back toward its sub-target in its lane."""
+def squeeze_rules(situation: Situation, params: Params, edges):
+    """On a road: the squeeze plan (:func:`~jaxavoid.planners.road_rules.squeeze_plan`), whether the car squeezes
+    now, and the parameters the rest of the decision sees (a safety margin per obstacle row); (None, False, params)
+    without edges.
+
+    The car squeezes when a squeezable row is near ahead, the lane rules let it leave its lane (out of its lane, or
+    gap acceptance with the full safety margin and the top speed capped at ``squeeze_speed`` allows the pass and,
+    with the fitted margins, nothing closes the road ahead: :func:`~jaxavoid.planners.road_rules.lane_view`), and no
+    other sensed row's step 1 interval (eq 10's prediction, the full safety margin, without the road's widening)
+    holds the pass line's direction: a pedestrian or a car in the way is waited for as before. While it squeezes, the squeezable rows are
+    seen with their fitted margins (the road rules then find their passages open; the direction is the pass
+    line's, so their free-sector intervals do not matter). Squeezable rows it has passed keep their fitted margin,
+    at least 0, at every step: with d_safe their room to the edge is below the corridor, and
+    :func:`~jaxavoid.planners.road_rules.close_to_edges` would close every direction on that side."""
     if edges is None:
-        return None, situation
+        return None, False, params
     state, obstacles = situation.state, situation.obstacles
-    direction = road_heading(edges, state.position, state.heading)
-    lane = lane_view(state.position, state.speed, obstacles, params, edges, direction)
-    returning = ~lane.in_lane & (lane.slack < 0.0)
-    seen = dataclasses.replace(obstacles, valid=obstacles.valid & ~returning)
-    return lane, dataclasses.replace(situation, obstacles=seen)
+    road = road_heading(edges, state.position, state.heading)
+    squeeze = squeeze_plan(state.position, obstacles, params, edges, road)
+    plain = obstacle_rows(state.position, state.heading, state.speed, obstacles, params)
+    relative = wrap_angle(squeeze.direction - state.heading)
+    held = functools.reduce(jnp.logical_or, [(plain.low <= angle) & (angle <= plain.high)
+                                             for angle in (relative, relative + TWO_PI, relative - TWO_PI)])
+    slow = dataclasses.replace(params, vehicle=dataclasses.replace(
+        params.vehicle, max_speed=jnp.minimum(params.vehicle.max_speed, params.planner.squeeze_speed)))
+    gap = lane_view(state.position, state.speed, obstacles, slow, edges, road)
+    fitted = lane_view(state.position, state.speed, obstacles, with_margin(params, squeeze.margin), edges, road)
+    leaves = gap.in_lane & ~(gap.allowed & ~fitted.closed)
+    squeezing = squeeze.active & ~leaves & ~jnp.any(plain.sensed & ~squeeze.squeezable & held)
+    kept = jnp.where(squeeze.passed, jnp.maximum(squeeze.margin, 0.0), params.planner.safety_margin)
+    return squeeze, squeezing, with_margin(params, jnp.where(squeezing, squeeze.margin, kept))
 
 
 def _speed_limit(heading, rows, params: Params, edges, lane, kept=None):
@@ -407,6 +427,7 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
     gap acceptance refuses to leave the lane, the lane line is the road's left edge (:mod:`~jaxavoid.planners.
     road_rules`)."""
     edges = context.edges
+    squeeze, squeezing, params = squeeze_rules(situation, params, edges)
     lane, situation = lane_rules(situation, params, edges)
     state = situation.state
     if lane is not None:
@@ -415,13 +436,18 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
     sectors = analyse_sectors(state.position, state.heading, state.speed, situation.obstacles,
                               situation.target_direction, situation.previous_direction, params,
                               candidates=config.candidates, edges=edges, target_distance=situation.rho, rows=rows)
-    deviates = angle_difference(sectors.direction, situation.target_direction) > config.avoid_tolerance
+    direction, has_candidate = sectors.direction, sectors.has_candidate
     limit = _speed_limit(state.heading, rows, params, edges, lane)
+    if squeeze is not None:  # squeezing past a parked obstacle: its pass line replaces the free-sector choice
+        direction = jnp.where(squeezing, squeeze.direction, direction)
+        has_candidate = has_candidate | squeezing
+        limit = jnp.where(squeezing, jnp.minimum(limit, params.planner.squeeze_speed), limit)
+    deviates = angle_difference(direction, situation.target_direction) > config.avoid_tolerance
     # Kept to its lane, the car without a candidate still drives on along the lane up to the road rules' caps:
     # whatever stands in the lane closes it, and the closed-road cap stops the car behind it.
-    moves = sectors.has_candidate if lane is None else sectors.has_candidate | lane.restrict
-    control = follow_direction(situation, sectors.direction, moves, params, speed_limit=limit)
-    return Decision(control=control, direction=sectors.direction, has_candidate=sectors.has_candidate,
+    moves = has_candidate if lane is None else has_candidate | lane.restrict
+    control = follow_direction(situation, direction, moves, params, speed_limit=limit)
+    return Decision(control=control, direction=direction, has_candidate=has_candidate,
                     deviates=deviates, diagnostics=sectors)
 
 
@@ -443,6 +469,7 @@ def relaxed_decision(situation: Situation, own, params: Params, context: Context
     with the lane's are blended by the soft gap acceptance's weight k (:func:`~jaxavoid.planners.road_rules.
     soft_restriction`): the controls linearly, the directions as unit vectors, h linearly."""
     edges = context.edges
+    squeeze, squeezing, params = squeeze_rules(situation, params, edges)
     lane, situation = lane_rules(situation, params, edges)
     soft, control = _relaxed_on(situation, params, config, edges, lane)
     if lane is not None:
@@ -455,6 +482,15 @@ def relaxed_decision(situation: Situation, own, params: Params, context: Context
         y = (1.0 - keep) * jnp.sin(soft.direction) + keep * jnp.sin(kept.direction)
         soft = dataclasses.replace(soft, direction=safe_atan2(y, x, fallback=soft.direction),
                                    has_weight=(1.0 - keep) * soft.has_weight + keep * kept.has_weight)
+    if squeeze is not None:  # squeezing: the hard planner's pass line, a switch as returning's is
+        state = situation.state
+        road = restricted_edges(edges, lane.restrict, params)
+        rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, road)
+        limit = jnp.minimum(_speed_limit(state.heading, rows, params, road, lane), params.planner.squeeze_speed)
+        passing = follow_direction(situation, squeeze.direction, True, params, speed_limit=limit)
+        control = jax.tree_util.tree_map(lambda own, past: jnp.where(squeezing, past, own), control, passing)
+        soft = dataclasses.replace(soft, direction=jnp.where(squeezing, squeeze.direction, soft.direction),
+                                   has_weight=jnp.where(squeezing, 1.0, soft.has_weight))
     deviates = angle_difference(soft.direction, situation.target_direction) > config.avoid_tolerance
     return Decision(control=control, direction=soft.direction, has_candidate=soft.has_weight > 0.5,
                     deviates=deviates, diagnostics=soft)

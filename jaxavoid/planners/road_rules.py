@@ -4,6 +4,7 @@ free-sector search (:mod:`jaxavoid.planners.free_sectors`, eq 18–20) cannot se
 - :func:`close_to_edges`: an obstacle that leaves no corridor to an edge blocks every direction past it on that side;
 - :func:`target_reachable`: the sub-target direction is judged as far as the sub-target, not the edges' look-ahead;
 - :func:`passage_speed_limit`: the speed from which the vehicle can still stop before a closed road;
+- :func:`squeeze_plan`: a lateral plan past a parked obstacle beside which the vehicle fits, but not with the margin;
 - :func:`lane_view`: gap acceptance (the lane is left to pass only when the oncoming traffic leaves time: else the
   lane line is the road's left edge, :func:`restricted_edges`) and car following (a speed cap behind a car ahead).
 
@@ -13,6 +14,7 @@ shared with the sector analysis.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -23,8 +25,15 @@ from jaxavoid.core.geometry import TWO_PI, safe_hypot, safe_sqrt
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.model.obstacles import Obstacles, sensed_mask
 from jaxavoid.model.params import Params
-from jaxavoid.model.road import RoadEdges, closed_distance, edge_lookahead, edge_rows, side_edge_distances
-from jaxavoid.planners.base import CLEARANCE_CAP, product, stopping_speed
+from jaxavoid.model.road import (
+    RoadEdges,
+    closed_distance,
+    edge_lookahead,
+    edge_rows,
+    road_heading,
+    side_edge_distances,
+)
+from jaxavoid.planners.base import CLEARANCE_CAP, Situation, product, stopping_speed
 
 
 @pytree_dataclass
@@ -231,3 +240,97 @@ def soft_restriction(view: LaneView, params: Params, closure: bool = True):
     scaled = jnp.minimum(rows, CLEARANCE_CAP) / softness
     allowed = product(jax.nn.sigmoid(scaled))
     return jnp.where(view.in_lane, 1.0 - allowed, 0.0)
+
+
+
+@pytree_dataclass
+class SqueezePlan:
+    """A lateral plan past parked obstacles beside which the vehicle fits, but not with the safety margin
+    (``tests/closed_loop_spec.md``, "Squeezing past"; N rows).
+
+    Attributes:
+        squeezable: (N,) bool, sensed rows at rest whose larger room beside them fits the vehicle with
+            ``squeeze_clearance`` on each side but closes the road with the safety margin.
+        margin: (N,) the safety margin that leaves each squeezable row's passage open by ``SQUEEZE_OPENING``
+            (negative for a passage narrower than the corridor plus ``passage_slack``); d_safe for the other rows.
+        passed: (N,) bool, squeezable rows not ahead of the vehicle (along ≤ 0): they keep the fitted margin.
+        active: bool, a squeezable row is ahead within ``squeeze_range`` (or beside the vehicle).
+        direction: world direction toward the pass line of the nearest such row.
+    """
+
+    squeezable: Any
+    margin: Any
+    passed: Any
+    active: Any
+    direction: Any
+
+
+# The fitted margin leaves a squeezed passage this much open (m): the road rules compare the same rooms with the
+# corridor, and a margin fitted exactly would leave each comparison to rounding.
+SQUEEZE_OPENING = 0.05
+
+
+def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdges, direction) -> SqueezePlan:
+    """The pass line past the nearest squeezable row for one vehicle (:class:`SqueezePlan`); ``direction`` the
+    road's world direction at the vehicle (:func:`~jaxavoid.model.road.road_heading`), obstacles at their current
+    positions q_i (N rows).
+
+    With e_L, e_R the signed distances to the left and right edge, a row's rooms are ℓ_i = e_L(q_i) − r_i and
+    ϱ_i = e_R(q_i) − r_i, its passage g_i = max(ℓ_i, ϱ_i). It is *squeezable* when it is sensed, at rest (u_i = 0),
+    g_i ≥ 2·(r_v + ``squeeze_clearance``) and f_i = g_i − (2·r_v + ``edge_margin``) − ``passage_slack`` < d_safe:
+    with d_safe the closed-road rule closes it, with the margin m_i = f_i − ``SQUEEZE_OPENING`` its passage is
+    open (m_i < 0 where the passage is narrower than the corridor and the slack: it still fits the vehicle). The
+    nearest squeezable row B ahead (along the road, −(r_B + r_v) < a_B < ``squeeze_range``) sets the pass line,
+    the middle of its passage as a distance from the right edge: y* = e_R(q_B) + r_B + ℓ_B/2 when ℓ_B ≥ ϱ_B, else
+    ϱ_B/2. The vehicle at e_R(p) steers toward it as a pure pursuit of a point D ahead on that line,
+
+        φ = d + atan2(y* − e_R(p), D),   D = max(a_B − r_B − ``squeeze_aim``, ``squeeze_preview``),
+
+    so that, approaching, it aims at the line just before the obstacle and, beside it, holds the line.
+    """
+    planner, vehicle = params.planner, params.vehicle
+    corridor = 2.0 * vehicle.radius + planner.edge_margin
+    cos_d, sin_d = jnp.cos(direction), jnp.sin(direction)
+    dx, dy = obstacles.position[:, 0] - position[0], obstacles.position[:, 1] - position[1]
+    along = cos_d * dx + sin_d * dy
+    sides = jax.vmap(lambda point: side_edge_distances(edges, point))(obstacles.position)
+    left_room, right_room = sides[:, 0] - obstacles.radius, sides[:, 1] - obstacles.radius
+    passage = jnp.maximum(left_room, right_room)
+    still = (obstacles.velocity[:, 0] == 0.0) & (obstacles.velocity[:, 1] == 0.0)
+    sensed = sensed_mask(obstacles, position, planner.sensing_range)
+    fit = passage - corridor - planner.passage_slack
+    squeezable = (sensed & still & (passage >= 2.0 * (vehicle.radius + planner.squeeze_clearance))
+                  & (fit < planner.safety_margin))
+    near = squeezable & (along > -(obstacles.radius + vehicle.radius)) & (along < planner.squeeze_range)
+    first = near & (along == jnp.min(jnp.where(near, along, jnp.inf)))
+    active = jnp.any(near)
+    line = jnp.where(left_room >= right_room, sides[:, 1] + obstacles.radius + 0.5 * left_room, 0.5 * right_room)
+    # Finite stand-ins where no row is chosen keep the unused branch's gradients finite.
+    target = jnp.max(jnp.where(first, line, -CLEARANCE_CAP))
+    front = jnp.max(jnp.where(first, along - obstacles.radius, -CLEARANCE_CAP))
+    offset = jnp.where(active, target - side_edge_distances(edges, position)[1], 0.0)
+    preview = jnp.maximum(jnp.where(active, front - planner.squeeze_aim, 0.0), planner.squeeze_preview)
+    return SqueezePlan(squeezable=squeezable, margin=jnp.where(squeezable, fit - SQUEEZE_OPENING, planner.safety_margin),
+                       passed=squeezable & (along <= 0.0), active=active,
+                       direction=direction + jnp.arctan2(offset, preview))
+
+
+def lane_rules(situation: Situation, params: Params, edges):
+    """On a road: the lane rules' judgement (:func:`~jaxavoid.planners.road_rules.lane_view`, the road's direction
+    from :func:`~jaxavoid.model.road.road_heading`) and the situation the planner then sees; (None, situation)
+    without edges. Out of its lane with an oncoming car whose slack is negative, returning has priority: such cars
+    keep to their lane and do not react, so braking for them there only waits for them; they leave the planner's
+    rows, and the car steers back toward its sub-target in its lane."""
+    if edges is None:
+        return None, situation
+    state, obstacles = situation.state, situation.obstacles
+    direction = road_heading(edges, state.position, state.heading)
+    lane = lane_view(state.position, state.speed, obstacles, params, edges, direction)
+    returning = ~lane.in_lane & (lane.slack < 0.0)
+    seen = dataclasses.replace(obstacles, valid=obstacles.valid & ~returning)
+    return lane, dataclasses.replace(situation, obstacles=seen)
+
+
+def with_margin(params: Params, margin) -> Params:
+    """``params`` with the planner's safety margin replaced by ``margin`` ((N,): one per obstacle row)."""
+    return dataclasses.replace(params, planner=dataclasses.replace(params.planner, safety_margin=margin))
