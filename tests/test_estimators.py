@@ -107,20 +107,27 @@ def test_smoothed_estimate_equals_one_built_from_evaluate(roads):
     train, _ = roads
     params = ja.Params()
     reparam = Reparametrisation.around(NAMES, params)
-    settings = EstimatorSettings("smoothed", sigma=0.2, pairs=3)
+    # 5 pairs: the 2 × 5 stacked parameter sets on 4 roads are the program of the central differences of
+    # test_cli_diagnose_end_to_end (2 × 5 names on its 4 --fd-roads, horizon 20), compiled once for both
+    pairs = len(NAMES)
+    settings = EstimatorSettings("smoothed", sigma=0.2, pairs=pairs)
     raw = jnp.asarray(reparam.to_raw(params), jnp.float32)
     base = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), params)
     key = jax.random.key(5)
     estimates = jax.jit(make_estimates(reparam, CONFIG, Objective("safety"), 0, settings))
     found = estimates(raw, base, train[jnp.arange(4)], key)["smoothed"]
-    eps = np.asarray(orthogonal_directions(key, 3, len(NAMES)))
+    eps = np.asarray(orthogonal_directions(key, pairs, len(NAMES)))
     shifted = np.concatenate([np.asarray(raw) + 0.2 * eps, np.asarray(raw) - 0.2 * eps])
-    sets = [reparam.to_params(jnp.asarray(row, jnp.float32), base) for row in shifted]
-    stacked = jax.tree_util.tree_map(lambda *v: jnp.stack(v), *sets)
+    # the sets as Params of Python floats (the perturbed names' float32 values, exactly), stacked leaf by leaf as
+    # hard_central_differences stacks its sets: the same argument types, so the same compiled evaluate
+    perturbed = [reparam.to_params(jnp.asarray(row, jnp.float32), base).flat() for row in shifted]
+    sets = [params.replace(**{name: float(flat[name]) for name in NAMES}) for flat in perturbed]
+    stacked = jax.tree_util.tree_map(lambda *v: jnp.stack([jnp.asarray(x) for x in v]), *sets)
     metrics = ja.evaluate(train[jnp.arange(4)], stacked, CONFIG).metrics
-    losses = np.asarray(hard_loss(metrics, Objective("safety"), CONFIG), np.float64)  # (6, 4)
-    d = (losses[:3] - losses[3:]) / 0.4
-    expected = np.einsum("ks,kd->d", d, eps) / 12
+    losses = np.asarray(hard_loss(metrics, Objective("safety"), CONFIG), np.float64)  # (2 · pairs, 4)
+    assert losses.shape == (2 * pairs, 4)
+    d = (losses[:pairs] - losses[pairs:]) / 0.4
+    expected = np.einsum("ks,kd->d", d, eps) / (pairs * 4)
     np.testing.assert_allclose(np.asarray(found.mean), expected, rtol=1e-4, atol=1e-6)
 
 
