@@ -124,6 +124,16 @@ def _scenes():
 
 
 SCENES = _scenes()
+# every scene's obstacles padded to the most rows of any (the wall): one compiled dwa_control serves them all.
+# Padding rows change nothing (test_padding_and_row_order_change_nothing); the NumPy side sees the unpadded rows.
+SCENE_ROWS = max(int(obstacles.valid.shape[0]) for _, obstacles in SCENES.values())
+_CONTROL = jax.jit(dwa_control, static_argnames="config")
+
+
+def _padded(obstacles, capacity):
+    valid = np.asarray(obstacles.valid)
+    return _obstacles(np.asarray(obstacles.position)[valid], np.asarray(obstacles.velocity)[valid],
+                      np.asarray(obstacles.radius)[valid], capacity=capacity)
 
 
 @pytest.mark.parametrize("name", sorted(SCENES))
@@ -133,8 +143,10 @@ def test_never_chooses_a_colliding_sample_when_a_free_one_exists(name):
         params = jaxavoid.Params()
         target = _target(state)
         target_direction = float(state.heading)
-        control, direction, has_candidate, _ = jax.jit(dwa_control, static_argnames="config")(
-            state, obstacles, target, jnp.asarray(target_direction), params, config=CONFIG)
+        padded = _padded(obstacles, SCENE_ROWS)
+        assert int(np.asarray(padded.valid).sum()) == int(np.asarray(obstacles.valid).sum())
+        control, direction, has_candidate, _ = _CONTROL(state, padded, target, jnp.asarray(target_direction), params,
+                                                        config=CONFIG)
         rows = _numpy_evaluate(state, obstacles, target, params, CONFIG)
         margin = float(params.dwa.safety_margin)
         free = rows[:, 2] >= margin
@@ -216,24 +228,28 @@ def test_padding_and_row_order_change_nothing():
     _assert_same(base, _outputs(state, _obstacles(position[order], velocity[order], radius[order])))
 
 
+def _finite_loss(x, speed, obstacle_position, params):
+    state = jaxavoid.VehicleState(x, jnp.asarray(0.0), jnp.asarray(0.0), speed, jnp.asarray(0.0))
+    obstacles = jaxavoid.Obstacles(obstacle_position[None], jnp.zeros((1, 2)), jnp.ones(1), jnp.ones(1, bool))
+    target = jnp.stack([x + 7.0, jnp.asarray(0.0)])
+    control, direction, _, _ = dwa_control(state, obstacles, target, jnp.asarray(0.0), params, CONFIG)
+    _, score, clearance, _, _, _, _, _ = dwa_scores(state, obstacles, target, jnp.asarray(0.0), params, CONFIG)
+    finite_score = jnp.where(jnp.isfinite(score), score, 0.0)
+    return (control.accel + control.steer_rate + direction + jnp.sum(finite_score)
+            + jnp.sum(jnp.minimum(clearance, 3.0)))
+
+
+# under jit, as the package runs the planner: op-by-op (eager) differentiation compiles every primitive on its own,
+# a few hundred small programs per case; jitted, the three cases below share one program
+_FINITE_VALUE_AND_GRAD = jax.jit(jax.value_and_grad(_finite_loss, argnums=(0, 1, 2, 3)))
+
+
 @pytest.mark.parametrize("case", ["zero-speed", "obstacle-on-top", "obstacle-at-the-centre"])
 def test_finite_values_and_gradients(case):
     speed = 0.0 if case == "zero-speed" else 5.0
     obstacle = {"zero-speed": [6.0, 0.0], "obstacle-on-top": [0.5, 0.2], "obstacle-at-the-centre": [0.0, 0.0]}[case]
-
-    def loss(x, speed, obstacle_position, params):
-        state = jaxavoid.VehicleState(x, jnp.asarray(0.0), jnp.asarray(0.0), speed, jnp.asarray(0.0))
-        obstacles = jaxavoid.Obstacles(obstacle_position[None], jnp.zeros((1, 2)), jnp.ones(1), jnp.ones(1, bool))
-        target = jnp.stack([x + 7.0, jnp.asarray(0.0)])
-        control, direction, _, _ = dwa_control(state, obstacles, target, jnp.asarray(0.0), params, CONFIG)
-        _, score, clearance, _, _, _, _, _ = dwa_scores(state, obstacles, target, jnp.asarray(0.0), params, CONFIG)
-        finite_score = jnp.where(jnp.isfinite(score), score, 0.0)
-        return (control.accel + control.steer_rate + direction + jnp.sum(finite_score)
-                + jnp.sum(jnp.minimum(clearance, 3.0)))
-
     args = (jnp.asarray(0.0), jnp.asarray(speed), jnp.asarray(obstacle), jaxavoid.Params())
-    value = loss(*args)
-    grads = jax.grad(loss, argnums=(0, 1, 2, 3))(*args)
+    value, grads = _FINITE_VALUE_AND_GRAD(*args)
     assert np.isfinite(float(value))
     for leaf in jax.tree_util.tree_leaves(grads):
         assert np.all(np.isfinite(np.asarray(leaf)))
@@ -407,30 +423,35 @@ def test_road_off_decisions_ignore_the_edge_parameters():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def _edge_loss(y, speed, heading, params, edges, mode):
+    from jaxavoid.planners.dwa import soft_dwa
+    state = jaxavoid.VehicleState(jnp.asarray(0.0), y, heading, speed, jnp.asarray(0.0))
+    obstacles = jaxavoid.Obstacles(jnp.asarray([[20.0, 0.0]]), jnp.zeros((1, 2)), jnp.ones(1), jnp.ones(1, bool))
+    target = jnp.stack([jnp.asarray(7.0), y])
+    if mode == "hard":
+        control, direction, _, _ = dwa_control(state, obstacles, target, heading, params, CONFIG, edges)
+        _, score, _, _, _, _, _, window = dwa_scores(state, obstacles, target, heading, params, CONFIG, edges)
+        extra = jnp.sum(jnp.where(jnp.isfinite(score), score, 0.0)) + jnp.sum(jnp.minimum(window, 3.0))
+    else:
+        control, direction, feasible = soft_dwa(state, obstacles, target, heading, params, CONFIG, edges)
+        extra = feasible
+    return control.accel + control.steer_rate + direction + extra
+
+
+# jitted, as the package runs the planner (see _FINITE_VALUE_AND_GRAD): one program per mode for the three cases
+_EDGE_VALUE_AND_GRAD = jax.jit(jax.value_and_grad(_edge_loss, argnums=(0, 1, 2, 3)), static_argnames="mode")
+
+
 @pytest.mark.parametrize("mode", ["hard", "relaxed"])
 @pytest.mark.parametrize("case", ["centre-on-the-edge", "disc-touching-the-edge", "at-rest-on-the-edge"])
 def test_finite_values_and_gradients_on_an_edge(case, mode):
-    from jaxavoid.planners.dwa import soft_dwa
     y, speed = {"centre-on-the-edge": (-1.75, 8.0), "disc-touching-the-edge": (-0.75, 8.0),
                 "at-rest-on-the-edge": (-1.75, 0.0)}[case]
     edges = _straight_edges(jnp.float32)
-
-    def loss(y, speed, heading, params):
-        state = jaxavoid.VehicleState(jnp.asarray(0.0), y, heading, speed, jnp.asarray(0.0))
-        obstacles = jaxavoid.Obstacles(jnp.asarray([[20.0, 0.0]]), jnp.zeros((1, 2)), jnp.ones(1), jnp.ones(1, bool))
-        target = jnp.stack([jnp.asarray(7.0), y])
-        if mode == "hard":
-            control, direction, _, _ = dwa_control(state, obstacles, target, heading, params, CONFIG, edges)
-            _, score, _, _, _, _, _, window = dwa_scores(state, obstacles, target, heading, params, CONFIG, edges)
-            extra = jnp.sum(jnp.where(jnp.isfinite(score), score, 0.0)) + jnp.sum(jnp.minimum(window, 3.0))
-        else:
-            control, direction, feasible = soft_dwa(state, obstacles, target, heading, params, CONFIG, edges)
-            extra = feasible
-        return control.accel + control.steer_rate + direction + extra
-
     args = (jnp.asarray(y), jnp.asarray(speed), jnp.asarray(-0.1), jaxavoid.Params())
-    assert np.isfinite(float(loss(*args)))
-    for leaf in jax.tree_util.tree_leaves(jax.grad(loss, argnums=(0, 1, 2, 3))(*args)):
+    value, grads = _EDGE_VALUE_AND_GRAD(*args, edges, mode=mode)
+    assert np.isfinite(float(value))
+    for leaf in jax.tree_util.tree_leaves(grads):
         assert np.all(np.isfinite(np.asarray(leaf)))
 
 
