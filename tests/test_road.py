@@ -104,9 +104,13 @@ def test_the_direct_planner_leaves_the_road_and_that_ends_the_episode():
     assert float(recorded.time_off_road[0]) > base.dt
 
 
+_BLOCKED_ROWS = 4  # the parked cars across the carriageway below; the closed-road test pads to the same rows
+
+
 def test_a_blocked_carriageway_makes_the_car_brake_not_leave():
     """Parked cars across both lanes at 40 m: no legal gap for the vehicle's disc, so the car stops before them."""
     wall = [[40.0, y] for y in np.arange(-1.0, 5.0, 1.5)]
+    assert len(wall) == _BLOCKED_ROWS
     scenario = _road_scenario(obstacles=(wall, np.zeros((len(wall), 2)), np.full(len(wall), 0.9)))
     config = ja.SimConfig(horizon=300, obstacle_capacity=len(wall))
     episode = ja.evaluate(ja.stack_scenarios([scenario]), ja.Params(), config.replace(record=True))
@@ -146,9 +150,11 @@ def test_a_closed_road_is_braked_for_in_time():
     12 m/s, whose braking distance is 24 m: the speed limit √(2·a_max·(D − r_v − stop_buffer)) makes it stop
     before the car, without a collision. (Its 2.65 m on the right fit the vehicle with 0.33 m a side: by default
     the car squeezes past it there, without touching it or the edge; the cap is checked with squeezing off.)"""
+    # padded to the four obstacle rows of the blocked-carriageway test above, whose compiled loop it then shares
+    # (padding rows change nothing: test_invariants.py)
     scenario = ja.from_arrays(STRAIGHT, [[31.0, 2.0]], [[0.0, 0.0]], [1.1], start_speed=12.0, left_edge=LEFT,
-                              right_edge=RIGHT, capacity=1)
-    config = ja.SimConfig(horizon=300, obstacle_capacity=1, record=True)
+                              right_edge=RIGHT, capacity=_BLOCKED_ROWS)
+    config = ja.SimConfig(horizon=300, obstacle_capacity=_BLOCKED_ROWS, record=True)
     episode = ja.evaluate(ja.stack_scenarios([scenario]), ja.Params().replace(**{"planner.squeeze_range": 0.0}),
                           config)
     assert not bool(episode.metrics.collision[0]) and not bool(episode.metrics.off_road[0])
@@ -196,7 +202,9 @@ def test_rigid_motion_moves_the_trajectory_with_the_road():
 
 def test_padding_edge_segments_changes_nothing():
     obstacles = ([[30.0, 0.3]], [[0.0, 0.0]], [1.0])
-    config = ja.SimConfig(horizon=200, obstacle_capacity=1)
+    # recorded, as in the rigid-motion test above: the tight case is that test's compiled loop (recording adds the
+    # trajectory and changes no metric)
+    config = ja.SimConfig(horizon=200, obstacle_capacity=1, record=True)
     tight = ja.rollout(_road_scenario(obstacles=obstacles, capacity=1), ja.Params(), config).metrics
     padded = ja.rollout(_road_scenario(obstacles=obstacles, capacity=6), ja.Params(), config).metrics
     for name in type(tight).__dataclass_fields__:
