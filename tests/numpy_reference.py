@@ -482,6 +482,20 @@ def _road_direction(p, a, b, ok, fallback):
         return float(fallback)
     return float(math.atan2(total[1], total[0]))
 
+def _sensed_prediction(p, v, q_i, u_i, r_i, valid_i, prm):
+    """Step 2.a for one row: its position predicted at the time to reach it (eq 10), or None when it is not sensed
+    (invalid, or its surface beyond the sensing range)."""
+    pl = prm["planner"]
+    if not valid_i:
+        return None
+    d_now = float(np.hypot(*(q_i - p)))
+    if d_now - r_i > pl["sensing_range"]:
+        return None
+    tau = min(max(d_now - r_i - prm["vehicle"]["radius"], 0.0) / max(v, prm["tracking"]["min_steer_speed"]),
+              pl["prediction_horizon"])
+    return q_i + tau * u_i
+
+
 def _closed_road_speed(p, theta, v, q, u, r, valid, a, b, ok, prm, decel=None, buffer=None):
     """Spec "Road edges": the speed cap before a closed road (+inf when open); spec "Lanes and gaps": with the lane
     kept, braking at ``decel`` to ``buffer`` instead of a_max to stop_buffer."""
@@ -490,14 +504,9 @@ def _closed_road_speed(p, theta, v, q, u, r, valid, a, b, ok, prm, decel=None, b
     nearest = math.inf
     ahead = []  # (row, predicted position, offset) of the sensed rows predicted ahead of the car
     for i in range(len(r)):
-        if not valid[i]:
+        predicted = _sensed_prediction(p, v, q[i], u[i], r[i], valid[i], prm)
+        if predicted is None:
             continue
-        e = q[i] - p
-        d_now = float(np.hypot(*e))
-        if d_now - r[i] > pl["sensing_range"]:
-            continue
-        tau = min(max(d_now - r[i] - r_v, 0.0) / max(v, prm["tracking"]["min_steer_speed"]), pl["prediction_horizon"])
-        predicted = q[i] + tau * u[i]
         offset = predicted - p
         if offset[0] * math.cos(theta) + offset[1] * math.sin(theta) <= 0.0:
             continue  # not ahead
@@ -626,14 +635,10 @@ def _squeeze(p, theta, v, q, u, r, valid, a, b, ok, prm):
     # held: another sensed row's step 2.a interval (predicted, the full margin, no widening) holds phi_q
     t = float(wrap(phi_q - theta))
     for i in range(len(r)):
-        if squeezable[i] or not valid[i]:
+        predicted = None if squeezable[i] else _sensed_prediction(p, v, q[i], u[i], r[i], valid[i], prm)
+        if predicted is None:
             continue
-        e = q[i] - p
-        d_now = float(np.hypot(*e))
-        if d_now - r[i] > pl["sensing_range"]:
-            continue
-        tau = min(max(d_now - r[i] - r_v, 0.0) / max(v, prm["tracking"]["min_steer_speed"]), pl["prediction_horizon"])
-        eh = q[i] + tau * u[i] - p
+        eh = predicted - p
         d = float(np.hypot(*eh))
         big_r = r[i] + r_v + d_safe
         beta = float(wrap(math.atan2(eh[1], eh[0]) - theta)) if d > 1e-9 else 0.0

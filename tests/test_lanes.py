@@ -94,6 +94,16 @@ def _run(scenario, params, horizon=400):
     return ja.evaluate(ja.stack_scenarios([scenario]), params, config), config
 
 
+def _reference(scenario, config):
+    """The NumPy reference on a scene that starts at the origin, heading along the road at 10 m/s."""
+    return numpy_reference.simulate(
+        np.asarray(scenario.path.points), np.asarray(scenario.obstacles.position),
+        np.asarray(scenario.obstacles.velocity), np.asarray(scenario.obstacles.radius),
+        np.asarray(scenario.obstacles.valid), {"x": 0.0, "y": 0.0, "heading": 0.0, "speed": 10.0, "steer": 0.0},
+        float(scenario.subtarget_s), horizon=config.horizon, dt=config.dt, edge_start=np.asarray(scenario.edges.start),
+        edge_end=np.asarray(scenario.edges.end), edge_valid=np.asarray(scenario.edges.valid))
+
+
 def test_the_car_waits_for_the_oncoming_car_then_passes():
     """A car parked in the lane 40 m ahead, an oncoming car 80 m ahead at 8 m/s. Without gap acceptance the car
     swerves into the oncoming lane and meets the oncoming car; with it, it stops in its lane behind the parked car,
@@ -114,13 +124,7 @@ def test_the_car_waits_for_the_oncoming_car_then_passes():
     with jax.enable_x64(True):
         scenario64 = _scene(*PASS_SCENE)
         episode64, _ = _run(scenario64, ja.Params())
-        reference, reference_metrics = numpy_reference.simulate(
-            np.asarray(scenario64.path.points), np.asarray(scenario64.obstacles.position),
-            np.asarray(scenario64.obstacles.velocity), np.asarray(scenario64.obstacles.radius),
-            np.asarray(scenario64.obstacles.valid),
-            {"x": 0.0, "y": 0.0, "heading": 0.0, "speed": 10.0, "steer": 0.0}, float(scenario64.subtarget_s),
-            horizon=config.horizon, dt=config.dt, edge_start=np.asarray(scenario64.edges.start),
-            edge_end=np.asarray(scenario64.edges.end), edge_valid=np.asarray(scenario64.edges.valid))
+        reference, reference_metrics = _reference(scenario64, config)
     for field in ("x", "y", "speed"):
         np.testing.assert_allclose(np.asarray(getattr(episode64.trajectory.vehicle, field)[0]), reference[field],
                                    rtol=1e-6, atol=1e-6, err_msg=field)
@@ -291,13 +295,7 @@ def test_the_car_squeezes_past_a_margin_closed_parked_car():
     with jax.enable_x64(True):
         scene64 = _squeeze_scene(start=(0.0, 0.0))
         episode64, _ = _run(scene64, ja.Params())
-        reference, reference_metrics = numpy_reference.simulate(
-            np.asarray(scene64.path.points), np.asarray(scene64.obstacles.position),
-            np.asarray(scene64.obstacles.velocity), np.asarray(scene64.obstacles.radius),
-            np.asarray(scene64.obstacles.valid),
-            {"x": 0.0, "y": 0.0, "heading": 0.0, "speed": 10.0, "steer": 0.0}, float(scene64.subtarget_s),
-            horizon=config.horizon, dt=config.dt, edge_start=np.asarray(scene64.edges.start),
-            edge_end=np.asarray(scene64.edges.end), edge_valid=np.asarray(scene64.edges.valid))
+        reference, reference_metrics = _reference(scene64, config)
     for field in ("x", "y", "speed"):
         np.testing.assert_allclose(np.asarray(getattr(episode64.trajectory.vehicle, field)[0]), reference[field],
                                    rtol=1e-6, atol=1e-6, err_msg=field)
