@@ -1131,8 +1131,8 @@ def simulate(
     Returns (trajectory, metrics).  trajectory holds the POST-step values, one row per step (rows
     repeat the frozen state once done): x, y, heading, speed, steer, subtarget_s, direction (phi_s),
     has_candidate, squeezing (spec "Squeezing past"), accel, steer_rate (clipped controls), reward (0 after done),
-    obstacle_position (H, N, 2), done.  metrics is a dict of python scalars (see the spec's "Metrics"); with edge arrays given
-    it also holds off_road, min_edge_clearance and time_off_road (spec "Road edges", Metrics).
+    obstacle_position (H, N, 2), done.  metrics is a dict of python scalars (see the spec's "Metrics"); with edge
+    arrays given it also holds off_road, min_edge_clearance and time_off_road (spec "Road edges", Metrics).
     """
     prm = _merge_params(params)
     veh, trk, pl = prm["vehicle"], prm["tracking"], prm["planner"]

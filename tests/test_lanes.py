@@ -1,6 +1,6 @@
 """Gap acceptance, car following and squeezing past parked cars of the paper's planner on a road
-(``jaxavoid.planners.road_rules``, spec "Lanes and gaps" and "Squeezing past"): hand-computed judgements, small hand-built scenes against the NumPy reference, the collision each
-rule prevents, and nothing without edges."""
+(``jaxavoid.planners.road_rules``, spec "Lanes and gaps" and "Squeezing past"): hand-computed judgements, small
+hand-built scenes against the NumPy reference, the collision each rule prevents, and nothing without edges."""
 
 from __future__ import annotations
 

@@ -382,9 +382,9 @@ def squeeze_rules(situation: Situation, params: Params, edges):
     gap acceptance with the full safety margin and the top speed capped at ``squeeze_speed`` allows the pass and,
     with the fitted margins, nothing closes the road ahead: :func:`~jaxavoid.planners.road_rules.lane_view`), and no
     other sensed row's step 1 interval (eq 10's prediction, the full safety margin, without the road's widening)
-    holds the pass line's direction: a pedestrian or a car in the way is waited for as before. While it squeezes, the squeezable rows are
-    seen with their fitted margins (the road rules then find their passages open; the direction is the pass
-    line's, so their free-sector intervals do not matter). Squeezable rows it has passed keep their fitted margin,
+    holds the pass line's direction: a pedestrian or a car in the way is waited for as before. While it squeezes,
+    the squeezable rows are seen with their fitted margins (the road rules then find their passages open; the
+    direction is the pass line's, so their free-sector intervals do not matter). Squeezable rows it has passed keep their fitted margin,
     at least 0, at every step: with d_safe their room to the edge is below the corridor, and
     :func:`~jaxavoid.planners.road_rules.close_to_edges` would close every direction on that side."""
     if edges is None:

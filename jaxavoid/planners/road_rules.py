@@ -310,7 +310,8 @@ def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdge
     front = jnp.max(jnp.where(first, along - obstacles.radius, -CLEARANCE_CAP))
     offset = jnp.where(active, target - side_edge_distances(edges, position)[1], 0.0)
     preview = jnp.maximum(jnp.where(active, front - planner.squeeze_aim, 0.0), planner.squeeze_preview)
-    return SqueezePlan(squeezable=squeezable, margin=jnp.where(squeezable, fit - SQUEEZE_OPENING, planner.safety_margin),
+    margin = jnp.where(squeezable, fit - SQUEEZE_OPENING, planner.safety_margin)
+    return SqueezePlan(squeezable=squeezable, margin=margin,
                        passed=squeezable & (along <= 0.0), active=active,
                        direction=direction + jnp.arctan2(offset, preview))
 
