@@ -12,7 +12,7 @@ import pytest
 import jaxavoid as ja
 from jaxavoid.model.obstacles import Obstacles
 from jaxavoid.model.road import edges_from_polylines
-from jaxavoid.planners import free_sectors
+from jaxavoid.planners import free_sectors, road_rules
 from jaxavoid.planners.road_rules import lane_line, lane_view, pass_time
 from tests import numpy_reference
 

@@ -66,14 +66,14 @@ from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow
 from jaxavoid.planners.road_rules import (
     ObstacleRows,
     close_to_edges,
+    lane_rules,
     lane_view,
     passage_speed_limit,
-    lane_rules,
     restricted_edges,
     soft_restriction,
     squeeze_plan,
-    with_margin,
     target_reachable,
+    with_margin,
 )
 
 
@@ -384,9 +384,9 @@ def squeeze_rules(situation: Situation, params: Params, edges):
     other sensed row's step 1 interval (eq 10's prediction, the full safety margin, without the road's widening)
     holds the pass line's direction: a pedestrian or a car in the way is waited for as before. While it squeezes,
     the squeezable rows are seen with their fitted margins (the road rules then find their passages open; the
-    direction is the pass line's, so their free-sector intervals do not matter). Squeezable rows it has passed keep their fitted margin,
-    at least 0, at every step: with d_safe their room to the edge is below the corridor, and
-    :func:`~jaxavoid.planners.road_rules.close_to_edges` would close every direction on that side."""
+    direction is the pass line's, so their free-sector intervals do not matter). Squeezable rows it has passed
+    keep their fitted margin, at least 0, at every step: with d_safe their room to the edge is below the corridor,
+    and :func:`~jaxavoid.planners.road_rules.close_to_edges` would close every direction on that side."""
     if edges is None:
         return None, False, params
     state, obstacles = situation.state, situation.obstacles
