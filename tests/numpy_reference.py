@@ -445,7 +445,8 @@ def _nearest_per_side(p, a, b, ok):
 
 def _target_reachable(t, p, theta, v, obstacle_rows, road, prm):
     """Spec "Road edges", free sectors 7: the sub-target direction t (vehicle frame) is free when it lies in the
-    view and in no sensed obstacle row (after step 4, with its +-2 pi copies) nor in a side's row computed with the
+    view and in no sensed obstacle row (after step 6, with its +-2 pi copies; a row whose enlarged disc begins beyond
+    rho by more than the braking distance to its speed, before step 6) nor in a side's row computed with the
     look-ahead min(Lh, rho)."""
     pl = prm["planner"]
     if abs(t) > pl["fov"] / 2.0:
@@ -454,7 +455,11 @@ def _target_reachable(t, p, theta, v, obstacle_rows, road, prm):
     lh = min(v * pl["edge_preview"] + pl["edge_lookahead"], pl["sensing_range"], rho)
     big_r = prm["vehicle"]["radius"] + pl["edge_margin"]
     cos_h, sin_h = math.cos(theta), math.sin(theta)
-    lows, highs, sensed = (list(x) for x in obstacle_rows)
+    widened_low, widened_high, on_rows, disc_low, disc_high, reach, braking = obstacle_rows
+    beyond = reach - rho > braking
+    lows = list(np.where(beyond, disc_low, widened_low))
+    highs = list(np.where(beyond, disc_high, widened_high))
+    sensed = list(on_rows)
     for low, high, active in _side_intervals(p, cos_h, sin_h, a, b, ok, lh, big_r):
         lows.append(low)
         highs.append(high)
@@ -704,6 +709,10 @@ def _planner(p, theta, v, q, u, r, valid, phi_t, phi_prev, prm, candidates, edge
         beta = np.where(d > 1e-9, wrap(np.arctan2(eh[:, 1], eh[:, 0]) - theta), 0.0)
         gamma = np.where(big_r < d, np.arcsin(np.where(big_r < d, big_r / d, 0.0)), math.pi / 2)
         lo, hi = beta - gamma, beta + gamma
+        # spec "Road edges", free sectors 7: the rows' own intervals, how far their enlarged discs begin, and the
+        # braking distance to each one's speed along the heading
+        closing = np.maximum(v - (u[:, 0] * math.cos(theta) + u[:, 1] * math.sin(theta)), 0.0)
+        disc = (lo.copy(), hi.copy(), d - big_r, closing * closing / (2.0 * pl["follow_decel"]))
         w_half = pl["fov"] / 2.0
         if road is not None:  # spec "Road edges", free sectors 6: no corridor beside an obstacle closes that side
             corridor = 2.0 * r_v + pl["edge_margin"]
@@ -712,7 +721,7 @@ def _planner(p, theta, v, q, u, r, valid, phi_t, phi_prev, prm, candidates, edge
                 grown = r + pl["safety_margin"]
                 hi = np.where(sides[:, 0] - grown < corridor, np.maximum(hi, w_half), hi)
                 lo = np.where(sides[:, 1] - grown < corridor, np.minimum(lo, -w_half), lo)
-        obstacle_rows = (lo.copy(), hi.copy(), sensed.copy())
+        obstacle_rows = (lo.copy(), hi.copy(), sensed.copy(), *disc)
         if edge_rows is not None:
             # Road edges: each side is one more row, centre (low + high)/2, half width (high - low)/2,
             # sensed when the side has an active segment; it then goes through 2.b-2.c like an obstacle.

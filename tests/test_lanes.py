@@ -94,12 +94,13 @@ def _run(scenario, params, horizon=400):
     return ja.evaluate(ja.stack_scenarios([scenario]), params, config), config
 
 
-def _reference(scenario, config):
-    """The NumPy reference on a scene that starts at the origin, heading along the road at 10 m/s."""
+def _reference(scenario, config, start=(0.0, 0.0), speed=10.0):
+    """The NumPy reference on a scene that starts at ``start``, heading along the road at ``speed``."""
     return numpy_reference.simulate(
         np.asarray(scenario.path.points), np.asarray(scenario.obstacles.position),
         np.asarray(scenario.obstacles.velocity), np.asarray(scenario.obstacles.radius),
-        np.asarray(scenario.obstacles.valid), {"x": 0.0, "y": 0.0, "heading": 0.0, "speed": 10.0, "steer": 0.0},
+        np.asarray(scenario.obstacles.valid),
+        {"x": start[0], "y": start[1], "heading": 0.0, "speed": speed, "steer": 0.0},
         float(scenario.subtarget_s), horizon=config.horizon, dt=config.dt, edge_start=np.asarray(scenario.edges.start),
         edge_end=np.asarray(scenario.edges.end), edge_valid=np.asarray(scenario.edges.valid))
 
@@ -201,6 +202,55 @@ def test_out_of_its_lane_the_car_returns_before_an_oncoming_car():
     np.testing.assert_array_equal(np.asarray(seen.obstacles.valid), [False, True, False])
     episode, _ = _run(scenario, ja.Params())
     assert bool(episode.metrics.success[0]) and not bool(episode.metrics.collision[0])
+
+
+BEHIND_SCENE = ([[50.0, 3.5], [15.0, 0.0]], [[-8.0, 0.0], [6.0, 0.0]])  # an oncoming car, a slower car in the lane
+
+
+def _behind_scene():
+    return ja.from_arrays(STRAIGHT, *BEHIND_SCENE, [1.0, 1.0], capacity=3, start_speed=8.0, start_position=[0.0, 3.5],
+                          left_edge=LEFT, right_edge=RIGHT)
+
+
+def test_out_of_its_lane_the_car_returns_behind_a_slower_car():
+    """The car starts in the oncoming lane at 8 m/s, a car 15 m ahead in its own lane at 6 m/s, an oncoming car
+    50 m ahead at 8 m/s. The slower car leaves no corridor to the right edge, so its interval is widened to the
+    view's right edge, and the widening holds the sub-target, 7–8 m ahead in the lane; but the slower car's
+    enlarged disc begins beyond the sub-target by more than the 1 m the car needs to brake from 8 to 6 m/s at
+    ``follow_decel`` (spec "Road edges", free sectors 7), so the way back is open. The
+    car returns behind the slower car, stays behind it until the oncoming car has passed, and reaches the goal.
+    (Judged with the widening, the way back stayed closed, and the car drove on beside the slower car into the
+    oncoming one.) The NumPy reference drives the same trajectory."""
+    scenario, params = _behind_scene(), ja.Params()
+    state = scenario.vehicle
+    situation = ja.loop.situation_of(scenario.path, scenario.subtarget_s, state, scenario.obstacles, state.heading,
+                                     params)[0]
+    _, seen = road_rules.lane_rules(situation, params, scenario.edges)
+    rows = free_sectors.obstacle_rows(state.position, state.heading, state.speed, seen.obstacles, params,
+                                      scenario.edges)
+    target, rho = float(situation.target_direction), float(situation.rho)
+    reach = float(jnp.hypot(rows.offset_x[1], rows.offset_y[1])) - (1.0 + 1.0 + 1.0)  # d − (r + d_safe + r_v)
+    assert 7.0 < rho and reach - rho > (8.0 - 6.0) ** 2 / (2.0 * 2.0)  # beyond the sub-target by more than braking
+    assert float(rows.low[1]) <= target <= float(rows.high[1])  # the widened interval holds the sub-target
+    assert not float(rows.disc_low[1]) <= target <= float(rows.disc_high[1])  # the disc's own does not
+    assert bool(road_rules.target_reachable(state.position, state.heading, state.speed, rows,
+                                            situation.target_direction, situation.rho, params, scenario.edges,
+                                            seen.obstacles))
+    episode, config = _run(scenario, params)
+    metrics, trajectory = episode.metrics, episode.trajectory
+    assert bool(metrics.success[0]) and not bool(metrics.collision[0]) and not bool(metrics.off_road[0])
+    x, y = np.asarray(trajectory.vehicle.x[0]), np.asarray(trajectory.vehicle.y[0])
+    oncoming_x, slower_x = (np.asarray(trajectory.obstacle_position[0, :, row, 0]) for row in (0, 1))
+    meeting = np.argmax(oncoming_x < x)  # the first step with the oncoming car behind the vehicle
+    assert meeting > 0 and y[meeting] < 1.75 and x[meeting] < slower_x[meeting]  # back in its lane, behind
+    with jax.enable_x64(True):
+        scenario64 = _behind_scene()
+        episode64, _ = _run(scenario64, params)
+        reference, reference_metrics = _reference(scenario64, config, start=(0.0, 3.5), speed=8.0)
+    for field in ("x", "y", "speed"):
+        np.testing.assert_allclose(np.asarray(getattr(episode64.trajectory.vehicle, field)[0]), reference[field],
+                                   rtol=1e-6, atol=1e-6, err_msg=field)
+    assert reference_metrics["success"]
 
 
 NO_SQUEEZE = {"planner.squeeze_range": 0.0}  # spec "Squeezing past" off: margin-closed passages are waited at

@@ -51,13 +51,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from jaxavoid.core.geometry import (
-    TWO_PI,
-    angle_difference,
-    arctan2,
-    safe_atan2,
-    wrap_angle,
-)
+from jaxavoid.core.geometry import TWO_PI, angle_difference, arctan2, safe_atan2, wrap_angle
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.model.obstacles import Obstacles, sensed_predicted_offsets
 from jaxavoid.model.params import Params, SimConfig
@@ -155,11 +149,12 @@ def obstacle_rows(position, heading, speed, obstacles: Obstacles, params: Params
     tangent_length = jnp.sqrt(jnp.where(outside, squared - enlarged * enlarged, 1.0))
     half_width = jnp.where(outside, arctan2(enlarged, tangent_length), 0.5 * jnp.pi)
     low, high = centre - half_width, centre + half_width
-    grown, room = obstacles.radius + planner.safety_margin, None
+    grown, room, disc = obstacles.radius + planner.safety_margin, None, (low, high)
     if edges is not None:
         room = obstacle_room(edges, jnp.stack([position[0] + ex, position[1] + ey], axis=-1), grown)
         low, high = close_to_edges(low, high, room, params)
-    return ObstacleRows(low=low, high=high, sensed=sensed, offset_x=ex, offset_y=ey, grown=grown, room=room)
+    return ObstacleRows(low=low, high=high, sensed=sensed, offset_x=ex, offset_y=ey, grown=grown, room=room,
+                        disc_low=disc[0], disc_high=disc[1])
 
 
 def blocked_intervals(position, heading, speed, obstacles: Obstacles, params: Params, edges=None,
@@ -260,7 +255,7 @@ def analyse_sectors(position, heading, speed, obstacles: Obstacles, target_direc
     target_free = jnp.any(free & (right <= target) & (target <= left))
     if edges is not None and target_distance is not None:
         target_free = target_free | target_reachable(position, heading, speed, rows, target, target_distance,
-                                                     params, edges)
+                                                     params, edges, obstacles)
     if candidates == "all":
         selected = free
     elif candidates == "nearest":

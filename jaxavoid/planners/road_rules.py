@@ -49,6 +49,7 @@ class ObstacleRows:
         grown: (N,) r_i + d_safe, the obstacle radius grown by the safety margin, m.
         room: (N, 2) room the disc grown by the safety margin leaves to the (left, right) edge, m
             (:func:`~jaxavoid.model.road.obstacle_room`); None off road.
+        disc_low, disc_high: (N,) the interval [β_i − γ_i, β_i + γ_i] before the road's widening.
     """
 
     low: Any
@@ -58,6 +59,8 @@ class ObstacleRows:
     offset_y: Any
     grown: Any
     room: Any = None
+    disc_low: Any = None
+    disc_high: Any = None
 
 
 def passage_speed_limit(heading, rows: ObstacleRows, params: Params, edges, decel=None, buffer=None):
@@ -97,15 +100,28 @@ def close_to_edges(low, high, room, params: Params):
     return low, high
 
 
-def target_reachable(position, heading, speed, rows: ObstacleRows, target, target_distance, params: Params, edges):
+def target_reachable(position, heading, speed, rows: ObstacleRows, target, target_distance, params: Params, edges,
+                     obstacles: Obstacles):
     """Whether the ray toward the sub-target (vehicle-frame angle ``target``) is clear as far as the sub-target: no
     sensed obstacle interval of step 1 holds it, and neither road side within min(L(v), ρ) does. The gap search
     looks for the edges up to L(v) in every direction, so the ray toward a sub-target nearer than L(v) is judged
     beyond it: after an avoidance on a straight road, the way back to the lane meets the far edge past the
-    sub-target and is refused, and the car stays in the oncoming lane. The relaxed planner has no
-    counterpart: its sub-target weight comes from the gaps alone. ``rows``: step 1's
-    (:func:`~jaxavoid.planners.free_sectors.obstacle_rows`)."""
-    low, high, sensed = rows.low, rows.high, rows.sensed
+    sub-target and is refused, and the car stays in the oncoming lane.
+
+    For the same reason an obstacle whose enlarged disc begins beyond the sub-target by more than the distance the
+    vehicle needs to slow to its speed, d_i − R_i − ρ > c_i²/(2·``follow_decel``) (d_i its predicted distance, R_i
+    = r_i + r_v + d_safe, c_i = max(v − u_i·(cos θ, sin θ), 0) the closing speed), holds only its own interval here,
+    not its widening to the view's edge (:func:`close_to_edges`): the ray ends before the passage that the widening
+    closes, and the car can still stop or follow behind it. Without this a car out of its lane could not return
+    behind a slower car in it and drove on beside it into oncoming traffic; without the closing term it returned
+    behind a parked car too near to stop. The relaxed planner has no counterpart: its sub-target weight comes from
+    the gaps alone. ``rows``: step 1's (:func:`~jaxavoid.planners.free_sectors.obstacle_rows`) of ``obstacles``."""
+    beyond_target = safe_hypot(rows.offset_x, rows.offset_y) - rows.grown - params.vehicle.radius - target_distance
+    closing = jnp.maximum(speed - jnp.cos(heading) * obstacles.velocity[:, 0] - jnp.sin(heading)
+                          * obstacles.velocity[:, 1], 0.0)
+    beyond = beyond_target > closing * closing / (2.0 * params.planner.follow_decel)
+    low, high = jnp.where(beyond, rows.disc_low, rows.low), jnp.where(beyond, rows.disc_high, rows.high)
+    sensed = rows.sensed
     lookahead = jnp.minimum(edge_lookahead(speed, params), target_distance)
     centre, half, edge_sensed = edge_rows(position, heading, speed, edges, params, lookahead)
     low = jnp.concatenate([low, centre - half])
