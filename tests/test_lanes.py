@@ -291,7 +291,7 @@ def _squeeze_rules(scene):
     state = scene.vehicle
     situation = ja.loop.situation_of(scene.path, scene.subtarget_s, state, scene.obstacles, state.heading,
                                      ja.Params())[0]
-    return free_sectors.squeeze_rules(situation, ja.Params(), scene.edges)
+    return free_sectors.squeeze_rules(situation, ja.Params(), scene.edges)[:3]
 
 
 def test_squeeze_plan_by_hand():

@@ -60,6 +60,7 @@ from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow
 from jaxavoid.planners.road_rules import (
     ObstacleRows,
     close_to_edges,
+    lane_geometry,
     lane_rules,
     lane_view,
     passage_speed_limit,
@@ -370,8 +371,8 @@ def soft_sector_choice(position, heading, speed, obstacles: Obstacles, target_di
 
 def squeeze_rules(situation: Situation, params: Params, edges):
     """On a road: the squeeze plan (:func:`~jaxavoid.planners.road_rules.squeeze_plan`), whether the car squeezes
-    now, and the parameters the rest of the decision sees (a safety margin per obstacle row); (None, False, params)
-    without edges.
+    now, the parameters the rest of the decision sees (a safety margin per obstacle row) and the scene's
+    :func:`~jaxavoid.planners.road_rules.lane_geometry`, for the lane rules; (None, False, params, None) off road.
 
     The car squeezes when a squeezable row is near ahead, the lane rules let it leave its lane (out of its lane, or
     gap acceptance with the full safety margin and the top speed capped at ``squeeze_speed`` allows the pass and,
@@ -383,22 +384,24 @@ def squeeze_rules(situation: Situation, params: Params, edges):
     keep their fitted margin, at least 0, at every step: with d_safe their room to the edge is below the corridor,
     and :func:`~jaxavoid.planners.road_rules.close_to_edges` would close every direction on that side."""
     if edges is None:
-        return None, False, params
+        return None, False, params, None
     state, obstacles = situation.state, situation.obstacles
     road = road_heading(edges, state.position, state.heading)
-    squeeze = squeeze_plan(state.position, obstacles, params, edges, road)
+    geometry = lane_geometry(state.position, obstacles, params, edges, road)
+    squeeze = squeeze_plan(state.position, obstacles, params, edges, road, geometry)
     plain = obstacle_rows(state.position, state.heading, state.speed, obstacles, params)
     relative = wrap_angle(squeeze.direction - state.heading)
     held = functools.reduce(jnp.logical_or, [(plain.low <= angle) & (angle <= plain.high)
                                              for angle in (relative, relative + TWO_PI, relative - TWO_PI)])
     slow = dataclasses.replace(params, vehicle=dataclasses.replace(
         params.vehicle, max_speed=jnp.minimum(params.vehicle.max_speed, params.planner.squeeze_speed)))
-    gap = lane_view(state.position, state.speed, obstacles, slow, edges, road)
-    fitted = lane_view(state.position, state.speed, obstacles, with_margin(params, squeeze.margin), edges, road)
+    gap = lane_view(state.position, state.speed, obstacles, slow, edges, road, geometry=geometry)
+    fitted = lane_view(state.position, state.speed, obstacles, with_margin(params, squeeze.margin), edges, road,
+                       geometry=geometry)
     leaves = gap.in_lane & ~(gap.allowed & ~fitted.closed)
     squeezing = squeeze.active & ~leaves & ~jnp.any(plain.sensed & ~squeeze.squeezable & held)
     kept = jnp.where(squeeze.passed, jnp.maximum(squeeze.margin, 0.0), params.planner.safety_margin)
-    return squeeze, squeezing, with_margin(params, jnp.where(squeezing, squeeze.margin, kept))
+    return squeeze, squeezing, with_margin(params, jnp.where(squeezing, squeeze.margin, kept)), geometry
 
 
 def _speed_limit(heading, rows, params: Params, edges, lane, kept=None):
@@ -422,8 +425,8 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
     gap acceptance refuses to leave the lane, the lane line is the road's left edge (:mod:`~jaxavoid.planners.
     road_rules`)."""
     edges = context.edges
-    squeeze, squeezing, params = squeeze_rules(situation, params, edges)
-    lane, situation = lane_rules(situation, params, edges)
+    squeeze, squeezing, params, geometry = squeeze_rules(situation, params, edges)
+    lane, situation = lane_rules(situation, params, edges, geometry)
     state = situation.state
     if lane is not None:
         edges = restricted_edges(edges, lane.restrict, params)
@@ -464,8 +467,8 @@ def relaxed_decision(situation: Situation, own, params: Params, context: Context
     with the lane's are blended by the soft gap acceptance's weight k (:func:`~jaxavoid.planners.road_rules.
     soft_restriction`): the controls linearly, the directions as unit vectors, h linearly."""
     edges = context.edges
-    squeeze, squeezing, params = squeeze_rules(situation, params, edges)
-    lane, situation = lane_rules(situation, params, edges)
+    squeeze, squeezing, params, geometry = squeeze_rules(situation, params, edges)
+    lane, situation = lane_rules(situation, params, edges, geometry)
     soft, control = _relaxed_on(situation, params, config, edges, lane)
     if lane is not None:
         keep = soft_restriction(lane, params)

@@ -184,8 +184,45 @@ def pass_time(distance, relative_speed, accel, top_speed):
     return jnp.maximum(accelerating, distance / jnp.maximum(top_speed, 0.1))
 
 
+@pytree_dataclass
+class LaneGeometry:
+    """What the lane rules and the squeeze plan measure of one decision's scene, whatever their parameters: computed
+    once per decision and shared (N rows).
+
+    Attributes:
+        direction: the road's world direction at the vehicle (:func:`~jaxavoid.model.road.road_heading`).
+        vehicle_right: e_R(p), the vehicle's signed distance to the right edge, m.
+        along, forward: (N,) each obstacle's offset q_i − p and velocity u_i along ``direction``.
+        left, right: (N,) e_L(q_i), e_R(q_i), each obstacle centre's signed distances to the edges, m.
+        sensed: (N,) bool, valid and within the sensing range (surface distance).
+        surface: (N,) ‖q_i − p‖ − r_i, m.
+    """
+
+    direction: Any
+    vehicle_right: Any
+    along: Any
+    forward: Any
+    left: Any
+    right: Any
+    sensed: Any
+    surface: Any
+
+
+def lane_geometry(position, obstacles: Obstacles, params: Params, edges: RoadEdges, direction) -> LaneGeometry:
+    """The :class:`LaneGeometry` of a vehicle at ``position`` among ``obstacles`` at their current positions."""
+    cos_d, sin_d = jnp.cos(direction), jnp.sin(direction)
+    dx, dy = obstacles.position[:, 0] - position[0], obstacles.position[:, 1] - position[1]
+    rooms = jax.vmap(lambda point: side_edge_distances(edges, point))(obstacles.position)
+    return LaneGeometry(direction=direction, vehicle_right=side_edge_distances(edges, position)[1],
+                        along=cos_d * dx + sin_d * dy,
+                        forward=cos_d * obstacles.velocity[:, 0] + sin_d * obstacles.velocity[:, 1],
+                        left=rooms[:, 0], right=rooms[:, 1],
+                        sensed=sensed_mask(obstacles, position, params.planner.sensing_range),
+                        surface=safe_hypot(dx, dy) - obstacles.radius)
+
+
 def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: RoadEdges, direction,
-              margin=None) -> LaneView:
+              margin=None, geometry: LaneGeometry | None = None) -> LaneView:
     """Gap acceptance and car following for one vehicle (:class:`LaneView`); ``direction`` the road's world
     direction at the vehicle (:func:`~jaxavoid.model.road.road_heading`), obstacles at their current positions
     q_i with velocities u_i, lanes told by the signed distance e_R to the right edge (N rows).
@@ -206,19 +243,17 @@ def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: Road
     ``follow_decel`` (below a_max: the tracking law lags behind a cap that falls at a_max).
 
     ``margin``: d_safe, the clearance the calling planner keeps to obstacles (default the free-sector planner's
-    ``planner.safety_margin``; DWA judges its lane with its own ``dwa.safety_margin``).
+    ``planner.safety_margin``; DWA judges its lane with its own ``dwa.safety_margin``). ``geometry``: the scene's
+    :func:`lane_geometry` when already measured (``position``, ``edges`` and ``direction`` are then not read).
     """
     planner, vehicle = params.planner, params.vehicle
     margin = planner.safety_margin if margin is None else margin
     width, corridor = planner.lane_width, 2.0 * vehicle.radius + planner.edge_margin
-    cos_d, sin_d = jnp.cos(direction), jnp.sin(direction)
-    in_lane = side_edge_distances(edges, position)[1] < width
-    dx, dy = obstacles.position[:, 0] - position[0], obstacles.position[:, 1] - position[1]
-    along = cos_d * dx + sin_d * dy
-    forward = cos_d * obstacles.velocity[:, 0] + sin_d * obstacles.velocity[:, 1]
-    rooms = jax.vmap(lambda point: side_edge_distances(edges, point))(obstacles.position)
-    left_room, right = rooms[:, 0], rooms[:, 1]
-    sensed = sensed_mask(obstacles, position, planner.sensing_range)
+    if geometry is None:
+        geometry = lane_geometry(position, obstacles, params, edges, direction)
+    in_lane = geometry.vehicle_right < width
+    along, forward, left_room, right = geometry.along, geometry.forward, geometry.left, geometry.right
+    sensed, surface = geometry.sensed, geometry.surface
     grown = obstacles.radius + margin
     blocking = sensed & (along > 0.0) & (right - grown < corridor) & (width - right - grown < corridor)
     nearest = jnp.min(jnp.where(blocking, along, jnp.inf))
@@ -229,7 +264,6 @@ def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: Road
     lead = jnp.where(found, jnp.maximum(jnp.max(jnp.where(first, forward, -jnp.inf)), 0.0), 0.0)
     time = pass_time(gain, speed - lead, planner.pass_accel, vehicle.max_speed - lead)
     travel = gain + lead * time
-    surface = safe_hypot(dx, dy) - obstacles.radius
     closing = -forward
     oncoming = (obstacles.valid & (surface <= planner.gap_range) & (right > width) & (closing > 0.5)
                 & (along + obstacles.radius + vehicle.radius > 0.0))
@@ -286,7 +320,8 @@ class SqueezePlan:
 SQUEEZE_OPENING = 0.05
 
 
-def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdges, direction) -> SqueezePlan:
+def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdges, direction,
+                 geometry: LaneGeometry | None = None) -> SqueezePlan:
     """The pass line past the nearest squeezable row for one vehicle (:class:`SqueezePlan`); ``direction`` the
     road's world direction at the vehicle (:func:`~jaxavoid.model.road.road_heading`), obstacles at their current
     positions q_i (N rows).
@@ -303,28 +338,27 @@ def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdge
         φ = d + atan2(y* − e_R(p), D),   D = max(a_B − r_B − ``squeeze_aim``, ``squeeze_preview``),
 
     so that, approaching, it aims at the line just before the obstacle and, beside it, holds the line.
+    ``geometry``: the scene's :func:`lane_geometry` when already measured.
     """
     planner, vehicle = params.planner, params.vehicle
     corridor = 2.0 * vehicle.radius + planner.edge_margin
-    cos_d, sin_d = jnp.cos(direction), jnp.sin(direction)
-    dx, dy = obstacles.position[:, 0] - position[0], obstacles.position[:, 1] - position[1]
-    along = cos_d * dx + sin_d * dy
-    sides = jax.vmap(lambda point: side_edge_distances(edges, point))(obstacles.position)
-    left_room, right_room = sides[:, 0] - obstacles.radius, sides[:, 1] - obstacles.radius
+    if geometry is None:
+        geometry = lane_geometry(position, obstacles, params, edges, direction)
+    along, sensed = geometry.along, geometry.sensed
+    left_room, right_room = geometry.left - obstacles.radius, geometry.right - obstacles.radius
     passage = jnp.maximum(left_room, right_room)
     still = (obstacles.velocity[:, 0] == 0.0) & (obstacles.velocity[:, 1] == 0.0)
-    sensed = sensed_mask(obstacles, position, planner.sensing_range)
     fit = passage - corridor - planner.passage_slack
     squeezable = (sensed & still & (passage >= 2.0 * (vehicle.radius + planner.squeeze_clearance))
                   & (fit < planner.safety_margin))
     near = squeezable & (along > -(obstacles.radius + vehicle.radius)) & (along < planner.squeeze_range)
     first = near & (along == jnp.min(jnp.where(near, along, jnp.inf)))
     active = jnp.any(near)
-    line = jnp.where(left_room >= right_room, sides[:, 1] + obstacles.radius + 0.5 * left_room, 0.5 * right_room)
+    line = jnp.where(left_room >= right_room, geometry.right + obstacles.radius + 0.5 * left_room, 0.5 * right_room)
     # Finite stand-ins where no row is chosen keep the unused branch's gradients finite.
     target = jnp.max(jnp.where(first, line, -CLEARANCE_CAP))
     front = jnp.max(jnp.where(first, along - obstacles.radius, -CLEARANCE_CAP))
-    offset = jnp.where(active, target - side_edge_distances(edges, position)[1], 0.0)
+    offset = jnp.where(active, target - geometry.vehicle_right, 0.0)
     preview = jnp.maximum(jnp.where(active, front - planner.squeeze_aim, 0.0), planner.squeeze_preview)
     margin = jnp.where(squeezable, fit - SQUEEZE_OPENING, planner.safety_margin)
     return SqueezePlan(squeezable=squeezable, margin=margin,
@@ -332,17 +366,20 @@ def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdge
                        direction=direction + jnp.arctan2(offset, preview))
 
 
-def lane_rules(situation: Situation, params: Params, edges):
+def lane_rules(situation: Situation, params: Params, edges, geometry: LaneGeometry | None = None):
     """On a road: the lane rules' judgement (:func:`~jaxavoid.planners.road_rules.lane_view`, the road's direction
     from :func:`~jaxavoid.model.road.road_heading`) and the situation the planner then sees; (None, situation)
     without edges. Out of its lane with an oncoming car whose slack is negative, returning has priority: such cars
     keep to their lane and do not react, so braking for them there only waits for them; they leave the planner's
-    rows, and the car steers back toward its sub-target in its lane."""
+    rows, and the car steers back toward its sub-target in its lane. ``geometry``: the situation's
+    :func:`lane_geometry` when already measured."""
     if edges is None:
         return None, situation
     state, obstacles = situation.state, situation.obstacles
-    direction = road_heading(edges, state.position, state.heading)
-    lane = lane_view(state.position, state.speed, obstacles, params, edges, direction)
+    if geometry is None:
+        geometry = lane_geometry(state.position, obstacles, params, edges,
+                                 road_heading(edges, state.position, state.heading))
+    lane = lane_view(state.position, state.speed, obstacles, params, edges, geometry.direction, geometry=geometry)
     returning = ~lane.in_lane & (lane.slack < 0.0)
     seen = dataclasses.replace(obstacles, valid=obstacles.valid & ~returning)
     return lane, dataclasses.replace(situation, obstacles=seen)
