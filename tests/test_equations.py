@@ -113,6 +113,38 @@ def test_safe_atan2():
     assert np.isfinite(float(gradient))
 
 
+def test_float32_atan2_and_its_exact_derivative():
+    # every octant, both sides of the range reduction at tan(π/8) and of |y| = |x|, the axes, a tiny vector
+    y = jnp.asarray([0.3, 0.5, 1.0, 2.0, 0.0, -1.0, -0.4, 3.0, 1e-3, -2.0, 0.0], jnp.float32)
+    x = jnp.asarray([1.0, 1.0, 1.0, 1.0, -1.0, -1.0, -1.0, 0.0, -2e-3, -0.5, 2.0], jnp.float32)
+    yd, xd = np.asarray(y, np.float64), np.asarray(x, np.float64)
+    np.testing.assert_allclose(np.asarray(geometry.arctan2(y, x)), np.arctan2(yd, xd), rtol=0, atol=3e-7)
+    dy, dx = jax.vmap(jax.grad(geometry.arctan2, argnums=(0, 1)))(y, x)
+    squared = xd * xd + yd * yd  # ∂/∂y = x / r², ∂/∂x = −y / r²
+    np.testing.assert_allclose(np.asarray(dy), xd / squared, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(dx), -yd / squared, rtol=1e-6)
+    at_origin = jax.grad(geometry.arctan2, argnums=(0, 1))(jnp.float32(0.0), jnp.float32(0.0))
+    assert [float(g) for g in at_origin] == [0.0, 0.0]  # finite, not NaN
+
+
+def test_pseudo_angle_values_order_and_exact_slope():
+    # the unit diamond's corners and midpoints, counter-clockwise from (1, 0)
+    x = jnp.asarray([1.0, 1.0, 0.0, -1.0, -1.0, -1.0, 0.0, 1.0, 0.0], jnp.float32)
+    y = jnp.asarray([0.0, 1.0, 1.0, 1.0, 0.0, -1.0, -1.0, -1.0, 0.0], jnp.float32)
+    close(geometry.pseudo_angle(x, y), [0.0, 0.5, 1.0, 1.5, 2.0, -1.5, -1.0, -0.5, 0.0])
+    phi = jnp.linspace(-3.1, 3.1, 401, dtype=jnp.float32)
+    values = np.asarray(geometry.pseudo_angle(2.0 * jnp.cos(phi), 2.0 * jnp.sin(phi)))
+    assert np.all(np.diff(values) > 0.0)  # monotone in the angle
+    close(geometry.from_pseudo_angle(jnp.asarray(values)), phi, atol=2e-6)  # and inverted by from_pseudo_angle
+    # along the unit circle dp/dφ = 1 / (|cos φ| + |sin φ|)², on the axes too
+    angles = jnp.asarray([0.0, 0.3, HALF_PI, 2.0, PI, -HALF_PI, -0.7], jnp.float32)
+    slope = jax.vmap(jax.grad(lambda a: geometry.pseudo_angle(jnp.cos(a), jnp.sin(a))))(angles)
+    a = np.asarray(angles, np.float64)
+    close(slope, 1.0 / (np.abs(np.cos(a)) + np.abs(np.sin(a))) ** 2, rtol=1e-5)
+    at_origin = jax.grad(geometry.pseudo_angle, argnums=(0, 1))(jnp.float32(0.0), jnp.float32(0.0))
+    assert [float(g) for g in at_origin] == [0.0, 0.0]
+
+
 @pytest.mark.parametrize(
     ("point", "start", "end", "expected"),
     [

@@ -7,6 +7,7 @@ the singular operation, and the result is swapped back afterwards.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 TWO_PI = 2.0 * jnp.pi
@@ -59,6 +60,7 @@ _ATAN_COEFFICIENTS = (8.05374449538e-2, -1.38776856032e-1, 1.99777106478e-1, -3.
 _TAN_PI_8 = 0.41421356237309503
 
 
+@jax.custom_jvp
 def _atan2_float32(y, x):
     """atan2 from multiplies, one division and selects: XLA's CPU atan2 is a scalar library call, about 30× slower
     per element, and dominated the planner's run time."""
@@ -75,6 +77,19 @@ def _atan2_float32(y, x):
     angle = jnp.where(abs_y > abs_x, 0.5 * jnp.pi - angle, angle)
     angle = jnp.where(x < 0.0, jnp.pi - angle, angle)
     return jnp.where(jnp.signbit(y), -angle, angle)
+
+
+@_atan2_float32.defjvp
+def _atan2_float32_jvp(primals, tangents):
+    """The exact derivative, d atan2(y, x) = (x·dy − y·dx) / (x² + y²) (0 at the origin), not the polynomial's:
+    differentiating the range reduction and the selects made the backward pass of a relaxed rollout with road
+    edges about 3× the HLO and half again its compile time (45 → 26 s for one rollout's gradient)."""
+    y, x = primals
+    dy, dx = tangents
+    squared = x * x + y * y
+    nonzero = squared > 0.0
+    rate = (x * dy - y * dx) / jnp.where(nonzero, squared, 1.0)
+    return _atan2_float32(y, x), jnp.where(nonzero, rate, 0.0)
 
 
 def arctan2(y, x):
@@ -120,12 +135,27 @@ def point_segment_distance(point, start, end):
     return safe_norm(jnp.stack([gx, gy], axis=-1))
 
 
+@jax.custom_jvp
 def pseudo_angle(x, y):
     """A monotone stand-in for atan2(y, x) on (−π, π], in (−2, 2]: the position of (x, y)'s direction along the
-    unit diamond |x| + |y| = 1, counter-clockwise from (1, 0). One division, no transcendental; (0, 0) gives 0."""
+    unit diamond |x| + |y| = 1, counter-clockwise from (1, 0). One division, no transcendental; (0, 0) gives 0.
+
+    Its derivative is one expression in every quadrant, dp = (x·dy − y·dx) / (|x| + |y|)² (0 at the origin), given
+    as the JVP: differentiating the quadrant selects repeated each branch in the backward pass, and the sign of
+    |x| at x = 0 gave a wrong slope on the axes."""
     norm = jnp.abs(x) + jnp.abs(y)
     a = y / jnp.where(norm > 0.0, norm, 1.0)
     return jnp.where(x >= 0.0, a, jnp.where(y >= 0.0, 2.0 - a, -2.0 - a))
+
+
+@pseudo_angle.defjvp
+def _pseudo_angle_jvp(primals, tangents):
+    x, y = primals
+    dx, dy = tangents
+    norm = jnp.abs(x) + jnp.abs(y)
+    nonzero = norm > 0.0
+    safe = jnp.where(nonzero, norm, 1.0)
+    return pseudo_angle(x, y), jnp.where(nonzero, (x * dy - y * dx) / (safe * safe), 0.0)
 
 
 def from_pseudo_angle(p):
