@@ -601,9 +601,11 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm, margin=None, closure
     return in_lane and not (allowed and not (closed and closure)), follow, returning
 
 
-def _squeeze(p, theta, v, q, u, r, valid, a, b, ok, prm):
-    """Spec "Squeezing past": (squeezing, phi_q, margin) for the vehicle at p, obstacles at their current q, u;
-    margin (N,) is the safety margin of each row for this step's planner."""
+def _pass_line(p, theta, q, u, r, valid, a, b, ok, prm, open_passages=False):
+    """Spec "Squeezing past": (squeezable (N,), fitted (N,), along (N,), phi_q or None) for the vehicle at p,
+    obstacles at their current q, u: the rows at rest whose passage fits the vehicle (and, unless
+    ``open_passages``, closes the road with the safety margin), their fitted margins, the distances along the road
+    and the pass line's direction of the nearest one near ahead (None without one)."""
     veh, pl = prm["vehicle"], prm["planner"]
     r_v, d_safe = veh["radius"], pl["safety_margin"]
     corridor = 2.0 * r_v + pl["edge_margin"]
@@ -622,25 +624,29 @@ def _squeeze(p, theta, v, q, u, r, valid, a, b, ok, prm):
         fit = passage - corridor - pl["passage_slack"]
         sensed = bool(valid[i]) and float(np.hypot(*e)) - r[i] <= pl["sensing_range"]
         if not (sensed and u[i][0] == 0.0 and u[i][1] == 0.0 and passage >= 2.0 * (r_v + pl["squeeze_clearance"])
-                and fit < d_safe):
+                and (open_passages or fit < d_safe)):
             continue
         squeezable[i] = True
         fitted[i] = fit - 0.05  # the passage left 5 cm open
         if -(r[i] + r_v) < along[i] < pl["squeeze_range"]:
             line = float(sides[i + 1, 1]) + r[i] + room_left / 2.0 if room_left >= room_right else room_right / 2.0
             near.append((along[i], line, along[i] - r[i]))
-    keep_plain = np.where(squeezable & (along <= 0.0), np.maximum(fitted, 0.0), d_safe)
     if not near:
-        return False, None, keep_plain
+        return squeezable, fitted, along, None
     nearest = min(row[0] for row in near)
     line = max(row[1] for row in near if row[0] == nearest)
     front = max(row[2] for row in near if row[0] == nearest)
     reach = max(front - pl["squeeze_aim"], pl["squeeze_preview"])
-    phi_q = road + math.atan2(line - float(sides[0, 1]), reach)
-    # held: another sensed row's step 2.a interval (predicted, the full margin, no widening) holds phi_q
+    return squeezable, fitted, along, road + math.atan2(line - float(sides[0, 1]), reach)
+
+
+def _pass_line_held(p, theta, v, q, u, r, valid, skip, phi_q, prm):
+    """Whether a sensed row other than ``skip`` (N,) holds phi_q in its step 2.a interval (predicted, the full
+    margin, no widening)."""
+    r_v, d_safe = prm["vehicle"]["radius"], prm["planner"]["safety_margin"]
     t = float(wrap(phi_q - theta))
     for i in range(len(r)):
-        predicted = None if squeezable[i] else _sensed_prediction(p, v, q[i], u[i], r[i], valid[i], prm)
+        predicted = None if skip[i] else _sensed_prediction(p, v, q[i], u[i], r[i], valid[i], prm)
         if predicted is None:
             continue
         eh = predicted - p
@@ -649,7 +655,19 @@ def _squeeze(p, theta, v, q, u, r, valid, a, b, ok, prm):
         beta = float(wrap(math.atan2(eh[1], eh[0]) - theta)) if d > 1e-9 else 0.0
         gamma = math.asin(big_r / d) if big_r < d else math.pi / 2
         if any(beta - gamma <= angle <= beta + gamma for angle in (t, t + _TWO_PI, t - _TWO_PI)):
-            return False, None, keep_plain
+            return True
+    return False
+
+
+def _squeeze(p, theta, v, q, u, r, valid, a, b, ok, prm):
+    """Spec "Squeezing past": (squeezing, phi_q, margin) for the vehicle at p, obstacles at their current q, u;
+    margin (N,) is the safety margin of each row for this step's planner."""
+    veh, pl = prm["vehicle"], prm["planner"]
+    d_safe = pl["safety_margin"]
+    squeezable, fitted, along, phi_q = _pass_line(p, theta, q, u, r, valid, a, b, ok, prm)
+    keep_plain = np.where(squeezable & (along <= 0.0), np.maximum(fitted, 0.0), d_safe)
+    if phi_q is None or _pass_line_held(p, theta, v, q, u, r, valid, squeezable, phi_q, prm):
+        return False, None, keep_plain
     # leaving the lane: gap acceptance with the full margin at a top speed of squeeze_speed, and nothing closed
     # ahead with the fitted margins
     slow_prm = {**prm, "vehicle": {**veh, "max_speed": min(veh["max_speed"], pl["squeeze_speed"])}}
@@ -659,6 +677,16 @@ def _squeeze(p, theta, v, q, u, r, valid, a, b, ok, prm):
     if in_lane and not (allowed and not closed):
         return False, None, keep_plain
     return True, phi_q, np.where(squeezable, fitted, d_safe)
+
+
+def _stuck_pass(p, theta, v, q, u, r, valid, seen, a, b, ok, prm):
+    """Spec "Squeezing past", 8: the pass line's direction for a car without a free sector beside a parked row
+    whose passage fits it, open with the safety margin or not (None when there is none or another row seen this
+    step holds it); ``valid`` the rows' validity, ``seen`` what the planner sees after the lane rules."""
+    squeezable, _, _, phi_q = _pass_line(p, theta, q, u, r, valid, a, b, ok, prm, open_passages=True)
+    if phi_q is None or _pass_line_held(p, theta, v, q, u, r, seen, squeezable, phi_q, prm):
+        return None
+    return phi_q
 
 
 def edge_intervals(p, theta, v, edge_start, edge_end, edge_valid, prm=None):
@@ -1198,6 +1226,7 @@ def simulate(
             "direction",
             "has_candidate",
             "squeezing",
+            "stuck_pass",
             "accel",
             "steer_rate",
             "reward",
@@ -1243,6 +1272,11 @@ def simulate(
             phi_s = _road_direction(p, *step_edges, phi_prev)
         if squeezing:  # spec "Squeezing past": the pass line replaces the free-sector choice
             phi_s, has = phi_q, True
+        stuck = False
+        if has_road and not has and not keep_lane:  # spec "Squeezing past", 8: no free sector beside a parked row
+            phi_o = _stuck_pass(p, theta, v, q, u, r, ok, seen, *edges, prm)
+            if phi_o is not None:
+                phi_s, has, stuck = phi_o, True, True
 
         # 3. tracking law (eq 6-7); with the lane kept the car drives on without a candidate (spec "Lanes and gaps")
         dphi = float(wrap(phi_s - theta))
@@ -1253,7 +1287,7 @@ def simulate(
             decel, buffer = (pl["follow_decel"], pl["wait_buffer"]) if keep_lane else (None, None)
             v_ref = min(v_ref, _closed_road_speed(p, theta, v, q, u, r, seen, *step_edges, step_prm, decel, buffer),
                         follow)
-            if squeezing:
+            if squeezing or stuck:
                 v_ref = min(v_ref, pl["squeeze_speed"])
 
         # 4. low-level mapping
@@ -1357,6 +1391,7 @@ def simulate(
             "direction": phi_s,
             "has_candidate": has,
             "squeezing": squeezing,  # spec "Squeezing past" (the JAX trajectory does not record it)
+            "stuck_pass": stuck,  # spec "Squeezing past", 8 (nor this)
             "accel": acc,
             "steer_rate": rate,
             "reward": rew["total"],
@@ -1366,7 +1401,7 @@ def simulate(
         for key, value in last.items():
             rows[key].append(value)
 
-    bool_keys = ("has_candidate", "squeezing", "done")
+    bool_keys = ("has_candidate", "squeezing", "stuck_pass", "done")
     trajectory = {
         key: (np.array(vals, dtype=bool) if key in bool_keys else np.array(vals, dtype=np.float64))
         for key, vals in rows.items()

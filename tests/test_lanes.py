@@ -352,6 +352,48 @@ def test_the_car_squeezes_past_a_margin_closed_parked_car():
     assert reference_metrics["success"] and np.sum(reference["squeezing"]) > 20
 
 
+def _stuck_scene():
+    """A parked car in the lane, its passage open with the margin, and the car 12 m before it just over the lane line
+    at 10 m/s (as random road 134 of key 0 met it)."""
+    return ja.from_arrays(STRAIGHT, [[40.0, 0.45]], [[0.0, 0.0]], [1.03], capacity=3, start_position=[28.0, 2.3],
+                          start_speed=10.0, left_edge=LEFT, right_edge=RIGHT)
+
+
+def test_without_a_free_sector_beside_an_open_passage_the_car_takes_its_pass_line():
+    """Spec "Squeezing past", 8. The left room is l = 5.25 − 0.45 − 1.03 = 3.77 m and f = l − 2.25 − 0.5 = 1.02 m ≥
+    d_safe: open with the margin, so no squeeze. But seen from 12 m, 1.85 m left of the parked car's centre, its disc
+    grown by d_safe and the left edge widened within the look-ahead leave no sector as wide as θ_min: the car had no
+    candidate, braked along the road and ran into the parked car (the rule off, squeeze_range = 0). With the rule it
+    steers for the middle of the passage, y* = e_R(q) + r + l/2 = 2.2 + 1.03 + 1.885 = 5.115 m from the right edge,
+    aimed D = max(12 − 1.03 − 1, 4) = 9.97 m ahead: φ = atan2(5.115 − 4.05, 9.97); it passes and reaches the goal.
+    The NumPy reference drives the same trajectory."""
+    scene, params = _stuck_scene(), ja.Params()
+    state = scene.vehicle
+    situation = ja.loop.situation_of(scene.path, scene.subtarget_s, state, scene.obstacles, state.heading, params)[0]
+    sectors = free_sectors.analyse_sectors(state.position, state.heading, state.speed, situation.obstacles,
+                                           situation.target_direction, situation.previous_direction, params,
+                                           edges=scene.edges, target_distance=situation.rho)
+    squeeze, squeezing, _ = free_sectors.squeeze_rules(situation, params, scene.edges)[:3]
+    assert not bool(sectors.has_candidate) and not bool(squeeze.squeezable[0]) and not bool(squeezing)
+    decision = free_sectors.hard_decision(situation, params.planner, params, ja.loop.context_of(scene), ja.SimConfig())
+    assert bool(decision.has_candidate)
+    assert float(decision.direction) == pytest.approx(np.arctan2(5.115 - 4.05, 9.97), abs=1e-5)
+    braking, _ = _run(scene, params.replace(**NO_SQUEEZE))
+    assert bool(braking.metrics.collision[0])
+    episode, config = _run(scene, params)
+    metrics = episode.metrics
+    assert bool(metrics.success[0]) and not bool(metrics.collision[0]) and not bool(metrics.off_road[0])
+    assert float(metrics.min_clearance[0]) > 0.5 and float(metrics.min_edge_clearance[0]) > 0.1
+    with jax.enable_x64(True):
+        scene64 = _stuck_scene()
+        episode64, _ = _run(scene64, params)
+        reference, reference_metrics = _reference(scene64, config, start=(28.0, 2.3))
+    for field in ("x", "y", "speed"):
+        np.testing.assert_allclose(np.asarray(getattr(episode64.trajectory.vehicle, field)[0]), reference[field],
+                                   rtol=1e-6, atol=1e-6, err_msg=field)
+    assert reference_metrics["success"] and np.sum(reference["stuck_pass"]) > 0
+
+
 def test_gradients_stay_finite_while_squeezing():
     """The relaxed decision of the paper's planner while it squeezes (the vehicle 15 m before the parked car, at the
     squeeze speed and heading along the pass line, so that no control saturates): finite gradients with respect to

@@ -92,7 +92,8 @@ def _assert_episodes_match(episode, scenarios, count, params, config):
             got = float(np.asarray(getattr(episode.metrics, name)[i]))
             assert np.isclose(got, float(expected), rtol=1e-6, atol=1e-6, equal_nan=True), (
                 f"scenario {i}, metric {name}: jax {got} vs numpy {expected}")
-        all_metrics.append({**metrics, "squeezed_steps": int(np.sum(trajectory["squeezing"]))})
+        all_metrics.append({**metrics, "squeezed_steps": int(np.sum(trajectory["squeezing"])),
+                            "stuck_pass_steps": int(np.sum(trajectory["stuck_pass"]))})
     return all_metrics
 
 
@@ -417,9 +418,11 @@ def _road_comparison(seed, count, changes, road_departure, **options):
 def test_road_rollout_matches_numpy_reference():
     """50 random roads, the paper's method, defaults, terminate mode, full horizon: the same trajectories and the
     same value of every metric the reference computes (the edge metrics included), and the road is close. Some of
-    them squeeze past a parked car (spec "Squeezing past"), so that rule is compared too."""
+    them squeeze past a parked car (spec "Squeezing past"), and some take the pass line beside a parked car for
+    want of a free sector (its rule 6), so those rules are compared too."""
     metrics, _ = _road_comparison(11, COUNT, {}, "terminate")
     assert sum(m["squeezed_steps"] > 0 for m in metrics) >= 3
+    assert sum(m["stuck_pass_steps"] > 0 for m in metrics) >= 1
     for i, m in enumerate(metrics):
         assert m["success"] + m["collision"] + m["off_road"] + m["timeout"] == 1, i
     clearance = np.array([m["min_edge_clearance"] for m in metrics])

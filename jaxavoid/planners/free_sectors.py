@@ -390,9 +390,7 @@ def squeeze_rules(situation: Situation, params: Params, edges):
     geometry = lane_geometry(state.position, obstacles, params, edges, road)
     squeeze = squeeze_plan(state.position, obstacles, params, edges, road, geometry)
     plain = obstacle_rows(state.position, state.heading, state.speed, obstacles, params)
-    relative = wrap_angle(squeeze.direction - state.heading)
-    held = functools.reduce(jnp.logical_or, [(plain.low <= angle) & (angle <= plain.high)
-                                             for angle in (relative, relative + TWO_PI, relative - TWO_PI)])
+    held = _holds(plain, squeeze.direction - state.heading)
     slow = dataclasses.replace(params, vehicle=dataclasses.replace(
         params.vehicle, max_speed=jnp.minimum(params.vehicle.max_speed, params.planner.squeeze_speed)))
     gap = lane_view(state.position, state.speed, obstacles, slow, edges, road, geometry=geometry)
@@ -402,6 +400,30 @@ def squeeze_rules(situation: Situation, params: Params, edges):
     squeezing = squeeze.active & ~leaves & ~jnp.any(plain.sensed & ~squeeze.squeezable & held)
     kept = jnp.where(squeeze.passed, jnp.maximum(squeeze.margin, 0.0), params.planner.safety_margin)
     return squeeze, squeezing, with_margin(params, jnp.where(squeezing, squeeze.margin, kept)), geometry
+
+
+def _holds(rows: ObstacleRows, angle):
+    """(N,) whether each row's interval [low, high] holds the vehicle-frame ``angle`` (taken modulo 2π)."""
+    angle = wrap_angle(angle)
+    return functools.reduce(jnp.logical_or, [(rows.low <= a) & (a <= rows.high)
+                                             for a in (angle, angle + TWO_PI, angle - TWO_PI)])
+
+
+def stuck_pass(situation: Situation, params: Params, edges, geometry, lane):
+    """Spec "Squeezing past", 8: the pass line for a car on a road that has no free sector while a parked row
+    whose passage fits it is near ahead, open with the safety margin or not (the squeeze plan's rows with
+    ``open_passages``); (plan, passes). A passage open with d_safe can still leave no free sector: the disc grown by
+    d_safe and the edge widened by r_v + ``edge_margin`` within the look-ahead leave a gap narrower than θ_min seen
+    from a car that is not yet on the passage's line, and the car braked along the road into the parked car
+    beside it. It passes when the lane is not kept (``lane.restrict``) and no other sensed row's step 1 interval
+    (the full safety margin, without the road's widening) holds the pass line's direction, as for squeezing.
+    ``situation``: as the planner sees it after the lane rules; ``params``: before the squeeze's margins."""
+    state = situation.state
+    plan = squeeze_plan(state.position, situation.obstacles, params, edges, geometry.direction, geometry,
+                        open_passages=True)
+    plain = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params)
+    held = jnp.any(plain.sensed & ~plan.squeezable & _holds(plain, plan.direction - state.heading))
+    return plan, plan.active & ~lane.restrict & ~held
 
 
 def _speed_limit(heading, rows, params: Params, edges, lane, kept=None):
@@ -424,10 +446,11 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
     higher, so φ_T is the unobstructed choice whenever k1 ≥ k2 + k3, as in the defaults and VFH+. On a road, where
     gap acceptance refuses to leave the lane, the lane line is the road's left edge (:mod:`~jaxavoid.planners.
     road_rules`)."""
-    edges = context.edges
-    squeeze, squeezing, params, geometry = squeeze_rules(situation, params, edges)
-    lane, situation = lane_rules(situation, params, edges, geometry)
+    road, plain_params = context.edges, params
+    squeeze, squeezing, params, geometry = squeeze_rules(situation, params, road)
+    lane, situation = lane_rules(situation, params, road, geometry)
     state = situation.state
+    edges = road
     if lane is not None:
         edges = restricted_edges(edges, lane.restrict, params)
     rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, edges)
@@ -440,6 +463,11 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
         direction = jnp.where(squeezing, squeeze.direction, direction)
         has_candidate = has_candidate | squeezing
         limit = jnp.where(squeezing, jnp.minimum(limit, params.planner.squeeze_speed), limit)
+        stuck, passes = stuck_pass(situation, plain_params, road, geometry, lane)
+        passes = passes & ~has_candidate
+        direction = jnp.where(passes, stuck.direction, direction)
+        has_candidate = has_candidate | passes
+        limit = jnp.where(passes, jnp.minimum(limit, params.planner.squeeze_speed), limit)
     deviates = angle_difference(direction, situation.target_direction) > config.avoid_tolerance
     # Kept to its lane, the car without a candidate still drives on along the lane up to the road rules' caps:
     # whatever stands in the lane closes it, and the closed-road cap stops the car behind it.
@@ -466,7 +494,7 @@ def relaxed_decision(situation: Situation, own, params: Params, context: Context
     with φ_T (a diagnostic: the relaxed metrics judge nothing). On a road the decisions with the road's edges and
     with the lane's are blended by the soft gap acceptance's weight k (:func:`~jaxavoid.planners.road_rules.
     soft_restriction`): the controls linearly, the directions as unit vectors, h linearly."""
-    edges = context.edges
+    edges, plain_params = context.edges, params
     squeeze, squeezing, params, geometry = squeeze_rules(situation, params, edges)
     lane, situation = lane_rules(situation, params, edges, geometry)
     soft, control = _relaxed_on(situation, params, config, edges, lane)
@@ -489,6 +517,12 @@ def relaxed_decision(situation: Situation, own, params: Params, context: Context
         control = jax.tree_util.tree_map(lambda own, past: jnp.where(squeezing, past, own), control, passing)
         soft = dataclasses.replace(soft, direction=jnp.where(squeezing, squeeze.direction, soft.direction),
                                    has_weight=jnp.where(squeezing, 1.0, soft.has_weight))
+        stuck, passes = stuck_pass(situation, plain_params, edges, geometry, lane)
+        passes = passes & (soft.has_weight <= 0.5)  # the hard rule's "no candidate": a switch, as squeezing
+        passing = follow_direction(situation, stuck.direction, True, params, speed_limit=limit)
+        control = jax.tree_util.tree_map(lambda own, past: jnp.where(passes, past, own), control, passing)
+        soft = dataclasses.replace(soft, direction=jnp.where(passes, stuck.direction, soft.direction),
+                                   has_weight=jnp.where(passes, 1.0, soft.has_weight))
     deviates = angle_difference(soft.direction, situation.target_direction) > config.avoid_tolerance
     return Decision(control=control, direction=soft.direction, has_candidate=soft.has_weight > 0.5,
                     deviates=deviates, diagnostics=soft)

@@ -321,7 +321,7 @@ SQUEEZE_OPENING = 0.05
 
 
 def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdges, direction,
-                 geometry: LaneGeometry | None = None) -> SqueezePlan:
+                 geometry: LaneGeometry | None = None, *, open_passages: bool = False) -> SqueezePlan:
     """The pass line past the nearest squeezable row for one vehicle (:class:`SqueezePlan`); ``direction`` the
     road's world direction at the vehicle (:func:`~jaxavoid.model.road.road_heading`), obstacles at their current
     positions q_i (N rows).
@@ -338,7 +338,9 @@ def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdge
         φ = d + atan2(y* − e_R(p), D),   D = max(a_B − r_B − ``squeeze_aim``, ``squeeze_preview``),
 
     so that, approaching, it aims at the line just before the obstacle and, beside it, holds the line.
-    ``geometry``: the scene's :func:`lane_geometry` when already measured.
+    ``geometry``: the scene's :func:`lane_geometry` when already measured. ``open_passages``: rows whose passage
+    is open with d_safe count too (f_i ≥ d_safe; their ``margin`` is then f_i − ``SQUEEZE_OPENING`` as well): the
+    pass line for a car that has no free sector beside such a row (spec "Squeezing past", 8).
     """
     planner, vehicle = params.planner, params.vehicle
     corridor = 2.0 * vehicle.radius + planner.edge_margin
@@ -349,8 +351,9 @@ def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdge
     passage = jnp.maximum(left_room, right_room)
     still = (obstacles.velocity[:, 0] == 0.0) & (obstacles.velocity[:, 1] == 0.0)
     fit = passage - corridor - planner.passage_slack
-    squeezable = (sensed & still & (passage >= 2.0 * (vehicle.radius + planner.squeeze_clearance))
-                  & (fit < planner.safety_margin))
+    squeezable = sensed & still & (passage >= 2.0 * (vehicle.radius + planner.squeeze_clearance))
+    if not open_passages:
+        squeezable = squeezable & (fit < planner.safety_margin)
     near = squeezable & (along > -(obstacles.radius + vehicle.radius)) & (along < planner.squeeze_range)
     first = near & (along == jnp.min(jnp.where(near, along, jnp.inf)))
     active = jnp.any(near)
