@@ -119,7 +119,7 @@ DEFAULT_PARAMS = {
         "stop_buffer": 2.0,  # m, closed road ahead: v_ref <= sqrt(2 a_max max(D - r_v - stop_buffer, 0))
         "lane_width": 3.5,  # m, spec "Lanes and gaps": the ego lane, measured from the right edge
         "gap_range": 100.0,  # m, oncoming cars within this surface distance count for gap acceptance
-        "gap_margin": 2.0,  # s, time to spare before an oncoming car arrives
+        "gap_margin": 10.0,  # s, time to spare before an oncoming car arrives
         "pass_accel": 2.0,  # m/s^2, acceleration assumed while passing
         "pass_return": 8.0,  # m, back in the lane this far past the blocking obstacle
         "follow_buffer": 3.0,  # m, car following: gap kept behind a car ahead in the lane

@@ -49,18 +49,23 @@ def test_pass_time_by_hand():
 
 def test_gap_acceptance_by_hand():
     """A parked car (r = 1) 20 m ahead in the lane blocks it (its disc grown by 1 m leaves −0.25 m to either side):
-    X = 20 + 2 + 1 + 8 = 31 m, T = 2.4833 s. An oncoming car 60 m ahead at 8 m/s has the slack
-    60 − 8·(T + 2) − 3 − 31 = −9.87 m: the pass is refused and the lane kept; at 80 m it is +10.13 m: accepted."""
+    X = 20 + 2 + 1 + 8 = 31 m, T = 2.4833 s. With 2 s to spare (gap_margin) an oncoming car 60 m ahead at 8 m/s has
+    the slack 60 − 8·(T + 2) − 3 − 31 = −9.87 m: the pass is refused and the lane kept; at 80 m it is +10.13 m:
+    accepted. With the default 10 s the car at 80 m is refused too: 80 − 8·(T + 10) − 34 = −53.87 m."""
     time = (np.sqrt(224.0) - 10.0) / 2.0
-    view = _view([[20.0, 0.0], [60.0, 3.5]], [[0.0, 0.0], [-8.0, 0.0]])
+    default = _view([[20.0, 0.0], [80.0, 3.5]], [[0.0, 0.0], [-8.0, 0.0]])
+    assert float(default.slack[1]) == pytest.approx(80.0 - 8.0 * (time + 10.0) - 3.0 - 31.0, abs=1e-4)
+    assert not bool(default.allowed) and bool(default.restrict)
+    two_seconds = ja.Params().replace(**{"planner.gap_margin": 2.0})
+    view = _view([[20.0, 0.0], [60.0, 3.5]], [[0.0, 0.0], [-8.0, 0.0]], two_seconds)
     assert float(view.slack[1]) == pytest.approx(60.0 - 8.0 * (time + 2.0) - 3.0 - 31.0, abs=1e-4)
     assert float(view.slack[0]) == np.inf  # the parked car is no oncoming car
     assert bool(view.in_lane) and not bool(view.allowed) and bool(view.restrict)
-    view = _view([[20.0, 0.0], [80.0, 3.5]], [[0.0, 0.0], [-8.0, 0.0]])
+    view = _view([[20.0, 0.0], [80.0, 3.5]], [[0.0, 0.0], [-8.0, 0.0]], two_seconds)
     assert float(view.slack[1]) == pytest.approx(80.0 - 8.0 * (time + 2.0) - 3.0 - 31.0, abs=1e-4)
     assert bool(view.allowed) and not bool(view.restrict)
     # an oncoming car already behind the vehicle, or one in the ego lane's direction, does not count
-    view = _view([[20.0, 0.0], [-5.0, 3.5], [40.0, 3.5]], [[0.0, 0.0], [-8.0, 0.0], [8.0, 0.0]])
+    view = _view([[20.0, 0.0], [-5.0, 3.5], [40.0, 3.5]], [[0.0, 0.0], [-8.0, 0.0], [8.0, 0.0]], two_seconds)
     assert bool(view.allowed)
 
 

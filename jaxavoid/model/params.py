@@ -100,7 +100,7 @@ class PlannerParams:
                                  "edges block directions within v·edge_preview + this (capped by the sensing range)")
     lane_width: Any = _param(3.5, POSITIVE, "m", "the ego lane: this wide from the right edge (its lane line beyond)")
     gap_range: Any = _param(100.0, NON_NEGATIVE, "m", "oncoming cars this near (surface) count for gap acceptance")
-    gap_margin: Any = _param(2.0, NON_NEGATIVE, "s", "gap acceptance: time to spare before an oncoming car arrives")
+    gap_margin: Any = _param(10.0, NON_NEGATIVE, "s", "gap acceptance: time to spare before an oncoming car arrives")
     pass_accel: Any = _param(2.0, POSITIVE, "m/s²", "gap acceptance: acceleration assumed while passing")
     pass_return: Any = _param(8.0, NON_NEGATIVE, "m", "gap acceptance: back in the lane this far past the obstacle")
     follow_buffer: Any = _param(3.0, NON_NEGATIVE, "m", "car following: gap kept behind a car ahead in the lane")
