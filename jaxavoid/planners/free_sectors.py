@@ -60,13 +60,15 @@ from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow
 from jaxavoid.planners.road_rules import (
     ObstacleRows,
     close_to_edges,
+    holds_direction,
     lane_geometry,
     lane_rules,
     lane_view,
-    passage_speed_limit,
     restricted_edges,
+    road_speed_limit,
     soft_restriction,
     squeeze_plan,
+    stuck_pass,
     target_reachable,
     with_margin,
 )
@@ -390,7 +392,7 @@ def squeeze_rules(situation: Situation, params: Params, edges):
     geometry = lane_geometry(state.position, obstacles, params, edges, road)
     squeeze = squeeze_plan(state.position, obstacles, params, edges, road, geometry)
     plain = obstacle_rows(state.position, state.heading, state.speed, obstacles, params)
-    held = _holds(plain, squeeze.direction - state.heading)
+    held = holds_direction(plain, squeeze.direction - state.heading)
     slow = dataclasses.replace(params, vehicle=dataclasses.replace(
         params.vehicle, max_speed=jnp.minimum(params.vehicle.max_speed, params.planner.squeeze_speed)))
     gap = lane_view(state.position, state.speed, obstacles, slow, edges, road, geometry=geometry)
@@ -400,43 +402,6 @@ def squeeze_rules(situation: Situation, params: Params, edges):
     squeezing = squeeze.active & ~leaves & ~jnp.any(plain.sensed & ~squeeze.squeezable & held)
     kept = jnp.where(squeeze.passed, jnp.maximum(squeeze.margin, 0.0), params.planner.safety_margin)
     return squeeze, squeezing, with_margin(params, jnp.where(squeezing, squeeze.margin, kept)), geometry
-
-
-def _holds(rows: ObstacleRows, angle):
-    """(N,) whether each row's interval [low, high] holds the vehicle-frame ``angle`` (taken modulo 2π)."""
-    angle = wrap_angle(angle)
-    return functools.reduce(jnp.logical_or, [(rows.low <= a) & (a <= rows.high)
-                                             for a in (angle, angle + TWO_PI, angle - TWO_PI)])
-
-
-def stuck_pass(situation: Situation, params: Params, edges, geometry, lane):
-    """Spec "Squeezing past", 8: the pass line for a car on a road that has no free sector while a parked row
-    whose passage fits it is near ahead, open with the safety margin or not (the squeeze plan's rows with
-    ``open_passages``); (plan, passes). A passage open with d_safe can still leave no free sector: the disc grown by
-    d_safe and the edge widened by r_v + ``edge_margin`` within the look-ahead leave a gap narrower than θ_min seen
-    from a car that is not yet on the passage's line, and the car braked along the road into the parked car
-    beside it. It passes when the lane is not kept (``lane.restrict``) and no other sensed row's step 1 interval
-    (the full safety margin, without the road's widening) holds the pass line's direction, as for squeezing.
-    ``situation``: as the planner sees it after the lane rules; ``params``: before the squeeze's margins."""
-    state = situation.state
-    plan = squeeze_plan(state.position, situation.obstacles, params, edges, geometry.direction, geometry,
-                        open_passages=True)
-    plain = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params)
-    held = jnp.any(plain.sensed & ~plan.squeezable & _holds(plain, plan.direction - state.heading))
-    return plan, plan.active & ~lane.restrict & ~held
-
-
-def _speed_limit(heading, rows, params: Params, edges, lane, kept=None):
-    """The road's speed caps: a closed road ahead (:func:`~jaxavoid.planners.road_rules.passage_speed_limit`,
-    braking at ``follow_decel`` to ``wait_buffer`` where the lane is ``kept``) and car following
-    (``lane.follow_limit``); None without edges."""
-    if lane is None:
-        return passage_speed_limit(heading, rows, params, edges)
-    kept = lane.restrict if kept is None else kept
-    planner = params.planner
-    decel = jnp.where(kept, planner.follow_decel, params.vehicle.max_accel)
-    buffer = jnp.where(kept, planner.wait_buffer, planner.stop_buffer)
-    return jnp.minimum(passage_speed_limit(heading, rows, params, edges, decel, buffer), lane.follow_limit)
 
 
 def hard_decision(situation: Situation, own, params: Params, context: Context, config: SimConfig) -> Decision:
@@ -450,20 +415,20 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
     squeeze, squeezing, params, geometry = squeeze_rules(situation, params, road)
     lane, situation = lane_rules(situation, params, road, geometry)
     state = situation.state
-    edges = road
-    if lane is not None:
-        edges = restricted_edges(edges, lane.restrict, params)
+    edges = road if lane is None else restricted_edges(road, lane.restrict, params)
     rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, edges)
     sectors = analyse_sectors(state.position, state.heading, state.speed, situation.obstacles,
                               situation.target_direction, situation.previous_direction, params,
                               candidates=config.candidates, edges=edges, target_distance=situation.rho, rows=rows)
     direction, has_candidate = sectors.direction, sectors.has_candidate
-    limit = _speed_limit(state.heading, rows, params, edges, lane)
+    limit = road_speed_limit(state.heading, rows, params, edges, lane)
     if squeeze is not None:  # squeezing past a parked obstacle: its pass line replaces the free-sector choice
         direction = jnp.where(squeezing, squeeze.direction, direction)
         has_candidate = has_candidate | squeezing
         limit = jnp.where(squeezing, jnp.minimum(limit, params.planner.squeeze_speed), limit)
-        stuck, passes = stuck_pass(situation, plain_params, road, geometry, lane)
+        plain = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, plain_params)
+        stuck, passes = stuck_pass(state.position, state.heading, situation.obstacles, plain_params, road, geometry,
+                                   lane, plain)
         passes = passes & ~has_candidate
         direction = jnp.where(passes, stuck.direction, direction)
         has_candidate = has_candidate | passes
@@ -484,7 +449,7 @@ def _relaxed_on(situation: Situation, params: Params, config: SimConfig, edges, 
     soft = soft_sector_choice(state.position, state.heading, state.speed, situation.obstacles,
                               situation.target_direction, situation.previous_direction, params,
                               candidates=config.candidates, edges=edges, rows=rows)
-    limit = _speed_limit(state.heading, rows, params, edges, lane, kept)
+    limit = road_speed_limit(state.heading, rows, params, edges, lane, kept)
     weight = 1.0 if kept else soft.has_weight  # kept to its lane the car drives on up to the caps, as the hard one
     return soft, follow_direction(situation, soft.direction, True, params, speed_weight=weight, speed_limit=limit)
 
@@ -512,12 +477,14 @@ def relaxed_decision(situation: Situation, own, params: Params, context: Context
         state = situation.state
         road = restricted_edges(edges, lane.restrict, params)
         rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, road)
-        limit = jnp.minimum(_speed_limit(state.heading, rows, params, road, lane), params.planner.squeeze_speed)
+        limit = jnp.minimum(road_speed_limit(state.heading, rows, params, road, lane), params.planner.squeeze_speed)
         passing = follow_direction(situation, squeeze.direction, True, params, speed_limit=limit)
         control = jax.tree_util.tree_map(lambda own, past: jnp.where(squeezing, past, own), control, passing)
         soft = dataclasses.replace(soft, direction=jnp.where(squeezing, squeeze.direction, soft.direction),
                                    has_weight=jnp.where(squeezing, 1.0, soft.has_weight))
-        stuck, passes = stuck_pass(situation, plain_params, edges, geometry, lane)
+        plain = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, plain_params)
+        stuck, passes = stuck_pass(state.position, state.heading, situation.obstacles, plain_params, edges,
+                                   geometry, lane, plain)
         passes = passes & (soft.has_weight <= 0.5)  # the hard rule's "no candidate": a switch, as squeezing
         passing = follow_direction(situation, stuck.direction, True, params, speed_limit=limit)
         control = jax.tree_util.tree_map(lambda own, past: jnp.where(passes, past, own), control, passing)

@@ -5,6 +5,7 @@ free-sector search (:mod:`jaxavoid.planners.free_sectors`, eq 18–20) cannot se
 - :func:`target_reachable`: the sub-target direction is judged as far as the sub-target, not the edges' look-ahead;
 - :func:`passage_speed_limit`: the speed from which the vehicle can still stop before a closed road;
 - :func:`squeeze_plan`: a lateral plan past a parked obstacle beside which the vehicle fits, but not with the margin;
+  :func:`stuck_pass`: the same plan past any parked obstacle it fits beside, for a car that finds no free sector;
 - :func:`lane_view`: gap acceptance (the lane is left to pass only when the oncoming traffic leaves time: else the
   lane line is the road's left edge, :func:`restricted_edges`) and car following (a speed cap behind a car ahead).
 
@@ -21,7 +22,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from jaxavoid.core.geometry import TWO_PI, safe_hypot, safe_sqrt
+from jaxavoid.core.geometry import TWO_PI, safe_hypot, safe_sqrt, wrap_angle
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.model.obstacles import Obstacles, sensed_mask
 from jaxavoid.model.params import Params
@@ -367,6 +368,41 @@ def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdge
     return SqueezePlan(squeezable=squeezable, margin=margin,
                        passed=squeezable & (along <= 0.0), active=active,
                        direction=direction + jnp.arctan2(offset, preview))
+
+
+def holds_direction(rows: ObstacleRows, angle):
+    """(N,) whether each row's interval [low, high] holds the vehicle-frame ``angle`` (taken modulo 2π)."""
+    angle = wrap_angle(angle)
+    return functools.reduce(jnp.logical_or, [(rows.low <= a) & (a <= rows.high)
+                                             for a in (angle, angle + TWO_PI, angle - TWO_PI)])
+
+
+def stuck_pass(position, heading, obstacles: Obstacles, params: Params, edges: RoadEdges, geometry: LaneGeometry,
+               lane: LaneView, plain: ObstacleRows):
+    """Spec "Squeezing past", 8: the pass line for a car on a road that has no free sector while a parked row
+    whose passage fits it is near ahead, open with the safety margin or not (:func:`squeeze_plan` with
+    ``open_passages``); (plan, passes). A passage open with d_safe can still leave no free sector: the disc grown by
+    d_safe and the edge widened by r_v + ``edge_margin`` within the look-ahead leave a gap narrower than θ_min seen
+    from a car that is not yet on the passage's line, and the car braked along the road into the parked car
+    beside it. It passes when the lane is not kept (``lane.restrict``) and no other sensed row's step 1 interval
+    (``plain``: the full safety margin, without the road's widening) holds the pass line's direction, as for
+    squeezing. ``obstacles``: as the planner sees them after the lane rules; ``params``: before the squeeze's
+    margins; ``geometry``: the decision's :func:`lane_geometry`."""
+    plan = squeeze_plan(position, obstacles, params, edges, geometry.direction, geometry, open_passages=True)
+    held = jnp.any(plain.sensed & ~plan.squeezable & holds_direction(plain, plan.direction - heading))
+    return plan, plan.active & ~lane.restrict & ~held
+
+
+def road_speed_limit(heading, rows: ObstacleRows, params: Params, edges, lane: LaneView | None, kept=None):
+    """The road's speed caps: a closed road ahead (:func:`passage_speed_limit`, braking at ``follow_decel`` to
+    ``wait_buffer`` where the lane is ``kept``) and car following (``lane.follow_limit``); None without edges."""
+    if lane is None:
+        return passage_speed_limit(heading, rows, params, edges)
+    kept = lane.restrict if kept is None else kept
+    planner = params.planner
+    decel = jnp.where(kept, planner.follow_decel, params.vehicle.max_accel)
+    buffer = jnp.where(kept, planner.wait_buffer, planner.stop_buffer)
+    return jnp.minimum(passage_speed_limit(heading, rows, params, edges, decel, buffer), lane.follow_limit)
 
 
 def lane_rules(situation: Situation, params: Params, edges, geometry: LaneGeometry | None = None):
