@@ -543,13 +543,16 @@ def _lane_edges(a, b, ok, width):
     return np.stack([a[1] + shift, a[1]]), np.stack([b[1] + shift, b[1]]), np.stack([ok[1], ok[1]])
 
 
-def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm, margin=None, closure=True, parts=False):
+def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm, margin=None, closure=True, parts=False,
+                closing_margin=None):
     """Spec "Lanes and gaps": (keep_lane, follow_limit, returning) for the vehicle at p, obstacles at their current
     q, u; returning (N,) bool marks the oncoming rows the planner leaves out (out of the lane, slack < 0).
     ``margin``: the safety margin of the rules (default planner.safety_margin); ``closure=False``: keep_lane
-    ignores closed (DWA's step 7 gives both); ``parts=True``: (in_lane, allowed, closed) instead."""
+    ignores closed (DWA's step 7 gives both); ``parts=True``: (in_lane, allowed, closed) instead;
+    ``closing_margin``: the margin (N,) of the "closed" test alone (default ``margin``)."""
     veh, pl = prm["vehicle"], prm["planner"]
     margin = np.broadcast_to(pl["safety_margin"] if margin is None else margin, np.shape(r))  # one per row
+    closing_margin = margin if closing_margin is None else np.broadcast_to(closing_margin, np.shape(r))
     r_v, width = veh["radius"], pl["lane_width"]
     corridor = 2.0 * r_v + pl["edge_margin"]
     road = _road_direction(p, a, b, ok, theta)
@@ -567,7 +570,7 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm, margin=None, closure
         surface = float(np.hypot(*e)) - r[i]
         sensed = bool(valid[i]) and surface <= pl["sensing_range"]
         grown = r[i] + margin[i]
-        if sensed and along > 0.0 and max(left, right) - grown < corridor + pl["passage_slack"]:
+        if sensed and along > 0.0 and max(left, right) - r[i] - closing_margin[i] < corridor + pl["passage_slack"]:
             closed = True  # spec "Lanes and gaps" 3: what closes the road ahead keeps the car in its lane
         rows.append((along, forward, right, surface, sensed))
         if sensed and along > 0.0 and right - grown < corridor and width - right - grown < corridor:
@@ -1260,7 +1263,15 @@ def simulate(
         if has_road:  # spec "Squeezing past", then "Lanes and gaps": gap acceptance keeps the car to its lane
             squeezing, phi_q, margin = _squeeze(p, theta, v, q, u, r, ok, *edges, prm)
             step_prm = {**prm, "planner": {**pl, "safety_margin": margin}}
-            keep_lane, follow, returning = _lane_rules(p, theta, v, q, u, r, ok, *edges, step_prm)
+            # while squeezing is on, a row the car could squeeze past closes nothing, squeezing now or not
+            squeezable, fitted, along, _ = _pass_line(p, theta, q, u, r, ok, *edges, prm)
+            squeeze_on = pl["squeeze_range"] > 0.0
+            keep_lane, follow, returning = _lane_rules(p, theta, v, q, u, r, ok, *edges, step_prm,
+                                                       closing_margin=np.where(squeezable & squeeze_on, fitted, margin))
+            for i in range(len(r)):  # spec "Lanes and gaps" 5: slowing to squeeze_speed before a squeezable row
+                if squeeze_on and squeezable[i] and along[i] > -(r[i] + veh["radius"]):
+                    room = max(along[i] - r[i] - veh["radius"] - pl["squeeze_range"], 0.0)
+                    follow = min(follow, math.sqrt(pl["squeeze_speed"] ** 2 + 2.0 * pl["follow_decel"] * room))
             seen = ok & ~returning  # returning has priority: these rows leave the planner's view
             if keep_lane:
                 step_edges = lane_edges

@@ -399,6 +399,46 @@ def test_without_a_free_sector_beside_an_open_passage_the_car_takes_its_pass_lin
     assert reference_metrics["success"] and np.sum(reference["stuck_pass"]) > 0
 
 
+
+def _chain_scene():
+    """Two parked cars in a row, the car at rest 14 m before the first (as random road 66 of key 0 met them): the
+    first, (30, −0.4), r = 1, blocks the lane but leaves l = 5.25 + 0.4 − 1 = 4.65 m on its left (open with the
+    margin); the second, (42, 0.9), r = 1.1, 26 m ahead (beyond squeeze_range), leaves l = 3.25 m and g = 1.55 m:
+    squeezable, f = 3.25 − 2.25 − 0.5 = 0.5 m < d_safe, fitted margin 0.45 m."""
+    return ja.from_arrays(STRAIGHT, [[30.0, -0.4], [42.0, 0.9]], [[0.0, 0.0], [0.0, 0.0]], [1.0, 1.1], capacity=3,
+                          start_speed=0.0, start_position=[16.0, 0.0], left_edge=LEFT, right_edge=RIGHT)
+
+
+def test_a_squeezable_parked_car_ahead_does_not_close_the_road():
+    """Spec "Lanes and gaps" 3, the closed test with a squeezable row's fitted margin. Judged with d_safe the second
+    car's opening is 4.35 − (1.1 + 1) − 2.25 − 0.5 = −0.5 m: it closed the road, the lane was kept, and the car
+    waited behind the first car until the time ran out (beyond squeeze_range the squeeze could not start). With its
+    fitted margin the opening is 4.35 − (1.1 + 0.45) − 2.75 = 0.05 m: nothing closes the road, the car passes the
+    first car in the oncoming lane, squeezes past the second and reaches the goal. The NumPy reference drives the
+    same trajectory."""
+    scene, params = _chain_scene(), ja.Params()
+    state = scene.vehicle
+    situation = ja.loop.situation_of(scene.path, scene.subtarget_s, state, scene.obstacles, state.heading, params)[0]
+    squeeze, squeezing, step_params, geometry = free_sectors.squeeze_rules(situation, params, scene.edges)
+    assert bool(squeeze.squeezable[1]) and not bool(squeeze.active) and not bool(squeezing)
+    judged = road_rules.lane_rules(situation, step_params, scene.edges, geometry, squeeze)[0]
+    plain = road_rules.lane_rules(situation, step_params, scene.edges, geometry)[0]
+    assert float(judged.opening[1]) == pytest.approx(0.05, abs=1e-5)
+    assert not bool(judged.closed) and not bool(judged.restrict)
+    assert float(plain.opening[1]) == pytest.approx(-0.5, abs=1e-5) and bool(plain.closed) and bool(plain.restrict)
+    episode, config = _run(scene, params)
+    metrics = episode.metrics
+    assert bool(metrics.success[0]) and not bool(metrics.collision[0]) and not bool(metrics.off_road[0])
+    assert float(metrics.min_clearance[0]) > 0.1 and float(metrics.min_edge_clearance[0]) > 0.1
+    with jax.enable_x64(True):
+        scene64 = _chain_scene()
+        episode64, _ = _run(scene64, params)
+        reference, reference_metrics = _reference(scene64, config, start=(16.0, 0.0), speed=0.0)
+    for field in ("x", "y", "speed"):
+        np.testing.assert_allclose(np.asarray(getattr(episode64.trajectory.vehicle, field)[0]), reference[field],
+                                   rtol=1e-6, atol=1e-6, err_msg=field)
+    assert reference_metrics["success"] and np.sum(reference["squeezing"]) > 20
+
 def test_gradients_stay_finite_while_squeezing():
     """The relaxed decision of the paper's planner while it squeezes (the vehicle 15 m before the parked car, at the
     squeeze speed and heading along the pass line, so that no control saturates): finite gradients with respect to

@@ -413,7 +413,7 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
     road_rules`)."""
     road, plain_params = context.edges, params
     squeeze, squeezing, params, geometry = squeeze_rules(situation, params, road)
-    lane, situation = lane_rules(situation, params, road, geometry)
+    lane, situation = lane_rules(situation, params, road, geometry, squeeze)
     state = situation.state
     edges = road if lane is None else restricted_edges(road, lane.restrict, params)
     rows = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, params, edges)
@@ -461,7 +461,7 @@ def relaxed_decision(situation: Situation, own, params: Params, context: Context
     soft_restriction`): the controls linearly, the directions as unit vectors, h linearly."""
     edges, plain_params = context.edges, params
     squeeze, squeezing, params, geometry = squeeze_rules(situation, params, edges)
-    lane, situation = lane_rules(situation, params, edges, geometry)
+    lane, situation = lane_rules(situation, params, edges, geometry, squeeze)
     soft, control = _relaxed_on(situation, params, config, edges, lane)
     if lane is not None:
         keep = soft_restriction(lane, params)

@@ -223,7 +223,7 @@ def lane_geometry(position, obstacles: Obstacles, params: Params, edges: RoadEdg
 
 
 def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: RoadEdges, direction,
-              margin=None, geometry: LaneGeometry | None = None) -> LaneView:
+              margin=None, geometry: LaneGeometry | None = None, closure_margin=None) -> LaneView:
     """Gap acceptance and car following for one vehicle (:class:`LaneView`); ``direction`` the road's world
     direction at the vehicle (:func:`~jaxavoid.model.road.road_heading`), obstacles at their current positions
     q_i with velocities u_i, lanes told by the signed distance e_R to the right edge (N rows).
@@ -246,6 +246,7 @@ def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: Road
     ``margin``: d_safe, the clearance the calling planner keeps to obstacles (default the free-sector planner's
     ``planner.safety_margin``; DWA judges its lane with its own ``dwa.safety_margin``). ``geometry``: the scene's
     :func:`lane_geometry` when already measured (``position``, ``edges`` and ``direction`` are then not read).
+    ``closure_margin``: the margin (N,) of the closure test alone (default ``margin``; :func:`lane_rules`).
     """
     planner, vehicle = params.planner, params.vehicle
     margin = planner.safety_margin if margin is None else margin
@@ -275,8 +276,9 @@ def lane_view(position, speed, obstacles: Obstacles, params: Params, edges: Road
     cap = forward + stopping_speed(jnp.minimum(surface - vehicle.radius - planner.follow_buffer, 1e6),
                                    planner.follow_decel)
     follow_limit = jnp.min(jnp.where(ahead, cap, jnp.inf))
+    closure = grown if closure_margin is None else obstacles.radius + closure_margin
     opening = jnp.where(sensed & (along > 0.0),
-                        jnp.maximum(left_room, right) - grown - corridor - planner.passage_slack, jnp.inf)
+                        jnp.maximum(left_room, right) - closure - corridor - planner.passage_slack, jnp.inf)
     closed = jnp.any(opening < 0.0)
     return LaneView(in_lane=in_lane, slack=slack, allowed=allowed, restrict=in_lane & ~(allowed & ~closed),
                     follow_limit=follow_limit, opening=opening, closed=closed)
@@ -405,20 +407,45 @@ def road_speed_limit(heading, rows: ObstacleRows, params: Params, edges, lane: L
     return jnp.minimum(passage_speed_limit(heading, rows, params, edges, decel, buffer), lane.follow_limit)
 
 
-def lane_rules(situation: Situation, params: Params, edges, geometry: LaneGeometry | None = None):
+def squeeze_approach_limit(squeeze: SqueezePlan, obstacles: Obstacles, params: Params, geometry: LaneGeometry):
+    """The speed from which the vehicle slows at ``follow_decel`` to ``squeeze_speed`` by the time a squeezable
+    row ahead or beside it is within ``squeeze_range`` of its front, √(v_q² + 2·b·max(a_i − r_i − r_v − s_q, 0)),
+    m/s (+inf without one, or with squeezing off: s_q = 0): the car that no longer waits for a squeezable row
+    (:func:`lane_rules`) is at the squeeze speed when the squeeze can begin, not braking into it (the low-level loop
+    lags V_ref by about b/k_a, and the car reached the parked car above ``squeeze_speed``)."""
+    planner = params.planner
+    ahead = squeeze.squeezable & (geometry.along > -(obstacles.radius + params.vehicle.radius)) & (
+        planner.squeeze_range > 0)
+    room = jnp.maximum(geometry.along - obstacles.radius - params.vehicle.radius - planner.squeeze_range, 0.0)
+    cap = safe_sqrt(planner.squeeze_speed * planner.squeeze_speed + 2.0 * planner.follow_decel * room)
+    return jnp.min(jnp.where(ahead, cap, jnp.inf))
+
+
+def lane_rules(situation: Situation, params: Params, edges, geometry: LaneGeometry | None = None,
+               squeeze: SqueezePlan | None = None):
     """On a road: the lane rules' judgement (:func:`~jaxavoid.planners.road_rules.lane_view`, the road's direction
     from :func:`~jaxavoid.model.road.road_heading`) and the situation the planner then sees; (None, situation)
     without edges. Out of its lane with an oncoming car whose slack is negative, returning has priority: such cars
     keep to their lane and do not react, so braking for them there only waits for them; they leave the planner's
     rows, and the car steers back toward its sub-target in its lane. ``geometry``: the situation's
-    :func:`lane_geometry` when already measured."""
+    :func:`lane_geometry` when already measured. ``squeeze``: the decision's :func:`squeeze_plan`; while squeezing
+    is on (``squeeze_range`` > 0) a squeezable row is judged by the closure test with its fitted margin, whether the
+    car squeezes now or not: the car can pass it by squeezing, so it closes nothing (with d_safe a squeezable row
+    more than ``squeeze_range`` ahead kept the car in its lane behind a parked car it could pass, and it waited
+    there until the time ran out)."""
     if edges is None:
         return None, situation
     state, obstacles = situation.state, situation.obstacles
     if geometry is None:
         geometry = lane_geometry(state.position, obstacles, params, edges,
                                  road_heading(edges, state.position, state.heading))
-    lane = lane_view(state.position, state.speed, obstacles, params, edges, geometry.direction, geometry=geometry)
+    closure = None if squeeze is None else jnp.where(squeeze.squeezable & (params.planner.squeeze_range > 0),
+                                                     squeeze.margin, params.planner.safety_margin)
+    lane = lane_view(state.position, state.speed, obstacles, params, edges, geometry.direction, geometry=geometry,
+                     closure_margin=closure)
+    if squeeze is not None:
+        lane = dataclasses.replace(lane, follow_limit=jnp.minimum(lane.follow_limit, squeeze_approach_limit(
+            squeeze, obstacles, params, geometry)))
     returning = ~lane.in_lane & (lane.slack < 0.0)
     seen = dataclasses.replace(obstacles, valid=obstacles.valid & ~returning)
     return lane, dataclasses.replace(situation, obstacles=seen)
