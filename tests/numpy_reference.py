@@ -127,7 +127,7 @@ DEFAULT_PARAMS = {
         "follow_decel": 2.0,  # m/s^2, car following and the kept lane's closed-road cap brake at this
         "passage_slack": 0.5,  # m, closed road ahead: passages narrower than the corridor plus this close it
         "squeeze_range": 20.0,  # m, spec "Squeezing past": a squeezable parked obstacle this near ahead
-        "squeeze_clearance": 0.3,  # m, its passage leaves at least this on each side of the vehicle
+        "squeeze_clearance": 0.15,  # m, its passage leaves at least this on each side of the vehicle
         "squeeze_preview": 4.0,  # m, the pass line is aimed at at least this far ahead
         "squeeze_aim": 1.0,  # m, approaching, the pass line is aimed at this far before the obstacle
         "squeeze_speed": 6.0,  # m/s, the speed cap while squeezing

@@ -303,17 +303,18 @@ def test_squeeze_plan_by_hand():
     """The pass line is the middle of the left room, y* = e_R(q) + r + l/2 = 2.53 + 1.09 + 1.69 = 5.31 m from the
     right edge; the vehicle at e_R = 1.75 m aims at it D = max(15 − 1.09 − 1, 4) = 12.91 m ahead:
     φ = atan2(3.56, 12.91). The car squeezes (nothing else in view), and sees the parked car with the fitted margin
-    f − 0.05 = 0.58 m. A moving obstacle, a wider passage (f ≥ 1 m) and a narrower one (P < 2.6 m) are not
-    squeezable."""
+    f − 0.05 = 0.58 m. A moving obstacle, a wider passage (f ≥ 1 m) and a narrower one (P < 2·(1 + 0.15) = 2.3 m)
+    are not squeezable."""
     plan, squeezing, params = _squeeze_rules(_squeeze_scene())
     assert bool(plan.active) and bool(squeezing)
     np.testing.assert_array_equal(np.asarray(plan.squeezable), [True, False, False])
     assert float(plan.direction) == pytest.approx(np.arctan2(5.31 - 1.75, 12.91), abs=1e-5)
     assert float(params.planner.safety_margin[0]) == pytest.approx(0.63 - 0.05, abs=1e-5)
     assert float(params.planner.safety_margin[1]) == 1.0
-    # a slow car (0.2 m/s), a passage of 4.38 m (f = 1.63 m: open with the margin), one of 2.5 m (too narrow)
-    scene = ja.from_arrays(STRAIGHT, [[40.0, 0.78], [40.0, -0.22], [40.0, 1.66]], [[0.2, 0.0], [0.0, 0.0], [0.0, 0.0]],
-                           [1.09, 1.09, 1.09], capacity=3, start_speed=10.0, start_position=[25.0, 0.0],
+    # a slow car (0.2 m/s), a passage of 4.38 m (f = 1.63 m: open with the margin), one of 3.5 − 1.3 = 2.2 m on
+    # either side of a disc of r = 1.3 in the middle of the road (too narrow)
+    scene = ja.from_arrays(STRAIGHT, [[40.0, 0.78], [40.0, -0.22], [40.0, 1.75]], [[0.2, 0.0], [0.0, 0.0], [0.0, 0.0]],
+                           [1.09, 1.09, 1.3], capacity=3, start_speed=10.0, start_position=[25.0, 0.0],
                            left_edge=LEFT, right_edge=RIGHT)
     plan, squeezing, _ = _squeeze_rules(scene)
     np.testing.assert_array_equal(np.asarray(plan.squeezable), [False, False, False])

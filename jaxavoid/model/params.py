@@ -110,7 +110,7 @@ class PlannerParams:
                                 "closed road ahead: a passage narrower than the corridor plus this closes the road")
     squeeze_range: Any = _param(20.0, NON_NEGATIVE, "m",
                                 "squeezing past a parked obstacle: it is this near ahead (0: never squeeze)")
-    squeeze_clearance: Any = _param(0.3, NON_NEGATIVE, "m",
+    squeeze_clearance: Any = _param(0.15, NON_NEGATIVE, "m",
                                     "squeezing: the passage leaves at least this on each side of the vehicle")
     squeeze_preview: Any = _param(4.0, POSITIVE, "m", "squeezing: the pass line is aimed at at least this far ahead")
     squeeze_aim: Any = _param(1.0, NON_NEGATIVE, "m",
