@@ -1449,7 +1449,7 @@ DWA_PARAMS = {
     "heading_weight": 1.0,  # 1/rad, w_h
     "clearance_weight": 0.5,  # 1/m, w_c
     "speed_weight": 0.1,  # s/m, w_v
-    "clearance_cap": 3.0,  # m
+    "clearance_cap": 1.0,  # m
     "prediction_time": 2.5,  # s, T
     "safety_margin": 0.5,  # m, d_safe
     "edge_weight": 0.5,  # 1/s, w_e

@@ -178,7 +178,7 @@ class DWAParams:
     heading_weight: Any = _param(1.0, NON_NEGATIVE, "1/rad", "weight of the final heading error to the sub-target")
     clearance_weight: Any = _param(0.5, NON_NEGATIVE, "1/m", "weight of the predicted clearance (capped)")
     speed_weight: Any = _param(0.1, NON_NEGATIVE, "s/m", "weight of the final speed")
-    clearance_cap: Any = _param(3.0, POSITIVE, "m", "clearance beyond this earns nothing more")
+    clearance_cap: Any = _param(1.0, POSITIVE, "m", "clearance beyond this earns nothing more")
     prediction_time: Any = _param(2.5, POSITIVE, "s", "how long each sample is held in the prediction")
     safety_margin: Any = _param(0.5, NON_NEGATIVE, "m", "predicted clearance below this counts as a collision")
     edge_weight: Any = _param(0.5, NON_NEGATIVE, "1/s", "weight of the predicted time off the road")

@@ -60,6 +60,15 @@ K = ``config.dwa_prediction_steps``, T = ``params.dwa.prediction_time`` and h = 
      vehicle drifts off the road (measured on a straight empty 150 m road). The speed term is therefore scored
      against eq 7's speed reference V_ref, the same one the paper's tracking law follows (10.4 m/s at cruise).
 
+   The clearance earns nothing beyond c_cap = 1 m (``clearance_cap``): with a larger cap DWA prefers, among the
+   admissible samples, those that keep far from everything, and on a road that is the sample that brakes short of
+   whatever blocks the lane. Chosen on ``random_road(key(0), 4096)``, defaults otherwise (success / collisions /
+   off-road / timeouts): with edges, c_cap = 3 m 37.9 / 1.7 / 1.3 / 59.1 %, 1 m 49.7 / 2.9 / 1.2 / 46.2 %, 0.75 m
+   50.8 / 2.8 / 1.2 / 45.2 %, 0.5 m (= d_safe: only the curve term of step 6 is left) 51.2 / 2.6 / 1.2 / 45.0 %;
+   without edges 3 m 88.1 / 0.3 / 0 / 11.6 %, 1 m 91.4 / 1.2 / 0 / 7.4 %, 0.75 m 91.4 / 1.4 / 0 / 7.2 %, 0.5 m
+   91.1 / 1.4 / 0 / 7.5 %. 1 m is the best without edges and keeps a clearance objective; held out, on
+   ``random_road(key(1), 4096, road=True)``: 3 m 38.6 / 1.9 / 1.2 / 58.3 %, 1 m 52.6 / 3.1 / 1.0 / 43.3 %.
+
    On a road (edges given, step 6) the score also loses w_e·t^e_m (``edge_weight``), t^e_m the sample's predicted
    time off the road. Colliding samples score −inf; the best sample wins (``argmax``: among exact ties the first
    in sample order, i.e. the lowest acceleration and then the leftmost steering rate, like the paper planner's
