@@ -110,6 +110,18 @@ def _reference(scenario, config, start=(0.0, 0.0), speed=10.0):
         edge_end=np.asarray(scenario.edges.end), edge_valid=np.asarray(scenario.edges.valid))
 
 
+def _float64_matches_reference(make_scene, params, config, **start):
+    """The scene ``make_scene()`` built and run in float64 drives the NumPy reference's trajectory (x, y, speed to
+    1e-6); returns the reference's (trajectory, metrics). ``start``: :func:`_reference`'s start and speed."""
+    with jax.enable_x64(True):
+        episode, _ = _run(make_scene(), params)
+        reference, reference_metrics = _reference(make_scene(), config, **start)
+    for field in ("x", "y", "speed"):
+        np.testing.assert_allclose(np.asarray(getattr(episode.trajectory.vehicle, field)[0]), reference[field],
+                                   rtol=1e-6, atol=1e-6, err_msg=field)
+    return reference, reference_metrics
+
+
 def test_the_car_waits_for_the_oncoming_car_then_passes():
     """A car parked in the lane 40 m ahead, an oncoming car 80 m ahead at 8 m/s. Without gap acceptance the car
     swerves into the oncoming lane and meets the oncoming car; with it, it stops in its lane behind the parked car,
@@ -348,13 +360,8 @@ def test_the_car_squeezes_past_a_margin_closed_parked_car():
     beside = np.abs(x - 40.0) < 2.0
     # V_ref is capped at squeeze_speed; the speed follows V_ref through the first-order low-level loop, from above
     assert np.any(beside) and np.all(speed[beside] <= 6.0 + 0.01)
-    with jax.enable_x64(True):
-        scene64 = _squeeze_scene(start=(0.0, 0.0))
-        episode64, _ = _run(scene64, ja.Params())
-        reference, reference_metrics = _reference(scene64, config)
-    for field in ("x", "y", "speed"):
-        np.testing.assert_allclose(np.asarray(getattr(episode64.trajectory.vehicle, field)[0]), reference[field],
-                                   rtol=1e-6, atol=1e-6, err_msg=field)
+    reference, reference_metrics = _float64_matches_reference(lambda: _squeeze_scene(start=(0.0, 0.0)), ja.Params(),
+                                                              config)
     assert reference_metrics["success"] and np.sum(reference["squeezing"]) > 20
 
 
@@ -390,15 +397,8 @@ def test_without_a_free_sector_beside_an_open_passage_the_car_takes_its_pass_lin
     metrics = episode.metrics
     assert bool(metrics.success[0]) and not bool(metrics.collision[0]) and not bool(metrics.off_road[0])
     assert float(metrics.min_clearance[0]) > 0.5 and float(metrics.min_edge_clearance[0]) > 0.1
-    with jax.enable_x64(True):
-        scene64 = _stuck_scene()
-        episode64, _ = _run(scene64, params)
-        reference, reference_metrics = _reference(scene64, config, start=(28.0, 2.3))
-    for field in ("x", "y", "speed"):
-        np.testing.assert_allclose(np.asarray(getattr(episode64.trajectory.vehicle, field)[0]), reference[field],
-                                   rtol=1e-6, atol=1e-6, err_msg=field)
+    reference, reference_metrics = _float64_matches_reference(_stuck_scene, params, config, start=(28.0, 2.3))
     assert reference_metrics["success"] and np.sum(reference["stuck_pass"]) > 0
-
 
 
 def _chain_scene():
@@ -431,13 +431,8 @@ def test_a_squeezable_parked_car_ahead_does_not_close_the_road():
     metrics = episode.metrics
     assert bool(metrics.success[0]) and not bool(metrics.collision[0]) and not bool(metrics.off_road[0])
     assert float(metrics.min_clearance[0]) > 0.1 and float(metrics.min_edge_clearance[0]) > 0.1
-    with jax.enable_x64(True):
-        scene64 = _chain_scene()
-        episode64, _ = _run(scene64, params)
-        reference, reference_metrics = _reference(scene64, config, start=(16.0, 0.0), speed=0.0)
-    for field in ("x", "y", "speed"):
-        np.testing.assert_allclose(np.asarray(getattr(episode64.trajectory.vehicle, field)[0]), reference[field],
-                                   rtol=1e-6, atol=1e-6, err_msg=field)
+    reference, reference_metrics = _float64_matches_reference(_chain_scene, params, config, start=(16.0, 0.0),
+                                                              speed=0.0)
     assert reference_metrics["success"] and np.sum(reference["squeezing"]) > 20
 
 def test_gradients_stay_finite_while_squeezing():
