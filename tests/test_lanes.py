@@ -435,6 +435,7 @@ def test_a_squeezable_parked_car_ahead_does_not_close_the_road():
                                                               speed=0.0)
     assert reference_metrics["success"] and np.sum(reference["squeezing"]) > 20
 
+
 def test_gradients_stay_finite_while_squeezing():
     """The relaxed decision of the paper's planner while it squeezes (the vehicle 15 m before the parked car, at the
     squeeze speed and heading along the pass line, so that no control saturates): finite gradients with respect to
