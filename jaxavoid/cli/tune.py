@@ -183,7 +183,8 @@ def run_diagnose(args, parser, names, folder) -> int:
     settings = EstimatorSettings("blended", args.sigma, args.pairs)
     try:
         report = diagnose(train, fd_roads, names, config=config, objective=args.objective, settings=settings,
-                          minibatches=args.minibatches, batch_size=args.batch, fd_step=args.fd_step, seed=args.seed)
+                          minibatches=args.minibatches, batch_size=args.batch, fd_step=args.fd_step, seed=args.seed,
+                          progress=not args.quiet)
     except ValidationError as error:
         parser.error(str(error))
     print(report.table())

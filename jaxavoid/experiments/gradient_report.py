@@ -23,6 +23,7 @@ least ``required_agreement`` (90 %) of the minibatches.
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -149,10 +150,14 @@ def hard_central_differences(scenarios: Scenario, params: Params, names, config:
 
 def diagnose(train: Scenario, fd_roads: Scenario, names, *, params: Params | None = None,
              config: SimConfig | None = None, objective="safety", settings: EstimatorSettings | None = None,
-             minibatches: int = 20, batch_size: int = 256, fd_step: float = 0.1, seed: int = 0) -> GradientReport:
+             minibatches: int = 20, batch_size: int = 256, fd_step: float = 0.1, seed: int = 0,
+             progress: bool = False) -> GradientReport:
     """The report (module docstring): ``train`` holds at least ``minibatches`` × ``batch_size`` roads (disjoint
-    minibatches, in order), ``fd_roads`` the finite differences' roads."""
+    minibatches, in order), ``fd_roads`` the finite differences' roads. ``progress``: a tqdm bar on stderr, one
+    stage for the finite differences and one per minibatch."""
     import time
+
+    from tqdm import tqdm
 
     started = time.perf_counter()
     params = Params() if params is None else params
@@ -170,7 +175,10 @@ def diagnose(train: Scenario, fd_roads: Scenario, names, *, params: Params | Non
     if count < minibatches * batch_size:
         raise ValidationError(f"diagnose needs minibatches × batch_size = {minibatches * batch_size} training "
                               f"scenarios, got {count}")
+    bar = tqdm(total=1 + minibatches, desc="diagnose", unit="stage", disable=not progress, file=sys.stderr)
+    bar.set_postfix_str("central differences")
     fd_mean, fd_low, fd_high = hard_central_differences(fd_roads, params, names, config, objective, fd_step)
+    bar.update()
     reparam = Reparametrisation.around(names, params)
     jacobian, values = relative_jacobian(reparam, params)
     to_relative = values[:, None] * np.linalg.inv(jacobian.T)  # g_rel = x ⊙ J⁻ᵀ g_u
@@ -187,6 +195,9 @@ def diagnose(train: Scenario, fd_roads: Scenario, names, *, params: Params | Non
         for e, name in enumerate(ESTIMATORS):
             found[e, m] = to_relative @ np.asarray(result[name].mean, np.float64)
             shares[e, m] = np.asarray(result[name].weight)
+        bar.set_postfix_str(f"minibatch {m + 1}/{minibatches}")
+        bar.update()
+    bar.close()
     return GradientReport(names=names, estimators=ESTIMATORS, estimates=found, fd_mean=fd_mean, fd_low=fd_low,
                           fd_high=fd_high, pathwise_share=shares.mean(axis=1),
                           seconds=time.perf_counter() - started)
