@@ -31,7 +31,7 @@ import sys
 import jax
 
 import jaxavoid as ja
-from jaxavoid.cli.tune import configure_parser, run_command
+from jaxavoid.cli.tune import configure_parser, resolve_batch, run_command
 from jaxavoid.experiments.tuning import gradient_cost
 from jaxavoid.experiments.tuning_report import before_after
 
@@ -83,7 +83,7 @@ def main(argv=None) -> int:
     if args.baseline:
         return baseline_comparison(args, parser)
     if args.gradient_cost:
-        print_gradient_cost(args.batch, args.horizon)
+        print_gradient_cost(resolve_batch(args), args.horizon)
         return 0
     return run_command(args, parser)
 

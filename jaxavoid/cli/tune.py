@@ -13,9 +13,18 @@ import jax
 from jaxavoid.cli.options import integer_option, positive_float, prepare_out
 from jaxavoid.core.validation import MAX_SEED, ValidationError
 from jaxavoid.experiments.estimators import ESTIMATORS
+from jaxavoid.experiments.gradient_report import DIAGNOSE_BATCH
 from jaxavoid.experiments.objectives import OBJECTIVE_NAMES
 from jaxavoid.experiments.storage import atomic_csv
-from jaxavoid.experiments.tuning import DEFAULT_ESTIMATOR, DEFAULT_NAMES, TUNED_MODES, check_names, tune
+from jaxavoid.experiments.tuning import (
+    DEFAULT_ESTIMATOR,
+    DEFAULT_NAMES,
+    TUNE_BATCH,
+    TUNE_STEPS,
+    TUNED_MODES,
+    check_names,
+    tune,
+)
 from jaxavoid.experiments.tuning_report import before_after, format_table
 from jaxavoid.model.params import Params, SimConfig
 from jaxavoid.model.scenarios import random_road
@@ -54,10 +63,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--heldout", metavar="N", type=integer_option(2), default=1024,
                         help="held-out scenarios of the before/after table, random_road(key(S + 2), N), used for "
                              "nothing else (default: 1024)")
-    parser.add_argument("--steps", metavar="N", type=integer_option(1), default=30,
-                        help="optimisation steps (default: 30)")
-    parser.add_argument("--batch", metavar="N", type=integer_option(1), default=256,
-                        help="training scenarios per step, <= --train (default: 256)")
+    parser.add_argument("--steps", metavar="N", type=integer_option(1), default=TUNE_STEPS,
+                        help=f"optimisation steps (default: {TUNE_STEPS})")
+    parser.add_argument("--batch", metavar="N", type=integer_option(1), default=None,
+                        help=f"training scenarios per step, <= --train (default: {TUNE_BATCH}; --diagnose: roads "
+                             f"per minibatch, default {DIAGNOSE_BATCH})")
     parser.add_argument("--objective", choices=OBJECTIVE_NAMES, default="safety",
                         help="what to minimise: 'safety' (collisions, clearance, time, path, reversals) or 'reward' "
                              "(minus the paper's return) (default: safety)")
@@ -102,8 +112,17 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def resolve_batch(args: argparse.Namespace) -> int:
+    """``--batch`` as given, else its default: ``TUNE_BATCH`` roads per step, ``DIAGNOSE_BATCH`` per minibatch of
+    ``--diagnose`` (the report's minibatch size does not follow the tuning default)."""
+    if args.batch is None:
+        args.batch = DIAGNOSE_BATCH if args.diagnose else TUNE_BATCH
+    return args.batch
+
+
 def run_command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """``jaxavoid tune``: train, pick by validation, report before/after on the held-out scenarios, write files."""
+    resolve_batch(args)
     if args.batch > args.train:
         parser.error(f"argument --batch: must be <= --train ({args.train}), got {args.batch}")
     names = DEFAULT_NAMES[args.method] if args.params is None else args.params

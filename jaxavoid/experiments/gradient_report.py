@@ -37,6 +37,9 @@ from jaxavoid.experiments.stats import mean_interval
 from jaxavoid.model.params import Params, SimConfig
 from jaxavoid.model.scenarios import Scenario, validate_scenario
 
+# The report's minibatch size (the issue's 256 roads): its sign agreement is judged per minibatch of this many roads.
+DIAGNOSE_BATCH = 256
+
 REQUIRED_AGREEMENT = 0.9
 
 
@@ -150,7 +153,7 @@ def hard_central_differences(scenarios: Scenario, params: Params, names, config:
 
 def diagnose(train: Scenario, fd_roads: Scenario, names, *, params: Params | None = None,
              config: SimConfig | None = None, objective="safety", settings: EstimatorSettings | None = None,
-             minibatches: int = 20, batch_size: int = 256, fd_step: float = 0.1, seed: int = 0,
+             minibatches: int = 20, batch_size: int = DIAGNOSE_BATCH, fd_step: float = 0.1, seed: int = 0,
              progress: bool = False) -> GradientReport:
     """The report (module docstring): ``train`` holds at least ``minibatches`` × ``batch_size`` roads (disjoint
     minibatches, in order), ``fd_roads`` the finite differences' roads. ``progress``: a tqdm bar on stderr, one

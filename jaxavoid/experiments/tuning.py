@@ -67,6 +67,11 @@ DEFAULT_NAMES = {
             "dwa.prediction_time", "dwa.safety_margin"),
 }
 DEFAULT_ESTIMATOR = "smoothed"
+# The default run: 15 steps of 128 roads (with the default 16 antithetic pairs, 4,096 rollouts a step) tune all
+# eight names with edges on in about 5 minutes on a 2-core machine (docs/tuning.md); 30 steps of 256 take 4 times
+# as long.
+TUNE_STEPS = 15
+TUNE_BATCH = 128
 # planner fields that only the paper's free-sector method reads (APF and DWA use sensing range and prediction)
 _PAPER_ONLY = frozenset({"planner.k1", "planner.k2", "planner.k3", "planner.theta_min", "planner.theta_mid",
                          "planner.safety_margin", "planner.fov", "planner.side_bias"})
@@ -200,7 +205,8 @@ def shard_batch(batch, devices):
 
 def tune(train: Scenario, heldout: Scenario, *, names=None, params: Params | None = None,
          config: SimConfig | None = None, objective="safety", mode: str = "relaxed", estimator: str | None = None,
-         sigma: float = 0.15, pairs: int = 16, steps: int = 30, batch_size: int = 256, learning_rate: float = 0.05,
+         sigma: float = 0.15, pairs: int = 16, steps: int = TUNE_STEPS, batch_size: int = TUNE_BATCH,
+         learning_rate: float = 0.05,
          warmup: int = 5, max_grad_norm: float = 1.0, truncation: int = 0, starts: int = 1,
          start_spread: float = 0.3, init=None, eval_every: int = 3, scenario_clip: float = 10.0, seed: int = 0,
          progress: bool = True) -> TuneResult:
