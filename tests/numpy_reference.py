@@ -1467,6 +1467,7 @@ DWA_PARAMS = {
     "edge_stop_margin": 0.0,  # m
     "curve_share": 1.0,  # lambda, on a road: share of the curve clearance of the obstacles at rest
     "gap_acceptance": 1.0,  # g, on a road: gap acceptance keeps the lane (lane line as left edge) when g > 0
+    "steer_effort_weight": 0.1,  # 1/rad, w_s: weight of |delta'_m|, the steering angle held over the prediction
 }
 
 
@@ -1552,6 +1553,7 @@ def dwa_samples(x, y, heading, speed, steer, position, velocity, radius, valid, 
             first_off = next((k for k, c in enumerate(edge) if c < 0.0), steps)
             off_time = h * (steps - first_off)
         score = (-d["heading_weight"] * _delta(phi, phi_t) - d["speed_weight"] * abs(v - v_ref)
+                 - d["steer_effort_weight"] * abs(delta)
                  - d["edge_weight"] * off_time)  # the clearance term follows, once every curve is known
         for name, value in zip(rows, (a_m, w_m, clearance, window, off_time, score, at_rest), strict=True):
             rows[name].append(value)

@@ -87,7 +87,8 @@ def _numpy_evaluate(state, obstacles, target, params, config):
         heading_error = abs((phi - phi_t + math.pi) % (2 * math.pi) - math.pi)
         score = (-float(dwa.heading_weight) * heading_error
                  + float(dwa.clearance_weight) * min(clear_swept, float(dwa.clearance_cap))
-                 - float(dwa.speed_weight) * abs(v - v_ref))
+                 - float(dwa.speed_weight) * abs(v - v_ref)
+                 - float(dwa.steer_effort_weight) * abs(delta))
         rows.append((a, w, clear_swept, clear_steps, score))
     return np.array(rows)
 
@@ -421,6 +422,42 @@ def test_road_off_decisions_ignore_the_edge_parameters():
     second = dwa_control(state, obstacles, _target(state), jnp.asarray(0.0), other, CONFIG)
     for a, b in zip(jax.tree_util.tree_leaves(first), jax.tree_util.tree_leaves(second), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_steering_effort_term_of_the_score():
+    """``dwa.steer_effort_weight`` w_s takes w_s·|δ'_m| off each sample's score, δ'_m = clip(δ + Δt·ω_m, ±δ_max) the
+    steering angle held over the prediction (the end state's), in the scores, the unobstructed scores, and on a road
+    as in the NumPy reference. Near full lock (δ = 0.48, δ_max = 0.5, Δt·Ω_max = 0.05) the left samples clip."""
+    weight = 0.3
+    with jax.enable_x64(True):
+        state = _state(speed=9.0, steer=0.48)
+        obstacles = _obstacles([[3.0, 9.0]], radius=0.8)  # on the left-turning arcs: 11 of the 45 samples free
+        params = jaxavoid.Params()
+        effort = dataclasses.replace(params, dwa=dataclasses.replace(params.dwa, steer_effort_weight=weight))
+        params = dataclasses.replace(params, dwa=dataclasses.replace(params.dwa, steer_effort_weight=0.0))
+        args = (state, obstacles, _target(state), state.heading)
+        _, base, _, _, _, _, base_free, _ = dwa_scores(*args, params, CONFIG)
+        controls, score, _, collides, _, _, free, _ = dwa_scores(*args, effort, CONFIG)
+        admissible = ~np.asarray(collides)
+        assert admissible.any() and not admissible.all()
+        # hand-computed: the leftmost rate +Ω_max = 1 clips at δ_max, the rightmost −1 reaches 0.48 − 0.05 = 0.43
+        rate = np.asarray(controls.steer_rate)
+        np.testing.assert_allclose(np.asarray(free - base_free)[rate == 1.0], -weight * 0.5, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(free - base_free)[rate == -1.0], -weight * 0.43, atol=1e-12)
+        held = np.clip(0.48 + CONFIG.dt * rate, -0.5, 0.5)
+        np.testing.assert_allclose(np.asarray(free - base_free), -weight * np.abs(held), atol=1e-12)
+        np.testing.assert_allclose(np.asarray(score - base)[admissible], -weight * np.abs(held)[admissible], atol=1e-12)
+        rows = _numpy_evaluate(state, obstacles, _target(state), effort, CONFIG)  # the full score, re-derived
+        np.testing.assert_allclose(np.asarray(score)[admissible], rows[admissible, 4], atol=1e-9)
+        # on a road, against the NumPy reference (spec "Road edges", DWA, step 5)
+        state, obstacles, edges = _road_scenes(jnp.float64)["curved-road-parked-car"]
+        _, score, _, _, _, _, _, _ = _ROAD_SCORES(state, obstacles, _target(state), state.heading, effort,
+                                                  config=CONFIG, edges=edges)
+        rows, _, _ = _reference_rows(state, obstacles, edges, effort, CONFIG)
+        admissible = np.isfinite(np.asarray(score))
+        assert admissible.any()
+        np.testing.assert_array_equal(admissible, rows["admissible"])
+        np.testing.assert_allclose(np.asarray(score)[admissible], rows["score"][admissible], atol=1e-9)
 
 
 def _edge_loss(y, speed, heading, params, edges, mode):

@@ -170,10 +170,10 @@ class APFParams:
 @pytree_dataclass
 class DWAParams:
     """The dynamic-window reference planner (``SimConfig(method="dwa")``, module ``jaxavoid.planners.dwa``), adapted
-    to the
-    bicycle model: (acceleration, steering-rate) samples reachable in one step, each held over the prediction time
-    and scored by heading to the sub-target, clearance and speed (Fox, Burgard and Thrun, 1997); samples whose
-    predicted path collides are refused. Sample counts are static (``SimConfig.dwa_samples``)."""
+    to the bicycle model: (acceleration, steering-rate) samples reachable in one step, each held over the prediction
+    time and scored by heading to the sub-target, clearance and speed (Fox, Burgard and Thrun, 1997) and, an
+    addition, steering effort; samples whose predicted path collides are refused. Sample counts are static
+    (``SimConfig.dwa_samples``)."""
 
     heading_weight: Any = _param(1.0, NON_NEGATIVE, "1/rad", "weight of the final heading error to the sub-target")
     clearance_weight: Any = _param(0.5, NON_NEGATIVE, "1/m", "weight of the predicted clearance (capped)")
@@ -189,6 +189,8 @@ class DWAParams:
     gap_acceptance: Any = _param(1.0, Interval(0.0, 1.0), "",
                                  "on a road, weight of gap acceptance: kept to its lane (lane line as left edge) when "
                                  "oncoming traffic leaves no time to pass; 0: never")
+    steer_effort_weight: Any = _param(0.1, NON_NEGATIVE, "1/rad",
+                                      "weight of the predicted end steering angle |δ'_m| (steering effort)")
 
 
 @pytree_dataclass

@@ -44,10 +44,11 @@ K = ``config.dwa_prediction_steps``, T = ``params.dwa.prediction_time`` and h = 
    *collides* when c_m < d_safe (``dwa.safety_margin``).
 4. **Score.** For each sample that does not collide,
 
-       G_m = −w_h·Δ(φ_{m,K}, φ_T) + w_c·min(c_m, c_cap) − w_v·|v_{m,K} − V_ref|,
+       G_m = −w_h·Δ(φ_{m,K}, φ_T) + w_c·min(c_m, c_cap) − w_v·|v_{m,K} − V_ref| − w_s·|δ'_m|,
        V_ref = clip(k_v·ρ·cos Δ(φ, φ_T), 0, v_max)
 
-   (``heading_weight``, ``clearance_weight``, ``clearance_cap``, ``speed_weight``), Δ the smallest absolute angle
+   (``heading_weight``, ``clearance_weight``, ``clearance_cap``, ``speed_weight``, ``steer_effort_weight``), δ'_m
+   the steering angle held over the prediction (step 2; the end state's δ_{m,K} = δ'_m), Δ the smallest absolute angle
    (eq 20), φ_T the bearing of the sub-target from the vehicle *now*, ρ its distance and k_v
    ``tracking.speed_gain``. Two adaptations to the moving sub-target, both measured:
 
@@ -68,6 +69,13 @@ K = ``config.dwa_prediction_steps``, T = ``params.dwa.prediction_time`` and h = 
    without edges 3 m 88.1 / 0.3 / 0 / 11.6 %, 1 m 91.4 / 1.2 / 0 / 7.4 %, 0.75 m 91.4 / 1.4 / 0 / 7.2 %, 0.5 m
    91.1 / 1.4 / 0 / 7.5 %. 1 m is the best without edges and keeps a clearance objective; held out, on
    ``random_road(key(1), 4096, road=True)``: 3 m 38.6 / 1.9 / 1.2 / 58.3 %, 1 m 52.6 / 3.1 / 1.0 / 43.3 %.
+
+   The steering effort w_s·|δ'_m| (``steer_effort_weight``, 0.1 rad⁻¹) is an *addition*. Chosen on the same roads
+   with edges: w_s = 0 49.7 / 2.9 / 1.2 / 46.2 %, 0.01 53.3 / 2.9 / 1.4 / 42.4 %, 0.05 53.3 / 2.9 / 1.3 / 42.4 %,
+   0.1 53.3 / 2.9 / 1.3 / 42.5 %, 0.3 53.6 / 3.0 / 1.3 / 42.1 %, 1 52.8 / 2.8 / 1.3 / 43.1 %, 3 50.0 / 2.6 / 1.5 /
+   45.9 %: flat from 0.01 to 0.3, so it acts mostly where the other terms tie; 0.1 is inside that plateau. Held
+   out (key 1, edges): 0 52.6 / 3.1 / 1.0 / 43.3 %, 0.1 56.3 / 3.0 / 1.1 / 39.6 %; without edges (key 0) both
+   91.4 / 1.2 / 0 / 7.4 %.
 
    On a road (edges given, step 6) the score also loses w_e·t^e_m (``edge_weight``), t^e_m the sample's predicted
    time off the road. Colliding samples score −inf; the best sample wins (``argmax``: among exact ties the first
@@ -226,12 +234,15 @@ def reference_speed(state: VehicleState, target, target_direction, params: Param
 
 def sample_score(end: VehicleState, clearance, target_direction, v_ref, dwa, off_road_time=None):
     """Step 4's score of each sample, before colliding ones are refused:
-    G_m = −w_h·Δ(φ_{m,K}, φ_T) + w_c·min(c_m, c_cap) − w_v·|v_{m,K} − V_ref| (``end``: the predicted end states),
+    G_m = −w_h·Δ(φ_{m,K}, φ_T) + w_c·min(c_m, c_cap) − w_v·|v_{m,K} − V_ref| − w_s·|δ_{m,K}| (``end``: the predicted
+    end states; δ_{m,K} = δ'_m = clip(δ + Δt·ω_m, ±δ_max), the steering angle reached in one period and held over the
+    prediction, so w_s = ``steer_effort_weight`` charges the steering effort of the sample),
     minus w_e·t^e_m on a road (``off_road_time`` t^e_m (M,), the prediction time from the first point off the road
     on; None: no road)."""
     score = (-dwa.heading_weight * angle_difference(end.heading, target_direction)
              + dwa.clearance_weight * jnp.minimum(clearance, dwa.clearance_cap)
-             - dwa.speed_weight * jnp.abs(end.speed - v_ref))
+             - dwa.speed_weight * jnp.abs(end.speed - v_ref)
+             - dwa.steer_effort_weight * jnp.abs(end.steer))
     if off_road_time is None:
         return score
     return score - dwa.edge_weight * off_road_time
