@@ -37,7 +37,7 @@ from jaxavoid.experiments.stats import mean_interval
 from jaxavoid.model.params import Params, SimConfig
 from jaxavoid.model.scenarios import Scenario, validate_scenario
 
-# The report's minibatch size (the 256 roads): its sign agreement is judged per minibatch of this many roads.
+# Roads per minibatch of the report: its sign agreement is judged per minibatch of this many roads.
 DIAGNOSE_BATCH = 256
 
 REQUIRED_AGREEMENT = 0.9

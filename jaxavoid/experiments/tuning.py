@@ -68,7 +68,7 @@ DEFAULT_NAMES = {
 }
 DEFAULT_ESTIMATOR = "smoothed"
 # The default run: 15 steps of 128 roads (with the default 16 antithetic pairs, 4,096 rollouts a step) tune all
-# eight names with edges on in about 5 minutes on a 2-core machine (docs/tuning.md); 30 steps of 256 take 4 times
+# eight names with edges on in 3–5 minutes on a 2-core machine (docs/tuning.md); 30 steps of 256 take 4 times
 # as long.
 TUNE_STEPS = 15
 TUNE_BATCH = 128
