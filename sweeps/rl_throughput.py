@@ -3,7 +3,8 @@
     python sweeps/rl_throughput.py           # 4,096 environments, road edges on; PPO at the train defaults
     python sweeps/rl_throughput.py --quick   # small sizes, a smoke run
 
-1. ``AvoidEnv`` under ``vmap`` (gymnax's ``step``, auto-reset included), random actions in [−1, 1], road edges on:
+1. ``AvoidEnv`` under ``vmap`` (gymnax's ``step``, auto-reset included, from the reset pool as in training), random
+   actions in [−1, 1], road edges on:
    environment steps per second of a jitted ``lax.scan`` of ``--steps`` steps (compile time apart, median of
    ``--repeats`` runs). Target: 2 × 10⁶ steps/s at 4,096 environments.
 2. PPO (:mod:`jaxavoid.rl.ppo`) at the ``jaxavoid train`` defaults: environment steps per second of whole updates
@@ -31,7 +32,7 @@ from jaxavoid.rl.ppo import PPOConfig, make_train
 def env_throughput(envs: int, steps: int, repeats: int, action: str) -> tuple[float, float]:
     """(compile s, steps/s) of ``envs`` environments × ``steps`` random-action steps."""
     env = AvoidEnv(jaxavoid.random_road(jax.random.key(0), 1024, road=True), layout=PolicyLayout(action=action))
-    params = env.default_params
+    params = jax.jit(env.with_reset_pool)(env.default_params)  # as PPO steps it: resets read the pool
     size = env.layout.action_size
 
     @jax.jit
@@ -62,14 +63,15 @@ def ppo_throughput(config: PPOConfig, updates: int, repeats: int) -> tuple[float
     """(compile s, environment steps/s including the updates) of one seed."""
     train = make_train(config)
     runner = jax.jit(train.init)(jax.random.PRNGKey(0))
-    chunk = jax.jit(lambda r: train.chunk(r, None, updates))
+    env_params = train.env.default_params  # an argument, as jaxavoid train passes it (make_train)
+    chunk = jax.jit(lambda r, p: train.chunk(r, None, updates, p))
     start = time.perf_counter()
-    runner, _ = jax.block_until_ready(chunk(runner))
+    runner, _ = jax.block_until_ready(chunk(runner, env_params))
     compile_s = time.perf_counter() - start
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
-        runner, _ = jax.block_until_ready(chunk(runner))
+        runner, _ = jax.block_until_ready(chunk(runner, env_params))
         times.append(time.perf_counter() - start)
     return compile_s, updates * config.batch_size / statistics.median(times)
 

@@ -48,7 +48,7 @@ def test_env_step_equals_the_loop_step(roads):
     scenario = _row(roads, 2)
     carry = _carry_after(scenario, 30, config)
     expected, record = jax.jit(lambda c: step(c, scenario, Params(), config))(carry)
-    state = EnvState(time=jnp.asarray(30, jnp.int32), loop=carry.state, scenario=scenario)
+    state = EnvState(time=jnp.asarray(30, jnp.int32), loop=carry.state, index=jnp.asarray(2, jnp.int32))
     _, new, reward, terminated, info = jax.jit(env.step_env)(jax.random.PRNGKey(0), state, jnp.zeros(1),
                                                              env.default_params)
     for got, want in zip(jax.tree_util.tree_leaves(new.loop), jax.tree_util.tree_leaves(expected.state), strict=True):
@@ -74,7 +74,7 @@ def test_a_scene_speed_limit_rules_the_env_step_as_it_rules_the_loop(roads):
     carry = initial_carry(scenario)
     expected, _ = jax.jit(lambda c, p: step(c, scenario, p, config))(carry, params)
     unlimited, _ = jax.jit(lambda c, p: step(c, scenario, p, config))(carry, Params())
-    state = EnvState(time=jnp.asarray(0, jnp.int32), loop=carry.state, scenario=scenario)
+    state = EnvState(time=jnp.asarray(0, jnp.int32), loop=carry.state, index=jnp.asarray(2, jnp.int32))
     _, new, _, _, _ = jax.jit(env.step_env)(jax.random.PRNGKey(0), state, jnp.zeros(1), env.default_params)
     for got, want in zip(jax.tree_util.tree_leaves(new.loop), jax.tree_util.tree_leaves(expected.state), strict=True):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
@@ -82,10 +82,12 @@ def test_a_scene_speed_limit_rules_the_env_step_as_it_rules_the_loop(roads):
 
 
 def _through_env(env, scenarios, choose, memory0):
-    """Run every scenario through env.step_env (no auto-reset), actions from ``choose(state, memory) -> (action,
-    memory)``; frozen once terminated. Returns the metrics evaluate reports, from the env's side."""
-    def one(scenario):
-        state = EnvState(time=jnp.zeros((), jnp.int32), loop=initial_carry(scenario).state, scenario=scenario)
+    """Run every scenario (the env's bank) through env.step_env (no auto-reset), actions from ``choose(state,
+    memory) -> (action, memory)``; frozen once terminated. Returns the metrics evaluate reports, from the env's
+    side."""
+    def one(index):
+        scenario = _row(env.default_params.bank, index)
+        state = EnvState(time=jnp.zeros((), jnp.int32), loop=initial_carry(scenario).state, index=index)
 
         def body(carry, _):
             state, memory, total, done, outcome = carry
@@ -103,7 +105,7 @@ def _through_env(env, scenarios, choose, memory0):
         (_, _, total, _, outcome), steps = jax.lax.scan(body, init, None, length=HORIZON)
         return outcome, total, jnp.sum(steps)
 
-    return jax.jit(jax.vmap(one))(scenarios)
+    return jax.jit(jax.vmap(one))(jnp.arange(scenarios.count))
 
 
 def _check_against_evaluate(metrics, outcome, total, steps):
@@ -122,9 +124,10 @@ def test_the_free_sector_planner_as_a_policy_reproduces_evaluate(roads):
     assert params.vehicle.max_accel == 4.0 and params.vehicle.max_steer_rate == 1.0
 
     def choose(state, previous_direction):
+        scenario = env.scenario_of(state, env.default_params)
         situation, _, _ = sense(dataclasses.replace(state.loop, previous_direction=previous_direction),
-                                state.scenario, params, config)
-        decision = planner_decide(planner, situation, params, context_of(state.scenario), config)
+                                scenario, params, config)
+        decision = planner_decide(planner, situation, params, context_of(scenario), config)
         action = jnp.stack([decision.control.accel / params.vehicle.max_accel,
                             decision.control.steer_rate / params.vehicle.max_steer_rate])
         return action, decision.direction
@@ -202,3 +205,32 @@ def test_observation_layout(roads):
     right = obs[-1] * 5.0
     assert right == pytest.approx(1.75 - 1.0, abs=0.05)
     assert abs(obs[0]) < 0.05 and obs[2] == pytest.approx(1.0, abs=1e-3)  # on the path, along it
+
+
+def test_the_reset_pool_changes_no_step(roads):
+    """gymnax's step with auto-resets, from the reset pool and without it: the same states and rewards, bit for bit
+    (a short truncation forces resets), and the same observations up to XLA's fusion: the pool computes a reset's
+    observation in another program (the truncation test's tolerance)."""
+    env = AvoidEnv(roads, SimConfig())
+    plain = env.default_params.replace(max_steps_in_episode=5)
+    pooled = env.with_reset_pool(plain)
+    assert pooled.reset_pool is not None and plain.reset_pool is None
+
+    def run(params):
+        obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(0), 16), params)
+
+        def body(state, key):
+            actions = jax.random.uniform(key, (16, 1), minval=-1.0, maxval=1.0)
+            obs, state, reward, terminated, truncated, _ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+                jax.random.split(key, 16), state, actions, params)
+            return state, (obs, reward, truncated)
+
+        return jax.lax.scan(body, state, jax.random.split(jax.random.PRNGKey(1), 12))
+
+    run = jax.jit(run)
+    (state_a, out_a), (state_b, out_b) = run(plain), run(pooled)
+    assert int(np.sum(np.asarray(out_a[2]))) >= 16  # every environment was reset at least once
+    for a, b in zip(jax.tree_util.tree_leaves((state_a, out_a[1:])), jax.tree_util.tree_leaves((state_b, out_b[1:])),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_allclose(np.asarray(out_a[0]), np.asarray(out_b[0]), rtol=0, atol=1e-6)

@@ -88,9 +88,10 @@ def test_a_mixed_bank_holds_every_source_padded_and_draws_each():
     # which bank row each reset drew: its path and obstacles identify it
     signature = lambda s: np.concatenate([np.asarray(s.path.points).reshape(s.count, -1),  # noqa: E731
                                           np.asarray(s.obstacles.position).reshape(s.count, -1)], axis=1)
-    drawn = signature(states.scenario)
+    drawn = signature(jax.vmap(env.scenario_of, in_axes=(0, None))(states, env.default_params))
     table = signature(bank)
     index = np.array([np.flatnonzero(np.all(table == row, axis=1))[0] for row in drawn])
+    np.testing.assert_array_equal(index, np.asarray(states.index))  # the state's row is the scenario it drives
     assert set(index) == set(range(bank.count))  # 256 draws over 10 rows: every row, so every source
     counts = np.bincount(index, minlength=bank.count)
     assert counts.min() >= 10  # uniform over rows (expected 25.6 each; P(any row < 10) < 1e-3)
@@ -106,8 +107,9 @@ def _rollouts(env: AvoidEnv, batch, actions):
     (C, rows, T, ...)."""
     params = env.default_params
 
-    def one(scenario, actions):
-        state = EnvState(time=jnp.zeros((), jnp.int32), loop=initial_carry(scenario).state, scenario=scenario)
+    def one(index, actions):
+        scenario = jax.tree_util.tree_map(lambda leaf: leaf[index], params.bank)
+        state = EnvState(time=jnp.zeros((), jnp.int32), loop=initial_carry(scenario).state, index=index)
 
         def body(state, action):
             obs, state, reward, terminated, info = env.step_env(None, state, action, params)
@@ -115,7 +117,7 @@ def _rollouts(env: AvoidEnv, batch, actions):
 
         return jax.lax.scan(body, state, actions)[1]
 
-    return jax.jit(jax.vmap(jax.vmap(one, in_axes=(0, None)), in_axes=(None, 0)))(batch, actions)
+    return jax.jit(jax.vmap(jax.vmap(one, in_axes=(0, None)), in_axes=(None, 0)))(jnp.arange(batch.count), actions)
 
 
 def _padded_pair(name: str, lanes: bool):

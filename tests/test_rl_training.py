@@ -38,15 +38,16 @@ def test_reset_starts_a_bank_scenario(env):
     obs, state = env.reset(jax.random.PRNGKey(1))
     assert obs.shape == env.observation_space(env.default_params).shape == (13 + 18,)
     bank = env.default_params.bank
+    drawn = env.scenario_of(state, env.default_params)
     rows = [i for i in range(env.bank_size)
-            if np.array_equal(np.asarray(bank.path.points[i]), np.asarray(state.scenario.path.points))]
-    assert len(rows) == 1
+            if np.array_equal(np.asarray(bank.path.points[i]), np.asarray(drawn.path.points))]
+    assert rows == [int(state.index)]
     scenario = jax.tree_util.tree_map(lambda leaf: leaf[rows[0]], bank)
     _equal_trees(state.loop, initial_carry(scenario).state)
     assert int(state.time) == 0
     keys = jax.random.split(jax.random.PRNGKey(2), 64)
     _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, env.default_params)
-    assert len({float(x) for x in np.asarray(states.scenario.path.points[:, -1, 1])}) > 1  # draws differ
+    assert len(set(np.asarray(states.index).tolist())) > 1  # draws differ
 
 
 def test_truncation_auto_resets_as_gymnax_documents(env):
@@ -73,7 +74,7 @@ def test_termination_at_the_goal_is_not_truncation(env):
     eq 15–16 off, and the next state is a fresh episode."""
     params = env.default_params
     _, state = env.reset(jax.random.PRNGKey(3), params)
-    path = state.scenario.path
+    path = env.scenario_of(state, params).path
     position = path.goal - 0.5 * path.goal_direction
     vehicle = dataclasses.replace(state.loop.vehicle, x=position[0], y=position[1],
                                   heading=jnp.arctan2(path.goal_direction[1], path.goal_direction[0]))

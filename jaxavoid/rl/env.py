@@ -7,7 +7,9 @@ road penalty) as :func:`jaxavoid.sim.loop.step`; only the decision comes from th
 :func:`jaxavoid.planners.policy.observe` (D = 13 + 6·K), so a policy trained here is the ``"policy"`` planner of the
 loop unchanged.
 
-- ``reset_env`` draws one scenario of the bank (:class:`EnvParams`) uniformly and starts the loop's initial state.
+- ``reset_env`` draws one scenario of the bank (:class:`EnvParams`) uniformly and starts the loop's initial state;
+  with a reset pool (:meth:`AvoidEnv.with_reset_pool`) it takes that row's initial state and observation from the
+  pool instead of computing them.
 - ``step_env`` returns ``(obs, state, reward, terminated, info)``: ``terminated`` is the loop's own end (goal,
   collision, and off the road under ``road_departure="terminate"``); gymnax's ``step`` adds ``truncated``
   (``time >= max_steps_in_episode``) and the auto-reset. ``info`` holds each reward term (``reward_goal``,
@@ -16,6 +18,11 @@ loop unchanged.
 
 Reward parameters live in ``EnvParams.params.reward``, a traced pytree: ``vmap`` over EnvParams trains several
 reward settings in one call.
+
+The state holds the *index* of its bank row, not the scenario: the scenario (3.6 kB for a random road with its
+lane polylines) is read from the bank inside each step. Carried in the state, it was copied through every step of
+a rollout and selected leaf by leaf at every auto-reset, which cost more than the step itself (measured:
+``python sweeps/rl_throughput.py``, docs/learning.md).
 """
 
 from __future__ import annotations
@@ -41,21 +48,25 @@ OBSERVATION_BOUND = 1e3  # the Box bound of the observation: every entry is scal
 
 @struct.dataclass
 class EnvState(environment.EnvState):
-    """One environment's state: gymnax's ``time`` (steps of this episode), the loop's :class:`LoopState` and the
-    scenario being driven (one row of the bank)."""
+    """One environment's state: gymnax's ``time`` (steps of this episode), the loop's :class:`LoopState` and
+    ``index``, the bank row being driven (int32 scalar; :meth:`AvoidEnv.scenario_of` reads it)."""
 
     loop: LoopState
-    scenario: Scenario
+    index: Any
 
 
 @struct.dataclass
 class EnvParams(environment.EnvParams):
     """Traced environment parameters: ``params`` (:class:`~jaxavoid.model.params.Params`, one set: the reward's
-    η, β, r_g, … among them), ``bank`` (a batch of S scenarios, leading axis S) and ``max_steps_in_episode``."""
+    η, β, r_g, … among them), ``bank`` (a batch of S scenarios, leading axis S), ``max_steps_in_episode``, and
+    ``reset_pool``: None, or (initial :class:`LoopState`, observation (S, D)) of every bank row, built by
+    :meth:`AvoidEnv.with_reset_pool` from ``bank`` and ``params`` (rebuild it after changing either but the
+    reward, which neither depends on)."""
 
     params: Params = None
     bank: Scenario = None
     max_steps_in_episode: int = 400
+    reset_pool: Any = None
 
 
 class AvoidEnv(environment.Environment[EnvState, EnvParams]):
@@ -93,37 +104,53 @@ class AvoidEnv(environment.Environment[EnvState, EnvParams]):
     def reset_env(self, key, params: EnvParams):
         """A uniformly drawn scenario of the bank and the loop's initial state: (obs (D,), state)."""
         index = jax.random.randint(key, (), 0, jax.tree_util.tree_leaves(params.bank)[0].shape[0])
-        scenario = jax.tree_util.tree_map(lambda leaf: leaf[index], params.bank)
-        state = EnvState(time=jnp.zeros((), jnp.int32), loop=initial_carry(scenario).state, scenario=scenario)
-        return self.get_obs(state, params), state
+        if params.reset_pool is None:
+            scenario = _row(params.bank, index)
+            loop = initial_carry(scenario).state
+            obs = self._observe(loop, scenario, params)
+        else:
+            loop, obs = _row(params.reset_pool, index)
+        return obs, EnvState(time=jnp.zeros((), jnp.int32), loop=loop, index=index)
+
+    def with_reset_pool(self, params: EnvParams) -> EnvParams:
+        """``params`` with the initial state and observation of every bank row precomputed (traceable): a reset then
+        reads one row of the pool instead of computing an observation, which gymnax's auto-reset does at every step
+        of every environment. The same values as without the pool, bit for bit."""
+        def initial(scenario):
+            loop = initial_carry(scenario).state
+            return loop, self._observe(loop, scenario, params)
+
+        return params.replace(reset_pool=jax.vmap(initial)(params.bank))
 
     def step_env(self, key, state: EnvState, action, params: EnvParams):
         """One step of the loop with the decision of ``action`` (A,): (obs, state, reward, terminated, info)."""
         del key  # the dynamics are deterministic
-        sim = self.scene_params(state, params)
-        situation, s_dot, obstacles = sense(state.loop, state.scenario, sim, self.config)
+        scenario = self.scenario_of(state, params)
+        sim = scene_params(params.params, scenario.limits, scenario.vehicle.speed)
+        situation, s_dot, obstacles = sense(state.loop, scenario, sim, self.config)
         decision = act(action, situation, sim, self.layout)
-        loop, seen = advance(state.loop, situation, s_dot, decision, obstacles, state.scenario, sim, self.config)
-        new_state = EnvState(time=state.time + 1, loop=loop, scenario=state.scenario)
+        loop, seen = advance(state.loop, situation, s_dot, decision, obstacles, scenario, sim, self.config)
+        new_state = EnvState(time=state.time + 1, loop=loop, index=state.index)
         terms = seen.reward
         info = {"reward_goal": terms.goal, "reward_collision": terms.collision, "reward_time": terms.time,
                 "reward_distance": terms.distance, "reward_angle": terms.angle, "reached": seen.reached,
                 "collided": seen.collided, "off_road": seen.off_road}
-        return self.get_obs(new_state, params), new_state, terms.total, loop.done, info
+        return self._observe(loop, scenario, params), new_state, terms.total, loop.done, info
 
     def get_obs(self, state: EnvState, params: EnvParams = None, key=None):
         """:func:`jaxavoid.planners.policy.observe` at ``state`` (D,)."""
         params = self.default_params if params is None else params
-        sim = self.scene_params(state, params)
-        situation, _, _ = sense(state.loop, state.scenario, sim, self.config)
-        return observe(situation, context_of(state.scenario), sim, self.layout)
+        return self._observe(state.loop, self.scenario_of(state, params), params)
+
+    def _observe(self, loop: LoopState, scenario: Scenario, params: EnvParams):
+        sim = scene_params(params.params, scenario.limits, scenario.vehicle.speed)
+        situation, _, _ = sense(loop, scenario, sim, self.config)
+        return observe(situation, context_of(scenario), sim, self.layout)
 
     @staticmethod
-    def scene_params(state: EnvState, params: EnvParams) -> Params:
-        """The loop's parameters for the scenario being driven: a recorded scene's own top speed, nominal speed and
-        sensing range (:func:`~jaxavoid.model.scene_rules.scene_params`, from its start speed, as ``evaluate``
-        does); ``params.params`` unchanged for a synthetic one."""
-        return scene_params(params.params, state.scenario.limits, state.scenario.vehicle.speed)
+    def scenario_of(state: EnvState, params: EnvParams) -> Scenario:
+        """The scenario ``state`` drives: row ``state.index`` of the bank."""
+        return _row(params.bank, state.index)
 
     def is_terminated(self, state: EnvState, params: EnvParams):
         return state.loop.done
@@ -144,3 +171,7 @@ class AvoidEnv(environment.Environment[EnvState, EnvParams]):
 
     def state_space(self, params: EnvParams | None = None) -> Any:
         raise NotImplementedError("AvoidEnv's state is the loop's pytree; it has no gymnax space")
+
+
+def _row(batch, index):
+    return jax.tree_util.tree_map(lambda leaf: leaf[index], batch)

@@ -304,7 +304,8 @@ def make_train(config: PPOConfig, env: AvoidEnv | None = None):
     :class:`~jaxavoid.model.params.RewardParams` (traced: vmap over it) or None for the environment's own.
     Metrics have a leading axis U (updates). Pass ``env_params`` (``train.env.default_params``) as an argument of
     the jitted function: closed over, the scenario bank becomes a constant of the compiled program, and XLA's
-    constant folding of a 2,048-road bank took minutes.
+    constant folding of a 2,048-road bank took minutes. Given so, each chunk's resets read a reset pool
+    (:meth:`~jaxavoid.rl.env.AvoidEnv.with_reset_pool`) built once per chunk.
 
     The returned function also has ``train.init(key, reward) -> Runner``, ``train.update(runner, reward)`` (one
     update, and its metrics) and ``train.chunk(runner, reward, count)`` (``count`` updates, static), for a run that
@@ -338,7 +339,10 @@ def make_train(config: PPOConfig, env: AvoidEnv | None = None):
         return runner, _update_metrics(transitions, aux, config)
 
     def chunk(runner: Runner, reward=None, count: int = 1, env_params=None):
-        return jax.lax.scan(lambda r, _: update(r, reward, env_params), runner, None, length=count)
+        # The reset pool depends on neither the reward nor the seed, so under their vmaps it is built once per chunk;
+        # only from traced env_params: from the closed-over bank XLA would constant-fold it.
+        pooled = None if env_params is None else env.with_reset_pool(env_params)
+        return jax.lax.scan(lambda r, _: update(r, reward, pooled), runner, None, length=count)
 
     def train(key, reward=None, env_params=None):
         return chunk(init(key, reward, env_params), reward, config.num_updates, env_params)
