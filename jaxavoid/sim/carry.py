@@ -16,8 +16,10 @@ from jaxavoid.core.geometry import safe_sqrt
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.model.dynamics import VehicleState
 from jaxavoid.model.metrics import Metrics
+from jaxavoid.model.obstacles import Obstacles
 from jaxavoid.model.params import SimConfig
 from jaxavoid.model.scenarios import Scenario
+from jaxavoid.model.traffic import lane_obstacles
 from jaxavoid.sim.soft import SoftStats, initial_soft_stats
 
 
@@ -26,9 +28,13 @@ class LoopState:
     """The physical state of one episode, and whether it is done.
 
     Attributes:
-        vehicle: :class:`~jaxavoid.model.dynamics.VehicleState`.  obstacle_position: (N, 2).
+        vehicle: :class:`~jaxavoid.model.dynamics.VehicleState`.  obstacle_position: (N, 2), every row's position
+        at the state's step (with lane traffic the lane followers' q_i(t) too).
         subtarget_s: s, the sub-target's arc length (m).  previous_direction: φ_{s−1}, world rad.
         done: bool, the goal was reached or a collision happened.  step: int32, active steps so far.
+        obstacle_velocity: (N, 2) with lane traffic (``scenario.lanes``): every row's velocity at the state's step
+        (u_i(t) of the lane followers, the scenario's own of the others), so that the loop evaluates the lanes once
+        per step, not twice; None otherwise (constant velocity, or a recording, replayed from its rows).
     """
 
     vehicle: VehicleState
@@ -37,6 +43,7 @@ class LoopState:
     previous_direction: Any
     done: Any
     step: Any
+    obstacle_velocity: Any = None
 
 
 @pytree_dataclass
@@ -124,14 +131,32 @@ class StepObservation:
     eq2: Any
 
 
+def carries_obstacles(scenario: Scenario) -> bool:
+    """Whether the loop carries the obstacles' velocity (:attr:`LoopState.obstacle_velocity`): with lane traffic
+    and no recording (static: the scenario's pytree structure)."""
+    return scenario.recording is None and scenario.lanes is not None
+
+
+def carried_obstacles(state: LoopState, scenario: Scenario) -> Obstacles:
+    """Every row at the state's step from the carry (:func:`carries_obstacles`): position and velocity, the
+    scenario's radius and valid."""
+    return Obstacles(state.obstacle_position, state.obstacle_velocity, scenario.obstacles.radius,
+                     scenario.obstacles.valid)
+
+
 def initial_carry(scenario: Scenario, config: SimConfig | None = None) -> Carry:
-    """The carry before the first step of ``scenario`` (unbatched), in its float type."""
+    """The carry before the first step of ``scenario`` (unbatched), in its float type; with lane traffic the
+    obstacles at t = 0 (the lane followers at q_i(0), u_i(0))."""
     vehicle = scenario.vehicle
     dtype = jnp.result_type(vehicle.x)
     zero, nan, inf = jnp.zeros((), dtype), jnp.full((), jnp.nan, dtype), jnp.full((), jnp.inf, dtype)
     count, false = jnp.zeros((), jnp.int32), jnp.zeros((), bool)
-    state = LoopState(vehicle=vehicle, obstacle_position=scenario.obstacles.position,
-                      subtarget_s=scenario.subtarget_s, previous_direction=vehicle.heading, done=false, step=count)
+    position, velocity = scenario.obstacles.position, None
+    if carries_obstacles(scenario):  # t = 0·Δt, as the loop's step index 0 gives it
+        start = lane_obstacles(scenario.obstacles, scenario.lanes, count.astype(position.dtype))
+        position, velocity = start.position, start.velocity
+    state = LoopState(vehicle=vehicle, obstacle_position=position, subtarget_s=scenario.subtarget_s,
+                      previous_direction=vehicle.heading, done=false, step=count, obstacle_velocity=velocity)
     stats = Statistics(
         success=false, collision=false, time_to_goal=nan, path_length=zero, min_clearance=inf, min_ttc=inf,
         threat_seen=false, first_threat_time=nan, reacted=false, reaction_time=nan,

@@ -58,7 +58,16 @@ from jaxavoid.model.scene_rules import goal_reached, scene_params
 from jaxavoid.model.traffic import lane_obstacles
 from jaxavoid.planners import Context, Decision, Situation, get_planner
 from jaxavoid.planners import decide as planner_decision
-from jaxavoid.sim.carry import Carry, LoopState, StepObservation, finalize, initial_carry, update_statistics
+from jaxavoid.sim.carry import (
+    Carry,
+    LoopState,
+    StepObservation,
+    carried_obstacles,
+    carries_obstacles,
+    finalize,
+    initial_carry,
+    update_statistics,
+)
 from jaxavoid.sim.soft import SoftStats, soft_step
 
 
@@ -235,11 +244,15 @@ def _contact(scenario: Scenario, obstacles: Obstacles, index, state: VehicleStat
 
 def sense(state: LoopState, scenario: Scenario, params: Params, config: SimConfig, index=None):
     """Step 1 of the loop (module docstring): the obstacles at step ``index`` (every row: the recorded row of a
-    recording, else the constant-velocity positions), the planner's :class:`~jaxavoid.planners.base.Situation`
+    recording, the carried positions and velocities with lane traffic, which :func:`advance` evaluated at this
+    step, else the constant-velocity positions), the planner's :class:`~jaxavoid.planners.base.Situation`
     (its K nearest rows when N > K) and the sub-target speed ṡ (eq 3–6). ``index`` defaults to the state's
     active-step count. Returns (situation, s_dot, obstacles)."""
     index = state.step if index is None else index
-    obstacles = obstacles_at(scenario, state.obstacle_position, index, config.dt)
+    if carries_obstacles(scenario):
+        obstacles = carried_obstacles(state, scenario)
+    else:
+        obstacles = obstacles_at(scenario, state.obstacle_position, index, config.dt)
     situation, s_dot = situation_of(scenario.path, state.subtarget_s, state.vehicle,
                                     planner_view(obstacles, state.vehicle.position, config),
                                     state.previous_direction, params)
@@ -262,7 +275,8 @@ def advance(state: LoopState, situation: Situation, s_dot, decision: Decision, o
                     config, index + 1)
     new_state = LoopState(vehicle=new_vehicle, obstacle_position=new_obstacles.position,
                           subtarget_s=state.subtarget_s + config.dt * s_dot, previous_direction=decision.direction,
-                          done=_ends(seen, config), step=state.step + 1)
+                          done=_ends(seen, config), step=state.step + 1,
+                          obstacle_velocity=new_obstacles.velocity if carries_obstacles(scenario) else None)
     return new_state, seen
 
 
@@ -327,6 +341,8 @@ def _cut_state_gradient(carry: Carry, cut) -> Carry:
     state = carry.state
     state = dataclasses.replace(state, vehicle=jax.tree_util.tree_map(stop, state.vehicle),
                                 obstacle_position=stop(state.obstacle_position),
+                                obstacle_velocity=None if state.obstacle_velocity is None
+                                else stop(state.obstacle_velocity),
                                 subtarget_s=stop(state.subtarget_s), previous_direction=stop(state.previous_direction))
     soft = carry.soft
     if soft is not None:
