@@ -143,8 +143,20 @@ def _assert_same_steps(expected, got, compare):
     assert np.array_equal(done, np.asarray(got[2]))
     alive = np.cumsum(np.cumsum(done, axis=2), axis=2) <= 1  # every step up to and including the first end
     assert np.all(alive.sum(axis=2) > 10)  # every episode runs a while
-    for x, y in zip(jax.tree_util.tree_leaves(expected), jax.tree_util.tree_leaves(got), strict=True):
-        x, y = np.asarray(x), np.asarray(y)
+    expected_leaves = dict(jax.tree_util.tree_flatten_with_path(expected)[0])
+    got_leaves = dict(jax.tree_util.tree_flatten_with_path(got)[0])
+    extra = set(got_leaves) - set(expected_leaves)
+    # lane traffic on one side only: its loop states also carry the obstacles' velocity, which must be what moved them
+    assert {jax.tree_util.keystr(path) for path in extra} <= {"[4].obstacle_velocity"}
+    for path in extra:
+        position = np.asarray(got_leaves[path[:1] + (jax.tree_util.GetAttrKey("obstacle_position"),)])
+        velocity = np.asarray(got_leaves[path])
+        both = alive[..., 1:] & ~done[..., :-1]  # steps t and t + 1 of a running episode
+        np.testing.assert_allclose(np.diff(position, axis=2)[both], SimConfig().dt * velocity[:, :, :-1][both],
+                                   rtol=0, atol=1e-5)
+    assert set(expected_leaves) <= set(got_leaves)
+    for key, x in expected_leaves.items():
+        x, y = np.asarray(x), np.asarray(got_leaves[key])
         if x.shape != y.shape:  # a leaf with obstacle rows: the padded rows are extra
             axis = next(i for i, (a, b) in enumerate(zip(x.shape, y.shape, strict=True)) if a != b)
             y = np.take(y, np.arange(x.shape[axis]), axis=axis)
