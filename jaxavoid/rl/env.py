@@ -21,8 +21,8 @@ reward settings in one call.
 
 The state holds the *index* of its bank row, not the scenario: the scenario (3.6 kB for a random road with its
 lane polylines) is read from the bank inside each step. Carried in the state, it was copied through every step of
-a rollout and selected leaf by leaf at every auto-reset, which cost more than the step itself (measured:
-``python sweeps/rl_throughput.py``, docs/learning.md).
+a rollout and selected leaf by leaf at every auto-reset, which a prototype measured as costing more than the
+step itself (the speed-up: docs/learning.md, ``python sweeps/rl_throughput.py``).
 """
 
 from __future__ import annotations
@@ -60,8 +60,8 @@ class EnvParams(environment.EnvParams):
     """Traced environment parameters: ``params`` (:class:`~jaxavoid.model.params.Params`, one set: the reward's
     η, β, r_g, … among them), ``bank`` (a batch of S scenarios, leading axis S), ``max_steps_in_episode``, and
     ``reset_pool``: None, or (initial :class:`LoopState`, observation (S, D)) of every bank row, built by
-    :meth:`AvoidEnv.with_reset_pool` from ``bank`` and ``params`` (rebuild it after changing either but the
-    reward, which neither depends on)."""
+    :meth:`AvoidEnv.with_reset_pool` from ``bank`` and ``params``: rebuild it after changing the bank or any
+    parameter but the reward (neither the initial state nor the observation depends on the reward)."""
 
     params: Params = None
     bank: Scenario = None
@@ -115,7 +115,8 @@ class AvoidEnv(environment.Environment[EnvState, EnvParams]):
     def with_reset_pool(self, params: EnvParams) -> EnvParams:
         """``params`` with the initial state and observation of every bank row precomputed (traceable): a reset then
         reads one row of the pool instead of computing an observation, which gymnax's auto-reset does at every step
-        of every environment. The same values as without the pool, bit for bit."""
+        of every environment. The same states as without the pool, bit for bit; the observations to float32
+        rounding (computed in another program)."""
         def initial(scenario):
             loop = initial_carry(scenario).state
             return loop, self._observe(loop, scenario, params)
