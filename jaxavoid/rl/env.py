@@ -105,11 +105,11 @@ class AvoidEnv(environment.Environment[EnvState, EnvParams]):
         """A uniformly drawn scenario of the bank and the loop's initial state: (obs (D,), state)."""
         index = jax.random.randint(key, (), 0, jax.tree_util.tree_leaves(params.bank)[0].shape[0])
         if params.reset_pool is None:
-            scenario = _row(params.bank, index)
+            scenario = params.bank[index]
             loop = initial_carry(scenario).state
             obs = self._observe(loop, scenario, params)
         else:
-            loop, obs = _row(params.reset_pool, index)
+            loop, obs = jax.tree_util.tree_map(lambda leaf: leaf[index], params.reset_pool)
         return obs, EnvState(time=jnp.zeros((), jnp.int32), loop=loop, index=index)
 
     def with_reset_pool(self, params: EnvParams) -> EnvParams:
@@ -151,7 +151,7 @@ class AvoidEnv(environment.Environment[EnvState, EnvParams]):
     @staticmethod
     def scenario_of(state: EnvState, params: EnvParams) -> Scenario:
         """The scenario ``state`` drives: row ``state.index`` of the bank."""
-        return _row(params.bank, state.index)
+        return params.bank[state.index]
 
     def is_terminated(self, state: EnvState, params: EnvParams):
         return state.loop.done
@@ -172,7 +172,3 @@ class AvoidEnv(environment.Environment[EnvState, EnvParams]):
 
     def state_space(self, params: EnvParams | None = None) -> Any:
         raise NotImplementedError("AvoidEnv's state is the loop's pytree; it has no gymnax space")
-
-
-def _row(batch, index):
-    return jax.tree_util.tree_map(lambda leaf: leaf[index], batch)
