@@ -105,9 +105,7 @@ class AvoidEnv(environment.Environment[EnvState, EnvParams]):
         """A uniformly drawn scenario of the bank and the loop's initial state: (obs (D,), state)."""
         index = jax.random.randint(key, (), 0, jax.tree_util.tree_leaves(params.bank)[0].shape[0])
         if params.reset_pool is None:
-            scenario = params.bank[index]
-            loop = initial_carry(scenario).state
-            obs = self._observe(loop, scenario, params)
+            loop, obs = self._start(params.bank[index], params)
         else:
             loop, obs = jax.tree_util.tree_map(lambda leaf: leaf[index], params.reset_pool)
         return obs, EnvState(time=jnp.zeros((), jnp.int32), loop=loop, index=index)
@@ -117,11 +115,12 @@ class AvoidEnv(environment.Environment[EnvState, EnvParams]):
         reads one row of the pool instead of computing an observation, which gymnax's auto-reset does at every step
         of every environment. The same states as without the pool, bit for bit; the observations to float32
         rounding (computed in another program)."""
-        def initial(scenario):
-            loop = initial_carry(scenario).state
-            return loop, self._observe(loop, scenario, params)
+        return params.replace(reset_pool=jax.vmap(lambda scenario: self._start(scenario, params))(params.bank))
 
-        return params.replace(reset_pool=jax.vmap(initial)(params.bank))
+    def _start(self, scenario: Scenario, params: EnvParams):
+        """(the loop's initial state, its observation) for one scenario: a reset's, or one row of the pool."""
+        loop = initial_carry(scenario).state
+        return loop, self._observe(loop, scenario, params)
 
     def step_env(self, key, state: EnvState, action, params: EnvParams):
         """One step of the loop with the decision of ``action`` (A,): (obs, state, reward, terminated, info)."""
