@@ -1,7 +1,7 @@
 """Why episodes fail on roads: each planner's collisions by what it hit and the lane it was in, and its timeouts by
 what stood ahead when the time ran out.
 
-    python sweeps/road_failures.py [--scenarios 1024] [--methods paper,apf,dwa]
+    python sweeps/road_failures.py [--scenarios 1024] [--methods paper,apf,dwa] [--horizon 400]
 
 On ``random_road(key(0), S, road=True)`` with default parameters, trajectories recorded. Obstacles are told apart as
 the generator makes them (:func:`jaxavoid.random_road`): at rest, *parked*; a radius below 0.7 m, *crossing* (the
@@ -77,19 +77,20 @@ def table(title: str, counts: collections.Counter, total: int) -> None:
 def main(argv=None) -> int:
     from road_outcomes import road_arguments  # the sibling script, on sys.path when this one runs as a script
 
-    count, methods = road_arguments(argv, __doc__.splitlines()[0], 1024, "paper,apf,dwa")
+    count, methods, horizon = road_arguments(argv, __doc__.splitlines()[0], 1024, "paper,apf,dwa")
     params = jaxavoid.Params()
     roads = jaxavoid.random_road(jax.random.key(0), count, road=True)
     kinds = obstacle_kinds(roads)
     closed = margin_closed(roads, params)
     valid = np.asarray(roads.obstacles.valid)
     width = float(params.planner.lane_width)
-    print(f"random_road(key(0), {count}, road=True), default parameters")
+    print(f"random_road(key(0), {count}, road=True), default parameters, {horizon} steps")
     print(f"roads with a margin-closed parked car: {int(closed.any(axis=1).sum())} "
           f"({100 * closed.any(axis=1).mean():.1f} %)")
     for method in methods:
         start = time.perf_counter()
-        episode = jaxavoid.evaluate(roads, params, jaxavoid.SimConfig(method=method, record=True))
+        episode = jaxavoid.evaluate(roads, params, jaxavoid.SimConfig(method=method, record=True,
+                                                                        horizon=horizon))
         metrics, trajectory = episode.metrics, episode.trajectory
         last = np.asarray(metrics.steps) - 1
         rows = np.arange(count)  # each episode's values at its last step: (S,) after [rows, last]

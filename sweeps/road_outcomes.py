@@ -1,9 +1,11 @@
 """Outcomes of every planner on random roads with their carriageway's edges, and how many roads parked cars close.
 
-    python sweeps/road_outcomes.py [--scenarios 4096] [--methods paper,apf,dwa,direct]
+    python sweeps/road_outcomes.py [--scenarios 4096] [--methods paper,apf,dwa,direct] [--horizon 400]
 
 Prints, per method, the success / collision / off-road / timeout rates on ``random_road(key(0), S, road=True)``
-with default parameters, then the number of roads on which obstacles at rest leave no gap of the vehicle's width
+with default parameters (``--horizon``: the episode's steps of Δt, SimConfig's 400 = 20 s by default; a longer one
+shows how many timeouts are slow cars rather than stuck ones, as ``road_time_budget.py`` does for several limits
+from one run), then the number of roads on which obstacles at rest leave no gap of the vehicle's width
 (:func:`jaxavoid.model.road.closed_by_parked`; moving obstacles are not counted), and each method's outcomes on
 the other roads. The closed roads stay in the first table's rates.
 """
@@ -11,6 +13,7 @@ the other roads. The closed roads stay in the first table's rates.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 
@@ -30,33 +33,40 @@ def closed_roads(scenarios, vehicle_radius: float) -> np.ndarray:
         scenarios.edges, obstacles.position, obstacles.radius, static, vehicle_radius))
 
 
-def road_arguments(argv, description: str, scenarios: int, methods: str) -> tuple[int, list[str]]:
-    """The road scripts' options: ``--scenarios S`` (≥ 1) and ``--methods a,b`` (known planners), with these
-    defaults; a bad value ends the script with one line and exit 2 (argparse)."""
+def road_arguments(argv, description: str, scenarios: int, methods: str) -> tuple[int, list[str], int]:
+    """The road scripts' options: ``--scenarios S`` (≥ 1), ``--methods a,b`` (known planners), with these
+    defaults, and ``--horizon H`` (≥ 1 steps, default SimConfig's); a bad value ends the script with one line and
+    exit 2 (argparse)."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--scenarios", type=int, default=scenarios, help=f"random roads (default {scenarios})")
     parser.add_argument("--methods", default=methods, help="comma-separated planners")
+    horizon = jaxavoid.SimConfig().horizon
+    parser.add_argument("--horizon", type=int, default=horizon, help=f"episode steps (default {horizon})")
     args = parser.parse_args(argv)
     if args.scenarios < 1:
         parser.error(f"--scenarios must be >= 1, got {args.scenarios}")
+    if args.horizon < 1:
+        parser.error(f"--horizon must be >= 1, got {args.horizon}")
     chosen = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = sorted(set(chosen) - set(jaxavoid.planners.METHODS))
     if unknown or not chosen:
         parser.error(f"--methods must list known planners {list(jaxavoid.planners.METHODS)}, got {args.methods!r}")
-    return args.scenarios, chosen
+    return args.scenarios, chosen, args.horizon
 
 
 def main(argv=None) -> int:
-    count, methods = road_arguments(argv, __doc__.splitlines()[0], 4096, "paper,apf,dwa,direct")
+    count, methods, horizon = road_arguments(argv, __doc__.splitlines()[0], 4096, "paper,apf,dwa,direct")
+    config = jaxavoid.SimConfig(horizon=horizon)
     roads = jaxavoid.random_road(jax.random.key(0), count, road=True)
     closed = closed_roads(roads, float(jaxavoid.Params().vehicle.radius))
-    print(f"random_road(key(0), {count}, road=True), default parameters; rates in %")
+    print(f"random_road(key(0), {count}, road=True), default parameters, {horizon} steps "
+          f"({horizon * config.dt:g} s); rates in %")
     print(f"roads closed by parked cars to the vehicle's disc: {int(closed.sum())} of {count} "
           f"({100 * closed.mean():.1f} %)")
     print(f"{'method':>7} {'roads':>6} {'success':>8} {'collision':>10} {'off-road':>9} {'timeout':>8}")
     for method in methods:
         start = time.perf_counter()
-        metrics = jaxavoid.evaluate(roads, jaxavoid.Params(), jaxavoid.SimConfig(method=method)).metrics
+        metrics = jaxavoid.evaluate(roads, jaxavoid.Params(), dataclasses.replace(config, method=method)).metrics
         outcomes = [np.asarray(getattr(metrics, name)) for name in ("success", "collision", "off_road", "timeout")]
         for label, rows in (("all", np.ones_like(closed)), ("open", ~closed)):
             if rows.any():

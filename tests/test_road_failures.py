@@ -39,3 +39,43 @@ def test_margin_closed_is_between_the_vehicles_corridor_and_the_rules(failures):
     assert closed[0, :5].tolist() == [False, False, True, True, False]
     moving = batch([[40.0, 1.5]], [[2.0, 0.0]], 1.0)  # the same room, but not at rest: not counted
     assert not failures.margin_closed(moving, jaxavoid.Params()).any()
+
+
+def test_road_scripts_take_a_horizon_and_refuse_a_bad_one(capsys):
+    outcomes = load_sweep("road_outcomes")
+    assert outcomes.road_arguments([], "d", 4096, "paper") == (4096, ["paper"], jaxavoid.SimConfig().horizon)
+    assert outcomes.road_arguments(["--horizon", "800", "--methods", "dwa,apf"], "d", 8, "paper") == (
+        8, ["dwa", "apf"], 800)
+    for bad in (["--horizon", "0"], ["--horizon", "-5"], ["--horizon", "x"]):
+        with pytest.raises(SystemExit) as stop:
+            outcomes.road_arguments(bad, "d", 8, "paper")
+        assert stop.value.code == 2
+        assert "--horizon" in capsys.readouterr().err
+
+
+def test_outcomes_within_a_limit_equal_a_run_at_that_horizon():
+    # The loop reads its horizon only as its scan's length, so cutting a 400-step run at 300 steps must give what
+    # a 300-step run gives: the same successes, collisions and departures, and timeouts for the rest.
+    budget = load_sweep("road_time_budget")
+    roads = jaxavoid.random_road(jax.random.key(2), 8, road=True)
+    long = jaxavoid.evaluate(roads, jaxavoid.Params(), jaxavoid.SimConfig(method="apf", horizon=400)).metrics
+    short = jaxavoid.evaluate(roads, jaxavoid.Params(), jaxavoid.SimConfig(method="apf", horizon=300)).metrics
+    within = budget.outcomes_within(long, 300)
+    for name in budget.OUTCOMES:
+        np.testing.assert_array_equal(within[name], np.asarray(getattr(short, name)), err_msg=name)
+    # Not vacuous: some episode that ends after step 300 of the long run is a timeout of the short one.
+    late = (np.asarray(long.steps) > 300) & ~np.asarray(long.timeout)
+    assert late.any() and within["timeout"][late].all()
+    assert np.asarray(short.success).any() or np.asarray(short.collision).any()
+
+
+def test_the_time_budget_refuses_limits_beyond_its_horizon(capsys):
+    budget = load_sweep("road_time_budget")
+    args, methods, limits = budget.parse(["--horizon", "600", "--limits", "10,30", "--methods", "paper,dwa"])
+    assert (args.horizon, methods, limits) == (600, ["paper", "dwa"], [10.0, 30.0])
+    for bad in (["--horizon", "600", "--limits", "31"], ["--limits", "0"], ["--limits", "ten"], ["--horizon", "0"],
+                ["--methods", "fast"]):
+        with pytest.raises(SystemExit) as stop:
+            budget.parse(bad)
+        assert stop.value.code == 2
+        assert "error" in capsys.readouterr().err
