@@ -420,7 +420,7 @@ def test_a_squeezable_parked_car_ahead_does_not_close_the_road():
     scene, params = _chain_scene(), ja.Params()
     state = scene.vehicle
     situation = ja.loop.situation_of(scene.path, scene.subtarget_s, state, scene.obstacles, state.heading, params)[0]
-    squeeze, squeezing, step_params, geometry = free_sectors.squeeze_rules(situation, params, scene.edges)
+    squeeze, squeezing, step_params, geometry = free_sectors.squeeze_rules(situation, params, scene.edges)[:4]
     assert bool(squeeze.squeezable[1]) and not bool(squeeze.active) and not bool(squeezing)
     judged = road_rules.lane_rules(situation, step_params, scene.edges, geometry, squeeze)[0]
     plain = road_rules.lane_rules(situation, step_params, scene.edges, geometry)[0]

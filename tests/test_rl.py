@@ -23,10 +23,6 @@ from jaxavoid.sim.loop import context_of, sense, step  # noqa: E402
 HORIZON = 400
 
 
-def _row(batch, index):
-    return jax.tree_util.tree_map(lambda leaf: leaf[index], batch)
-
-
 @pytest.fixture(scope="module")
 def roads():
     return random_road(jax.random.key(7), 12, road=True)
@@ -45,7 +41,7 @@ def test_env_step_equals_the_loop_step(roads):
     the loop's next state bit for bit and the same reward terms."""
     config = SimConfig(method="direct", record=True)
     env = AvoidEnv(roads, SimConfig())
-    scenario = _row(roads, 2)
+    scenario = roads[2]
     carry = _carry_after(scenario, 30, config)
     expected, record = jax.jit(lambda c: step(c, scenario, Params(), config))(carry)
     state = EnvState(time=jnp.asarray(30, jnp.int32), loop=carry.state, index=jnp.asarray(2, jnp.int32))
@@ -69,7 +65,7 @@ def test_a_scene_speed_limit_rules_the_env_step_as_it_rules_the_loop(roads):
                                                                                   4.0, jnp.float32)))
     config = SimConfig(method="direct", record=True)
     env = AvoidEnv(limited, SimConfig())
-    scenario = _row(limited, 2)
+    scenario = limited[2]
     params = scene_params(Params(), scenario.limits, scenario.vehicle.speed)
     carry = initial_carry(scenario)
     expected, _ = jax.jit(lambda c, p: step(c, scenario, p, config))(carry, params)
@@ -86,7 +82,7 @@ def _through_env(env, scenarios, choose, memory0):
     memory) -> (action, memory)``; frozen once terminated. Returns the metrics evaluate reports, from the env's
     side."""
     def one(index):
-        scenario = _row(env.default_params.bank, index)
+        scenario = env.default_params.bank[index]
         state = EnvState(time=jnp.zeros((), jnp.int32), loop=initial_carry(scenario).state, index=index)
 
         def body(carry, _):
@@ -185,7 +181,7 @@ def test_observation_layout(roads):
     """The documented entries, checked by hand on a built state: an obstacle 10 m straight ahead of a car on the
     path's start heading along it, the right edge 1.75 m − r_v away."""
     layout = PolicyLayout(obstacles=2)
-    scenario = _row(roads, 0)
+    scenario = roads[0]
     vehicle = scenario.vehicle
     heading = vehicle.heading
     ahead = jnp.stack([vehicle.x + 10.0 * jnp.cos(heading), vehicle.y + 10.0 * jnp.sin(heading)])

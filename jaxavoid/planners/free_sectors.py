@@ -373,8 +373,10 @@ def soft_sector_choice(position, heading, speed, obstacles: Obstacles, target_di
 
 def squeeze_rules(situation: Situation, params: Params, edges):
     """On a road: the squeeze plan (:func:`~jaxavoid.planners.road_rules.squeeze_plan`), whether the car squeezes
-    now, the parameters the rest of the decision sees (a safety margin per obstacle row) and the scene's
-    :func:`~jaxavoid.planners.road_rules.lane_geometry`, for the lane rules; (None, False, params, None) off road.
+    now, the parameters the rest of the decision sees (a safety margin per obstacle row), the scene's
+    :func:`~jaxavoid.planners.road_rules.lane_geometry`, for the lane rules, and the obstacle rows with ``params``
+    (the full safety margin, no road), which :func:`~jaxavoid.planners.road_rules.stuck_pass` reads too;
+    (None, False, params, None, None) off road.
 
     The car squeezes when a squeezable row is near ahead, the lane rules let it leave its lane (out of its lane, or
     gap acceptance with the full safety margin and the top speed capped at ``squeeze_speed`` allows the pass and,
@@ -386,7 +388,7 @@ def squeeze_rules(situation: Situation, params: Params, edges):
     keep their fitted margin, at least 0, at every step: with d_safe their room to the edge is below the corridor,
     and :func:`~jaxavoid.planners.road_rules.close_to_edges` would close every direction on that side."""
     if edges is None:
-        return None, False, params, None
+        return None, False, params, None, None
     state, obstacles = situation.state, situation.obstacles
     road = road_heading(edges, state.position, state.heading)
     geometry = lane_geometry(state.position, obstacles, params, edges, road)
@@ -401,7 +403,7 @@ def squeeze_rules(situation: Situation, params: Params, edges):
     leaves = gap.in_lane & ~(gap.allowed & ~fitted.closed)
     squeezing = squeeze.active & ~leaves & ~jnp.any(plain.sensed & ~squeeze.squeezable & held)
     kept = jnp.where(squeeze.passed, jnp.maximum(squeeze.margin, 0.0), params.planner.safety_margin)
-    return squeeze, squeezing, with_margin(params, jnp.where(squeezing, squeeze.margin, kept)), geometry
+    return squeeze, squeezing, with_margin(params, jnp.where(squeezing, squeeze.margin, kept)), geometry, plain
 
 
 def hard_decision(situation: Situation, own, params: Params, context: Context, config: SimConfig) -> Decision:
@@ -412,7 +414,7 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
     gap acceptance refuses to leave the lane, the lane line is the road's left edge (:mod:`~jaxavoid.planners.
     road_rules`)."""
     road, plain_params = context.edges, params
-    squeeze, squeezing, params, geometry = squeeze_rules(situation, params, road)
+    squeeze, squeezing, params, geometry, plain = squeeze_rules(situation, params, road)
     lane, situation = lane_rules(situation, params, road, geometry, squeeze)
     state = situation.state
     edges = road if lane is None else restricted_edges(road, lane.restrict, params)
@@ -426,7 +428,6 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
         direction = jnp.where(squeezing, squeeze.direction, direction)
         has_candidate = has_candidate | squeezing
         limit = jnp.where(squeezing, jnp.minimum(limit, params.planner.squeeze_speed), limit)
-        plain = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, plain_params)
         stuck, passes = stuck_pass(state.position, state.heading, situation.obstacles, plain_params, road, geometry,
                                    lane, plain)
         passes = passes & ~has_candidate
@@ -460,7 +461,7 @@ def relaxed_decision(situation: Situation, own, params: Params, context: Context
     with the lane's are blended by the soft gap acceptance's weight k (:func:`~jaxavoid.planners.road_rules.
     soft_restriction`): the controls linearly, the directions as unit vectors, h linearly."""
     edges, plain_params = context.edges, params
-    squeeze, squeezing, params, geometry = squeeze_rules(situation, params, edges)
+    squeeze, squeezing, params, geometry, plain = squeeze_rules(situation, params, edges)
     lane, situation = lane_rules(situation, params, edges, geometry, squeeze)
     soft, control = _relaxed_on(situation, params, config, edges, lane)
     if lane is not None:
@@ -482,7 +483,6 @@ def relaxed_decision(situation: Situation, own, params: Params, context: Context
         control = jax.tree_util.tree_map(lambda own, past: jnp.where(squeezing, past, own), control, passing)
         soft = dataclasses.replace(soft, direction=jnp.where(squeezing, squeeze.direction, soft.direction),
                                    has_weight=jnp.where(squeezing, 1.0, soft.has_weight))
-        plain = obstacle_rows(state.position, state.heading, state.speed, situation.obstacles, plain_params)
         stuck, passes = stuck_pass(state.position, state.heading, situation.obstacles, plain_params, edges,
                                    geometry, lane, plain)
         passes = passes & (soft.has_weight <= 0.5)  # the hard rule's "no candidate": a switch, as squeezing

@@ -389,9 +389,10 @@ def stuck_pass(position, heading, obstacles: Obstacles, params: Params, edges: R
     beside it. It passes when the lane is not kept (``lane.restrict``) and no other sensed row's step 1 interval
     (``plain``: the full safety margin, without the road's widening) holds the pass line's direction, as for
     squeezing. ``obstacles``: as the planner sees them after the lane rules; ``params``: before the squeeze's
-    margins; ``geometry``: the decision's :func:`lane_geometry`."""
+    margins; ``geometry``: the decision's :func:`lane_geometry`; ``plain`` may be the rows of the obstacles before
+    the lane rules (returning only hides rows: a row's interval does not depend on its validity)."""
     plan = squeeze_plan(position, obstacles, params, edges, geometry.direction, geometry, open_passages=True)
-    held = jnp.any(plain.sensed & ~plan.squeezable & holds_direction(plain, plan.direction - heading))
+    held = jnp.any(plain.sensed & obstacles.valid & ~plan.squeezable & holds_direction(plain, plan.direction - heading))
     return plan, plan.active & ~lane.restrict & ~held
 
 
