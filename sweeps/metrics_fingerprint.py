@@ -74,7 +74,8 @@ def main() -> int:
     args = parser.parse_args()
     arrays = fingerprint(args.road)
     if args.save:
-        np.savez_compressed(args.save, **arrays)
+        with open(args.save, "wb") as file:  # a file object: NumPy would append ".npz" to a name without it
+            np.savez_compressed(file, **arrays)
         print(f"saved {len(arrays)} metric arrays to {args.save}")
         return 0
     before = dict(np.load(args.against))
