@@ -1457,7 +1457,7 @@ def simulate(
 # spec "Road edges", DWA: the dynamic-window planner's samples, with and without edges
 # ----------------------------------------------------------------------------------------------
 DWA_PARAMS = {
-    "heading_weight": 1.0,  # 1/rad, w_h
+    "heading_weight": 0.5,  # 1/rad, w_h
     "clearance_weight": 0.5,  # 1/m, w_c
     "speed_weight": 0.1,  # s/m, w_v
     "clearance_cap": 1.0,  # m

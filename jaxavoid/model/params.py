@@ -175,7 +175,7 @@ class DWAParams:
     addition, steering effort; samples whose predicted path collides are refused. Sample counts are static
     (``SimConfig.dwa_samples``)."""
 
-    heading_weight: Any = _param(1.0, NON_NEGATIVE, "1/rad", "weight of the final heading error to the sub-target")
+    heading_weight: Any = _param(0.5, NON_NEGATIVE, "1/rad", "weight of the final heading error to the sub-target")
     clearance_weight: Any = _param(0.5, NON_NEGATIVE, "1/m", "weight of the predicted clearance (capped)")
     speed_weight: Any = _param(0.1, NON_NEGATIVE, "s/m", "weight of the final speed")
     clearance_cap: Any = _param(1.0, POSITIVE, "m", "clearance beyond this earns nothing more")

@@ -77,6 +77,14 @@ K = ``config.dwa_prediction_steps``, T = ``params.dwa.prediction_time`` and h = 
    out (key 1, edges): 0 52.6 / 3.1 / 1.0 / 43.3 %, 0.1 56.3 / 3.0 / 1.1 / 39.6 %; without edges (key 0) both
    91.4 / 1.2 / 0 / 7.4 %.
 
+   The heading weight w_h = 0.5 rad⁻¹ (``heading_weight``; 1 before) was chosen on the same roads: w_h = 1
+   53.3 / 2.9 / 1.3 / 42.5 %, 0.7 56.3 / 3.1 / 1.3 / 39.3 %, 0.5 58.8 / 2.7 / 1.3 / 37.2 % (4,096 roads with edges);
+   on the first 1,024 of them 0.3 gives 60.0 / 2.5 / 2.6 / 34.9 %, past the road's 2 % off-road limit (0.5: 58.2 /
+   2.7 / 2.0 / 37.1 %). A lighter heading term lets the clearance and speed terms pick the sample that keeps moving
+   past a parked car instead of the one that faces the sub-target and brakes. Without edges (first 1,024 roads) 1:
+   91.2 / 1.4 / 0 / 7.4 %, 0.5: 92.6 / 1.2 / 0 / 6.2 %; held out (``random_road(key(1), 1024)``): with edges 57.6 /
+   3.0 / 1.3 / 38.1 → 62.7 / 3.4 / 1.0 / 32.9 %, without 92.4 / 1.1 / 0 / 6.5 → 94.1 / 0.7 / 0 / 5.2 %.
+
    On a road (edges given, step 6) the score also loses w_e·t^e_m (``edge_weight``), t^e_m the sample's predicted
    time off the road. Colliding samples score −inf; the best sample wins (``argmax``: among exact ties the first
    in sample order, i.e. the lowest acceleration and then the leftmost steering rate, like the paper planner's
