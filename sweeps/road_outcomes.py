@@ -33,15 +33,20 @@ def closed_roads(scenarios, vehicle_radius: float) -> np.ndarray:
         scenarios.edges, obstacles.position, obstacles.radius, static, vehicle_radius))
 
 
-def road_arguments(argv, description: str, scenarios: int, methods: str) -> tuple[int, list[str], int]:
-    """The road scripts' options: ``--scenarios S`` (≥ 1), ``--methods a,b`` (known planners), with these
-    defaults, and ``--horizon H`` (≥ 1 steps, default SimConfig's); a bad value ends the script with one line and
-    exit 2 (argparse)."""
+def road_parser(description: str, scenarios: int, methods: str, horizon: int | None = None):
+    """The road scripts' shared options, with these defaults: ``--scenarios S``, ``--methods a,b`` and
+    ``--horizon H`` (steps; default SimConfig's). A script adds its own, then calls :func:`road_options`."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--scenarios", type=int, default=scenarios, help=f"random roads (default {scenarios})")
     parser.add_argument("--methods", default=methods, help="comma-separated planners")
-    horizon = jaxavoid.SimConfig().horizon
+    horizon = jaxavoid.SimConfig().horizon if horizon is None else horizon
     parser.add_argument("--horizon", type=int, default=horizon, help=f"episode steps (default {horizon})")
+    return parser
+
+
+def road_options(parser, argv):
+    """(args, methods): ``argv`` parsed, S ≥ 1, H ≥ 1 and known planners checked; a bad value ends the script
+    with one line and exit 2 (argparse)."""
     args = parser.parse_args(argv)
     if args.scenarios < 1:
         parser.error(f"--scenarios must be >= 1, got {args.scenarios}")
@@ -51,6 +56,12 @@ def road_arguments(argv, description: str, scenarios: int, methods: str) -> tupl
     unknown = sorted(set(chosen) - set(jaxavoid.planners.METHODS))
     if unknown or not chosen:
         parser.error(f"--methods must list known planners {list(jaxavoid.planners.METHODS)}, got {args.methods!r}")
+    return args, chosen
+
+
+def road_arguments(argv, description: str, scenarios: int, methods: str) -> tuple[int, list[str], int]:
+    """(S, methods, H) from :func:`road_parser`'s options alone."""
+    args, chosen = road_options(road_parser(description, scenarios, methods), argv)
     return args.scenarios, chosen, args.horizon
 
 

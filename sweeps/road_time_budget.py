@@ -19,13 +19,13 @@ that succeed only after the default limit lost their time (:func:`stop_context`)
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 import time
 
 import jax
 import numpy as np
+from road_outcomes import road_options, road_parser  # the sibling script (sweeps/ on sys.path)
 
 import jaxavoid
 
@@ -70,22 +70,13 @@ def stop_context(episode, roads, limit: int, dt: float) -> str:
 
 
 def parse(argv):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenarios", type=int, default=4096, help="random roads (default 4096)")
-    parser.add_argument("--methods", default="paper,apf,dwa", help="comma-separated planners")
-    parser.add_argument("--horizon", type=int, default=800, help="the longest limit, steps (default 800 = 40 s)")
+    """(args, methods, limits in s): :func:`road_outcomes.road_options` (the longest limit as ``--horizon``, 800
+    steps by default) and ``--limits``, each in (0, horizon]; a bad value ends the script with exit 2."""
+    parser = road_parser(__doc__.splitlines()[0], 4096, "paper,apf,dwa", 800)
     parser.add_argument("--limits", default="10,15,20,25,30,40", help="limits to report, s (default 10,...,40)")
     parser.add_argument("--plot", help="write the figure here (PNG)")
     parser.add_argument("--stops", action="store_true", help="where the late successes stood still")
-    args = parser.parse_args(argv)
-    if args.scenarios < 1:
-        parser.error(f"--scenarios must be >= 1, got {args.scenarios}")
-    if args.horizon < 1:
-        parser.error(f"--horizon must be >= 1, got {args.horizon}")
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    unknown = sorted(set(methods) - set(jaxavoid.planners.METHODS))
-    if unknown or not methods:
-        parser.error(f"--methods must list known planners {list(jaxavoid.planners.METHODS)}, got {args.methods!r}")
+    args, methods = road_options(parser, argv)
     dt = jaxavoid.SimConfig().dt
     try:
         limits = [float(x) for x in args.limits.split(",") if x.strip()]
