@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxavoid
+from jaxavoid.model.metrics import OUTCOMES
 from jaxavoid.model.road import obstacle_room, road_heading, side_edge_distances
 
 CROSSING_RADIUS = 0.7  # m: between the generator's pedestrians and cyclists (≤ 0.6) and its cars (≥ 0.8)
@@ -97,8 +98,7 @@ def main(argv=None) -> int:
         x, y = np.asarray(trajectory.vehicle.x)[rows, last], np.asarray(trajectory.vehicle.y)[rows, last]
         speed = np.asarray(trajectory.vehicle.speed)[rows, last]
         lane = lanes(roads, np.stack([x, y], axis=-1), width)
-        outcomes = {name: np.asarray(getattr(metrics, name)) for name in ("success", "collision", "off_road",
-                                                                          "timeout")}
+        outcomes = {name: np.asarray(getattr(metrics, name)) for name in OUTCOMES}
         print(f"\n{method}: " + ", ".join(f"{name} {100 * value.mean():.1f} %" for name, value in outcomes.items())
               + f" ({time.perf_counter() - start:.0f} s)")
         hit = np.asarray(metrics.collision_obstacle)

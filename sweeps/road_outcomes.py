@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxavoid
+from jaxavoid.model.metrics import OUTCOMES
 from jaxavoid.model.road import closed_by_parked
 
 
@@ -78,7 +79,7 @@ def main(argv=None) -> int:
     for method in methods:
         start = time.perf_counter()
         metrics = jaxavoid.evaluate(roads, jaxavoid.Params(), dataclasses.replace(config, method=method)).metrics
-        outcomes = [np.asarray(getattr(metrics, name)) for name in ("success", "collision", "off_road", "timeout")]
+        outcomes = [np.asarray(getattr(metrics, name)) for name in OUTCOMES]
         for label, rows in (("all", np.ones_like(closed)), ("open", ~closed)):
             if rows.any():
                 rates = " ".join(f"{100 * outcome[rows].mean():>{w}.1f}"

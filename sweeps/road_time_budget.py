@@ -28,8 +28,7 @@ import numpy as np
 from road_outcomes import road_options, road_parser  # the sibling script (sweeps/ on sys.path)
 
 import jaxavoid
-
-OUTCOMES = ("success", "collision", "off_road", "timeout")
+from jaxavoid.model.metrics import OUTCOMES
 
 
 def outcomes_within(metrics, limit: int) -> dict[str, np.ndarray]:
