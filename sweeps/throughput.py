@@ -4,6 +4,7 @@
     python sweeps/throughput.py --quick    # small sizes and 100-step episodes, a smoke run
     python sweeps/throughput.py --json     # ... and a last line holding a JSON object of the headline figures
     python sweeps/throughput.py --recorded-only [--commonroad DIR]   # only the recorded-traffic section
+    python sweeps/throughput.py --profile  # where one step's time goes, by function (own and inclusive shares)
 
 For every planner (``paper``, ``apf``, ``dwa``), batch size and obstacle capacity it reports vehicle-steps per
 second of the whole closed loop (planner, dynamics, reward, metrics; metrics only, no trajectory recording) and the
@@ -207,15 +208,17 @@ def reference_comparison(count: int, horizon: int):
     return count * horizon / elapsed, agree, count
 
 
-def profile_step(batch: int = 4096, horizon: int = 100, method: str = "paper", road: bool = True
-                 ) -> list[tuple[str, float, float]]:
+def profile_step(batch: int = 4096, horizon: int = 100, method: str = "paper", road: bool = True):
     """Where the time of one closed-loop step goes: XLA's own trace of every compiled kernel (``jax.profiler``) of
-    ``evaluate`` on one CPU device, each kernel attributed to the jaxavoid function of its root operation (from the
-    stack frames XLA keeps in the optimised HLO; a kernel also computes the cheap producers XLA fused into it, which
-    may come from other functions). Runs in a fresh interpreter, since the HLO dump must be asked for before JAX
-    starts. Returns (function, µs per step, share of the step) rows, largest first; the profiler slows every kernel
-    a little, so the shares are the figure to read. ``road``: the roads with their edges (the default, as the main
-    figure)."""
+    ``evaluate`` on one CPU device, each kernel attributed through the stack frames XLA keeps in the optimised HLO
+    to the jaxavoid functions its root operation was built in (a kernel also computes the cheap producers XLA
+    fused into it, which may come from other functions). Runs in a fresh interpreter, since the HLO dump must be
+    asked for before JAX starts. ``road``: the roads with their edges (the default, as the main figure).
+
+    Returns (own, inclusive): two lists of (function, µs per step, share of the step) rows, largest first. *Own*
+    charges each kernel to the innermost jaxavoid function (the shares sum to 1); *inclusive* charges it to every
+    jaxavoid function on its call stack, so a stage (``free_sectors.squeeze_rules``) holds all it calls. The profiler
+    slows every kernel a little, so the shares are the figure to read."""
     with tempfile.TemporaryDirectory() as directory:
         env = dict(os.environ, JAXAVOID_CPU_DEVICES="1",
                    XLA_FLAGS=f"--xla_dump_to={directory}/hlo --xla_dump_hlo_as_text "
@@ -240,19 +243,36 @@ def profile_step(batch: int = 4096, horizon: int = 100, method: str = "paper", r
             if event.get("ph") == "X":
                 kernel_seconds[event["name"]] = kernel_seconds.get(event["name"], 0.0) + 1e-6 * event["dur"]
         with open(hlo[0]) as handle:
-            owners = kernel_owners(handle.read())
-    per_function = {}
-    for kernel, owner in owners.items():
-        per_function[owner] = per_function.get(owner, 0.0) + kernel_seconds.get(kernel, 0.0)
-    total = sum(per_function.values())
-    rows = [(name, 1e6 * seconds / horizon, seconds / total) for name, seconds in per_function.items() if seconds]
-    return sorted(rows, key=lambda row: -row[1])
+            stacks = kernel_stacks(handle.read())
+    own, inclusive = {}, {}
+    for kernel, stack in stacks.items():
+        seconds = kernel_seconds.get(kernel, 0.0)
+        own[stack[0]] = own.get(stack[0], 0.0) + seconds
+        for name in dict.fromkeys(stack):  # a recursive stack counts a function once
+            inclusive[name] = inclusive.get(name, 0.0) + seconds
+    total = sum(own.values())
+
+    def rows(per_function):
+        listed = [(name, 1e6 * seconds / horizon, seconds / total) for name, seconds in per_function.items()
+                  if seconds and name != OTHER]
+        return sorted(listed, key=lambda row: -row[1])
+
+    other = own.get(OTHER, 0.0)
+    return rows(own) + ([(OTHER, 1e6 * other / horizon, other / total)] if other else []), rows(inclusive)
 
 
-def kernel_owners(hlo_text: str) -> dict[str, str]:
-    """Map each instruction of an optimised HLO module (its text dump) to "module.function" of the innermost
-    jaxavoid frame of the operation it was built from, via the module's FileNames / FunctionNames / FileLocations /
-    StackFrames tables."""
+OTHER = "(other)"
+
+
+def kernel_stacks(hlo_text: str) -> dict[str, list[str]]:
+    """Map each instruction of an optimised HLO module (its text dump) to the "module.function" names of the
+    jaxavoid frames of the operation it was built from, innermost first (``[OTHER]`` when none is jaxavoid's), via
+    the module's FileNames / FunctionNames / FileLocations / StackFrames tables.
+
+    The text dump writes each frame's parent one above its number: ``parent_frame_id=p`` names frame p − 1, and 1
+    a frame without one (the dump's first frame, the outermost call, is written with 1). Read as frame p itself, the
+    parents went astray: a lane car's placement (``traffic.lane_obstacles``) became its own caller instead of
+    ``carry.initial_carry``."""
     def table(title):
         block = re.search(rf"^{title}\n(.*?)(?:\n\n|\Z)", hlo_text, re.S | re.M)
         return dict(re.findall(r"^(\d+) (.*)$", block.group(1), re.M)) if block else {}
@@ -261,22 +281,22 @@ def kernel_owners(hlo_text: str) -> dict[str, str]:
     functions = {k: v.strip('"') for k, v in table("FunctionNames").items()}
     locations = {k: re.search(r"file_name_id=(\d+) function_name_id=(\d+)", v).groups()
                  for k, v in table("FileLocations").items()}
-    frames = {k: re.search(r"file_location_id=(\d+) parent_frame_id=(\d+)", v).groups()
-              for k, v in table("StackFrames").items()}
+    frames = {int(k): (m.group(1), int(m.group(2) or 0)) for k, v in table("StackFrames").items()
+              for m in [re.search(r"file_location_id=(\d+)(?: parent_frame_id=(\d+))?", v)]}
 
-    def owner(frame):
-        seen = set()
+    def stack(frame):
+        names, seen = [], set()
         while frame in frames and frame not in seen:
             seen.add(frame)
             location, parent = frames[frame]
             file_id, function_id = locations[location]
             path = files.get(file_id, "")
             if f"{os.sep}jaxavoid{os.sep}" in path:
-                return f"{os.path.splitext(os.path.basename(path))[0]}.{functions.get(function_id, '?')}"
-            frame = parent
-        return "(other)"
+                names.append(f"{os.path.splitext(os.path.basename(path))[0]}.{functions.get(function_id, '?')}")
+            frame = parent - 1
+        return names or [OTHER]
 
-    return {name: owner(frame) for name, frame in
+    return {name: stack(int(frame)) for name, frame in
             re.findall(r"^\s*(?:ROOT )?%([\w.-]+) = .*?stack_frame_id=(\d+)", hlo_text, re.M)}
 
 
@@ -293,11 +313,14 @@ def main(argv=None) -> int:
                         help="also time the CommonRoad files of DIR in the recorded-traffic section")
     args = parser.parse_args(argv)
     if args.profile:
+        own, inclusive = profile_step()
         print("where one closed-loop step goes: paper method, batch 4096, 8 obstacles, road edges, one CPU device, "
-              "XLA's kernel trace attributed to the jaxavoid function of each kernel")
-        for name, microseconds, share in profile_step():
-            if share >= 0.005:
-                print(f"  {name:<40} {microseconds:8.1f} us/step {100 * share:5.1f} %")
+              "XLA's kernel trace attributed to the jaxavoid functions of each kernel")
+        for title, rows in (("own (innermost function)", own), ("inclusive (every function on the stack)", inclusive)):
+            print(title)
+            for name, microseconds, share in rows:
+                if share >= 0.005:
+                    print(f"  {name:<48} {microseconds:8.1f} us/step {100 * share:5.1f} %")
         return 0
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = sorted(set(methods) - set(METHODS))

@@ -42,8 +42,9 @@ def test_quick_run_reports_every_headline_figure_and_agrees_with_numpy():
     assert all(row["vehicle_steps_per_s"] > 0 and row["planner_obstacles"] == 16 for row in summary["recorded_rows"])
 
 
-# A hand-made module: %a comes from free_gaps (frame 2, whose parent is analyse_sectors), %b from a frame outside
-# the package whose parent is blocked_intervals, %c from outside the package only.
+# A hand-made module, its frames written as XLA's text dump writes them (parent_frame_id one above the parent's
+# number, 1 for none): %a comes from free_gaps (frame 2) called by analyse_sectors (frame 1); %b from a frame outside
+# the package (4) called by blocked_intervals (3), itself called by analyse_sectors; %c from outside the package only.
 HLO = """HloModule test
 
 FileNames
@@ -64,10 +65,10 @@ FileLocations
 
 StackFrames
 1 {file_location_id=1 parent_frame_id=1}
-2 {file_location_id=2 parent_frame_id=1}
-3 {file_location_id=4 parent_frame_id=3}
-4 {file_location_id=3 parent_frame_id=3}
-5 {file_location_id=3 parent_frame_id=5}
+2 {file_location_id=2 parent_frame_id=2}
+3 {file_location_id=4 parent_frame_id=2}
+4 {file_location_id=3 parent_frame_id=4}
+5 {file_location_id=3 parent_frame_id=1}
 
 ENTRY %main {
   %a = f32[4]{0} fusion(%p), kind=kLoop, calls=%f, metadata={op_name="x" stack_frame_id=2}
@@ -77,13 +78,23 @@ ENTRY %main {
 """
 
 
-def test_kernel_owners_walks_to_the_innermost_package_frame(throughput):
-    assert throughput.kernel_owners(HLO) == {"a": "sectors.free_gaps", "b": "sectors.blocked_intervals",
-                                             "c": "(other)"}
+def test_kernel_stacks_walk_every_package_frame_innermost_first(throughput):
+    assert throughput.kernel_stacks(HLO) == {"a": ["sectors.free_gaps", "sectors.analyse_sectors"],
+                                             "b": ["sectors.blocked_intervals", "sectors.analyse_sectors"],
+                                             "c": ["(other)"]}
 
 
 def test_profile_shares_cover_the_step_and_name_the_planner(throughput):
-    rows = throughput.profile_step(batch=16, horizon=5)
-    assert sum(share for _, _, share in rows) == pytest.approx(1.0)
-    assert all(microseconds > 0 for _, microseconds, _ in rows)
-    assert {"free_sectors.free_gaps", "free_sectors.blocked_intervals"} <= {name for name, _, _ in rows}
+    own, inclusive = throughput.profile_step(batch=16, horizon=5)
+    assert sum(share for _, _, share in own) == pytest.approx(1.0)
+    assert all(microseconds > 0 for _, microseconds, _ in own + inclusive)
+    assert {"free_sectors.free_gaps", "free_sectors.blocked_intervals"} <= {name for name, _, _ in own}
+    # A real dump's stacks: every kernel built in the package runs inside the jitted evaluation, so its inclusive
+    # share is all but what no package frame owns; a function's inclusive share is at least its own.
+    other = sum(share for name, _, share in own if name == "(other)")
+    shares = {name: share for name, _, share in inclusive}
+    assert shares["loop._evaluate_unchecked"] == pytest.approx(1.0 - other)
+    for name, _, share in own:
+        if name != "(other)":
+            assert shares[name] >= share - 1e-12, name
+    assert shares["free_sectors.hard_decision"] >= shares["free_sectors.analyse_sectors"] > 0
