@@ -2,6 +2,7 @@
 
     python sweeps/rl_throughput.py           # 4,096 environments, road edges on; PPO at the train defaults
     python sweeps/rl_throughput.py --quick   # small sizes, a smoke run
+    python sweeps/rl_throughput.py --profile # where one environment step goes, by function
 
 1. ``AvoidEnv`` under ``vmap`` (gymnax's ``step``, auto-reset included, from the reset pool as in training), random
    actions in [−1, 1], road edges on:
@@ -15,9 +16,12 @@ Prints a table and a last line with a JSON object of the figures.
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import os
 import statistics
+import sys
+import tempfile
 import time
 
 import jax
@@ -28,9 +32,13 @@ from jaxavoid.planners.policy import PolicyLayout
 from jaxavoid.rl.env import AvoidEnv
 from jaxavoid.rl.ppo import PPOConfig, make_train
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from throughput import attribute, kernel_stacks, kernel_times, print_profile, shares  # noqa: E402  (a sibling script)
 
-def env_throughput(envs: int, steps: int, repeats: int, action: str) -> tuple[float, float]:
-    """(compile s, steps/s) of ``envs`` environments × ``steps`` random-action steps."""
+
+def env_rollout(envs: int, steps: int, action: str):
+    """The jitted rollout that section 1 times: key -> (steps,) sums of reward and an observation entry, of
+    ``envs`` environments × ``steps`` random-action steps."""
     env = AvoidEnv(jaxavoid.random_road(jax.random.key(0), 1024, road=True), layout=PolicyLayout(action=action))
     params = jax.jit(env.with_reset_pool)(env.default_params)  # as PPO steps it: resets read the pool
     size = env.layout.action_size
@@ -48,6 +56,12 @@ def env_throughput(envs: int, steps: int, repeats: int, action: str) -> tuple[fl
 
         return jax.lax.scan(body, state, jax.random.split(key, steps))[1]
 
+    return run
+
+
+def env_throughput(envs: int, steps: int, repeats: int, action: str) -> tuple[float, float]:
+    """(compile s, steps/s) of ``envs`` environments × ``steps`` random-action steps."""
+    run = env_rollout(envs, steps, action)
     start = time.perf_counter()
     jax.block_until_ready(run(jax.random.PRNGKey(0)))
     compile_s = time.perf_counter() - start
@@ -57,6 +71,25 @@ def env_throughput(envs: int, steps: int, repeats: int, action: str) -> tuple[fl
         jax.block_until_ready(run(jax.random.PRNGKey(repeat + 1)))
         times.append(time.perf_counter() - start)
     return compile_s, envs * steps / statistics.median(times)
+
+
+def profile_env(envs: int, steps: int, action: str = "direction"):
+    """Where one environment step goes: XLA's trace of the kernels of :func:`env_rollout` (one run after compiling),
+    attributed to the jaxavoid functions of each kernel as ``throughput.py --profile`` does
+    (:func:`throughput.kernel_stacks`). Returns (own, inclusive) rows of (function, µs per step, share)."""
+    run = env_rollout(envs, steps, action)
+    key = jax.random.PRNGKey(1)
+    jax.block_until_ready(run(key))
+    with tempfile.TemporaryDirectory() as directory:
+        with jax.profiler.trace(directory):
+            jax.block_until_ready(run(key))
+        trace = glob.glob(os.path.join(directory, "**", "*.trace.json.gz"), recursive=True)
+        if not trace:
+            raise RuntimeError(f"no profile was written under {directory}")
+        kernel_seconds = kernel_times(trace[0])
+    own, inclusive = attribute(kernel_seconds, kernel_stacks(run.lower(key).compile().as_text()))
+    total = sum(own.values())
+    return shares(own, total, steps), shares(inclusive, total, steps)
 
 
 def ppo_throughput(config: PPOConfig, updates: int, repeats: int) -> tuple[float, float]:
@@ -83,7 +116,15 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--updates", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--profile", action="store_true",
+                        help="only where one environment step goes, by function (own and inclusive shares)")
     args = parser.parse_args()
+    if args.profile:
+        own, inclusive = profile_env(args.envs, args.steps)
+        print(f"where one environment step goes: {args.envs} envs, random direction actions, road on, reset pool, "
+              "XLA's kernel trace attributed to the jaxavoid functions of each kernel")
+        print_profile(own, inclusive)
+        return
     envs, steps, updates, repeats = (64, 10, 1, 1) if args.quick else (args.envs, args.steps, args.updates,
                                                                        args.repeats)
     config = PPOConfig() if not args.quick else PPOConfig(num_envs=16, num_steps=16, bank_size=16)

@@ -236,38 +236,60 @@ def profile_step(batch: int = 4096, horizon: int = 100, method: str = "paper", r
         hlo = glob.glob(os.path.join(directory, "hlo", "*cpu_after_optimizations.txt"))
         if not trace or not hlo:
             raise RuntimeError(f"no profile was written under {directory}")
-        with gzip.open(trace[0]) as handle:
-            events = json.load(handle)["traceEvents"]
-        kernel_seconds = {}
-        for event in events:
-            if event.get("ph") == "X":
-                kernel_seconds[event["name"]] = kernel_seconds.get(event["name"], 0.0) + 1e-6 * event["dur"]
+        kernel_seconds = kernel_times(trace[0])
         with open(hlo[0]) as handle:
             stacks = kernel_stacks(handle.read())
+    own, inclusive = attribute(kernel_seconds, stacks)
+    total = sum(own.values())
+    return shares(own, total, horizon), shares(inclusive, total, horizon)
+
+
+def print_profile(own, inclusive) -> None:
+    """Print :func:`profile_step`'s two tables, rows of at least 0.5 %."""
+    for title, rows in (("own (innermost function)", own), ("inclusive (every function on the stack)", inclusive)):
+        print(title)
+        for name, microseconds, share in rows:
+            if share >= 0.005:
+                print(f"  {name:<48} {microseconds:8.1f} us/step {100 * share:5.1f} %")
+
+
+def attribute(kernel_seconds: dict[str, float], stacks: dict[str, list[str]]):
+    """(own, inclusive) seconds per function of a profile: each kernel's time charged to the first name of its
+    :func:`kernel_stacks` entry, and to every name on it (a recursive stack counts a function once)."""
     own, inclusive = {}, {}
     for kernel, stack in stacks.items():
         seconds = kernel_seconds.get(kernel, 0.0)
         own[stack[0]] = own.get(stack[0], 0.0) + seconds
-        for name in dict.fromkeys(stack):  # a recursive stack counts a function once
+        for name in dict.fromkeys(stack):
             inclusive[name] = inclusive.get(name, 0.0) + seconds
-    total = sum(own.values())
+    return own, inclusive
 
-    def rows(per_function):
-        listed = [(name, 1e6 * seconds / horizon, seconds / total) for name, seconds in per_function.items()
-                  if seconds and name != OTHER]
-        return sorted(listed, key=lambda row: -row[1])
 
-    other = own.get(OTHER, 0.0)
-    return rows(own) + ([(OTHER, 1e6 * other / horizon, other / total)] if other else []), rows(inclusive)
+def shares(per_function: dict[str, float], total: float, steps: int) -> list[tuple[str, float, float]]:
+    """(function, µs per step, share of ``total``) rows, largest first, functions without time left out."""
+    listed = [(name, 1e6 * seconds / steps, seconds / total) for name, seconds in per_function.items() if seconds]
+    return sorted(listed, key=lambda row: -row[1])
 
 
 OTHER = "(other)"
 
 
+def kernel_times(trace_file: str) -> dict[str, float]:
+    """Seconds per kernel name in a ``jax.profiler`` trace (its ``*.trace.json.gz``), summed over its runs."""
+    with gzip.open(trace_file) as handle:
+        events = json.load(handle)["traceEvents"]
+    seconds = {}
+    for event in events:
+        if event.get("ph") == "X":
+            seconds[event["name"]] = seconds.get(event["name"], 0.0) + 1e-6 * event["dur"]
+    return seconds
+
+
 def kernel_stacks(hlo_text: str) -> dict[str, list[str]]:
     """Map each instruction of an optimised HLO module (its text dump) to the "module.function" names of the
-    jaxavoid frames of the operation it was built from, innermost first (``[OTHER]`` when none is jaxavoid's), via
-    the module's FileNames / FunctionNames / FileLocations / StackFrames tables.
+    jaxavoid frames of the operation it was built from, innermost first (``[OTHER]`` when it has no frame), via
+    the module's FileNames / FunctionNames / FileLocations / StackFrames tables. An operation built outside the
+    package (gymnax's auto-reset, a random draw) is named by its innermost frame in parentheses, ``(file.function)``.
 
     The text dump writes each frame's parent one above its number: ``parent_frame_id=p`` names frame p − 1, and 1
     a frame without one (the dump's first frame, the outermost call, is written with 1). Read as frame p itself, the
@@ -285,16 +307,19 @@ def kernel_stacks(hlo_text: str) -> dict[str, list[str]]:
               for m in [re.search(r"file_location_id=(\d+)(?: parent_frame_id=(\d+))?", v)]}
 
     def stack(frame):
-        names, seen = [], set()
+        names, outside, seen = [], None, set()
         while frame in frames and frame not in seen:
             seen.add(frame)
             location, parent = frames[frame]
             file_id, function_id = locations[location]
             path = files.get(file_id, "")
+            name = f"{os.path.splitext(os.path.basename(path))[0]}.{functions.get(function_id, '?')}"
             if f"{os.sep}jaxavoid{os.sep}" in path:
-                names.append(f"{os.path.splitext(os.path.basename(path))[0]}.{functions.get(function_id, '?')}")
+                names.append(name)
+            elif outside is None and not names:
+                outside = f"({name})"
             frame = parent - 1
-        return names or [OTHER]
+        return names or [outside or OTHER]
 
     return {name: stack(int(frame)) for name, frame in
             re.findall(r"^\s*(?:ROOT )?%([\w.-]+) = .*?stack_frame_id=(\d+)", hlo_text, re.M)}
@@ -316,11 +341,7 @@ def main(argv=None) -> int:
         own, inclusive = profile_step()
         print("where one closed-loop step goes: paper method, batch 4096, 8 obstacles, road edges, one CPU device, "
               "XLA's kernel trace attributed to the jaxavoid functions of each kernel")
-        for title, rows in (("own (innermost function)", own), ("inclusive (every function on the stack)", inclusive)):
-            print(title)
-            for name, microseconds, share in rows:
-                if share >= 0.005:
-                    print(f"  {name:<48} {microseconds:8.1f} us/step {100 * share:5.1f} %")
+        print_profile(own, inclusive)
         return 0
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = sorted(set(methods) - set(METHODS))

@@ -230,3 +230,17 @@ def test_the_reset_pool_changes_no_step(roads):
                     strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_allclose(np.asarray(out_a[0]), np.asarray(out_b[0]), rtol=0, atol=1e-6)
+
+
+def test_the_environment_profile_charges_the_step_to_its_stages():
+    """``sweeps/rl_throughput.py --profile``: every kernel's time charged once in the own table, and to the stages
+    that called it in the inclusive one (the environment's step holds the loop's advance and the observation)."""
+    from tests.sweep_scripts import load_sweep
+
+    own, inclusive = load_sweep("rl_throughput").profile_env(16, 3)
+    assert sum(share for _, _, share in own) == pytest.approx(1.0)
+    shares = {name: share for name, _, share in inclusive}
+    assert shares["env.AvoidEnv.step_env"] >= max(shares["loop.advance"], shares["policy.observe"]) > 0
+    for name, _, share in own:
+        if not name.startswith("("):
+            assert shares[name] >= share - 1e-12, name

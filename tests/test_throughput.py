@@ -44,7 +44,8 @@ def test_quick_run_reports_every_headline_figure_and_agrees_with_numpy():
 
 # A hand-made module, its frames written as XLA's text dump writes them (parent_frame_id one above the parent's
 # number, 1 for none): %a comes from free_gaps (frame 2) called by analyse_sectors (frame 1); %b from a frame outside
-# the package (4) called by blocked_intervals (3), itself called by analyse_sectors; %c from outside the package only.
+# the package (4) called by blocked_intervals (3), itself called by analyse_sectors; %c from outside the package only,
+# %d from no frame.
 HLO = """HloModule test
 
 FileNames
@@ -73,7 +74,8 @@ StackFrames
 ENTRY %main {
   %a = f32[4]{0} fusion(%p), kind=kLoop, calls=%f, metadata={op_name="x" stack_frame_id=2}
   %b = f32[4]{0} fusion(%p), kind=kLoop, calls=%g, metadata={op_name="y" stack_frame_id=4}
-  ROOT %c = f32[4]{0} add(%a, %b), metadata={op_name="z" stack_frame_id=5}
+  %c = f32[4]{0} add(%a, %b), metadata={op_name="z" stack_frame_id=5}
+  ROOT %d = f32[4]{0} add(%c, %c), metadata={op_name="w" stack_frame_id=9}
 }
 """
 
@@ -81,7 +83,7 @@ ENTRY %main {
 def test_kernel_stacks_walk_every_package_frame_innermost_first(throughput):
     assert throughput.kernel_stacks(HLO) == {"a": ["sectors.free_gaps", "sectors.analyse_sectors"],
                                              "b": ["sectors.blocked_intervals", "sectors.analyse_sectors"],
-                                             "c": ["(other)"]}
+                                             "c": ["(numpy.where)"], "d": ["(other)"]}
 
 
 def test_profile_shares_cover_the_step_and_name_the_planner(throughput):
@@ -91,10 +93,10 @@ def test_profile_shares_cover_the_step_and_name_the_planner(throughput):
     assert {"free_sectors.free_gaps", "free_sectors.blocked_intervals"} <= {name for name, _, _ in own}
     # A real dump's stacks: every kernel built in the package runs inside the jitted evaluation, so its inclusive
     # share is all but what no package frame owns; a function's inclusive share is at least its own.
-    other = sum(share for name, _, share in own if name == "(other)")
+    outside = sum(share for name, _, share in own if name.startswith("("))
     shares = {name: share for name, _, share in inclusive}
-    assert shares["loop._evaluate_unchecked"] == pytest.approx(1.0 - other)
+    assert shares["loop._evaluate_unchecked"] == pytest.approx(1.0 - outside)
     for name, _, share in own:
-        if name != "(other)":
+        if not name.startswith("("):
             assert shares[name] >= share - 1e-12, name
     assert shares["free_sectors.hard_decision"] >= shares["free_sectors.analyse_sectors"] > 0
