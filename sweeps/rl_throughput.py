@@ -20,20 +20,17 @@ import glob
 import json
 import os
 import statistics
-import sys
 import tempfile
 import time
 
 import jax
 import jax.numpy as jnp
+from throughput import attribute, kernel_stacks, kernel_times, print_profile, shares  # the sibling script
 
 import jaxavoid
 from jaxavoid.planners.policy import PolicyLayout
 from jaxavoid.rl.env import AvoidEnv
 from jaxavoid.rl.ppo import PPOConfig, make_train
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from throughput import attribute, kernel_stacks, kernel_times, print_profile, shares  # noqa: E402  (a sibling script)
 
 
 def env_rollout(envs: int, steps: int, action: str):

@@ -245,7 +245,8 @@ def profile_step(batch: int = 4096, horizon: int = 100, method: str = "paper", r
 
 
 def print_profile(own, inclusive) -> None:
-    """Print :func:`profile_step`'s two tables, rows of at least 0.5 %."""
+    """Print the (own, inclusive) tables of :func:`profile_step` (or ``rl_throughput.profile_env``), rows of at least
+    0.5 %."""
     for title, rows in (("own (innermost function)", own), ("inclusive (every function on the stack)", inclusive)):
         print(title)
         for name, microseconds, share in rows:
