@@ -4,7 +4,7 @@
 
     python sweeps/learning_study.py --out docs/learning            # the study's default size
     python sweeps/learning_study.py --quick --out /tmp/study       # a smoke run
-    python sweeps/learning_study.py --quick --suite narrow-v1 --level 3 --out /tmp/narrow   # on a suite
+    python sweeps/learning_study.py --quick --suite narrow-v2 --level 3 --out /tmp/narrow   # on a suite
     python sweeps/learning_study.py --bank random:1024,paper,suite:dense-v1:2 --out /tmp/mixed  # any bank
 
 Reports per setting, with 95 % intervals over seeds (mean ± 1.96·s/√S):

@@ -1,6 +1,6 @@
-"""The knob check of every named suite: the paper's method at each difficulty level on all 1,024 scenes of the level.
+"""The knob check of every current suite: the paper's method at each difficulty level on all 1,024 scenes of the level.
 
-    python sweeps/suite_difficulty.py [--out DIR] [--levels 1,2,3,4,5] [--roads 1024] [--methods paper]
+    python sweeps/suite_difficulty.py [--out DIR] [--levels 1,2,3,4,5] [--roads 1024] [--methods paper] [--suites A,B]
 
 For each suite and level, the success, collision, off-road and timeout rates with 95 % Wald intervals, and per suite
 the knob check: success at the lowest level minus success at the highest, with its one-sided 95 % lower bound
@@ -21,7 +21,7 @@ from pathlib import Path
 from jaxavoid.core.validation import ValidationError
 from jaxavoid.experiments import suite_compare
 from jaxavoid.experiments.storage import atomic_csv
-from jaxavoid.suites import KEYS_PER_LEVEL, SUITES
+from jaxavoid.suites import CURRENT, KEYS_PER_LEVEL, SUITES
 from jaxavoid.viz import suite_plots
 
 
@@ -31,12 +31,15 @@ def main(argv=None) -> int:
     parser.add_argument("--levels", default="1,2,3,4,5", help="comma-separated levels (default: all five)")
     parser.add_argument("--roads", type=int, default=KEYS_PER_LEVEL, help="scenes per level (default: 1024)")
     parser.add_argument("--methods", default="paper", help="comma-separated methods (default: paper)")
+    parser.add_argument("--suites", default=",".join(CURRENT),
+                        help=f"comma-separated suites (default: the current ones; all: {', '.join(SUITES)})")
     args = parser.parse_args(argv)
     start = time.perf_counter()
     timings: dict[str, float] = {}
     try:
         levels = suite_compare.parse_levels(args.levels)
-        episodes = suite_compare.evaluate_suites(list(SUITES), levels, tuple(args.methods.split(",")),
+        names = args.suites.split(",")
+        episodes = suite_compare.evaluate_suites(names, levels, tuple(args.methods.split(",")),
                                                  count=args.roads, timings=timings)
     except ValidationError as error:
         parser.exit(2, f"{parser.prog}: error: {error}\n")

@@ -9,7 +9,17 @@ import pytest
 import jaxavoid
 from jaxavoid.model.road import side_edge_distances
 from jaxavoid.model.scenarios import validate_scenario
-from jaxavoid.suites import KEYS_PER_LEVEL, LEVEL_COUNT, SUITES, fingerprint, level_knobs, suite, suite_config
+from jaxavoid.suites import (
+    CURRENT,
+    KEYS_PER_LEVEL,
+    LEVEL_COUNT,
+    SUITES,
+    fingerprint,
+    generate,
+    level_knobs,
+    suite,
+    suite_config,
+)
 
 FIRST = 256  # scenes per level in these tests: the first keys of the 1,024
 CURVE = 0.1  # m: the edges are offset polylines, the obstacles offset along the tangent at their s
@@ -19,6 +29,7 @@ CURVE = 0.1  # m: the edges are offset polylines, the obstacles offset along the
 PINNED = {
     "dense-v1": ("d7a49da695b45d14", "b69708188bdfceb7", "c3da85af39572330", "b1822558ad6fdfee", "06adc3a6b63c85f7"),
     "narrow-v1": ("1c997a050c4d1365", "2392726582e99114", "c09dac0ff884f41a", "7e493cfa77e1b4b2", "67de940a3904ae81"),
+    "narrow-v2": ("c988901afe273b98", "54a6c8251a4b68de", "8519197b5a90b970", "bdde214b99318739", "8dff0fa2baa0163f"),
     "crossing-v1": ("bf06d7c4ec92f73f", "297ea965c36e4517", "6534f40adb2100b6", "b8bab848cfff3a07", "0278f1fac22377b8"),
     "cutin-v1": ("525fe008575b81cf", "a16c2b7b589da7c3", "4d0f10449f28ad6f", "fcb9d31bfae46d13", "01087f84bc228bfc"),
     "oncoming-v1": ("d7492b49c936350b", "cb0b480e2de11012", "a2aa81c22b606691", "3c9ff1aec27b8db5", "7f282fa18885d357"),
@@ -59,19 +70,51 @@ def test_obstacle_counts_follow_the_knob(scenes):
         assert np.all(valid == knobs["blockers"] + knobs["count"])
 
 
-def test_the_narrow_gap_is_the_free_width_beside_each_car(scenes):
+@pytest.mark.parametrize("name", ["narrow-v1", "narrow-v2"])
+def test_the_narrow_gap_is_the_free_width_beside_each_car(scenes, name):
     """Beside a parked car the free width to the opposite edge, measured with the road's own edge distance, is the
     level's gap (±0.1 m of jitter, and a little for the path's gentle curve)."""
     for level in (1, 3, 5):
-        scene = scenes["narrow-v1", level]
+        scene = scenes[name, level]
         distances = jax.vmap(jax.vmap(side_edge_distances, in_axes=(None, 0)))(scene.edges, scene.obstacles.position)
         distances = np.asarray(distances)[np.asarray(scene.obstacles.valid)]  # (cars, 2): left, right
         radius = np.asarray(scene.obstacles.radius)[np.asarray(scene.obstacles.valid)]
         gap = np.max(distances, axis=1) - radius
-        target = level_knobs("narrow", level)["gap"]
+        target = level_knobs("narrow", level, SUITES[name].levels)["gap"]
         lowest = np.minimum(target - 0.1, 7.0 - 2 * radius)  # a wide gap is capped: the car stays on the road
         assert np.all((gap >= lowest - CURVE) & (gap <= target + 0.1 + CURVE)), (level, gap.min(), gap.max())
         assert np.all(np.min(distances, axis=1) >= radius - CURVE)  # each car stands on the carriageway
+
+
+@pytest.mark.parametrize("name", ["narrow-v1", "narrow-v2"])
+def test_narrow_cars_stand_the_levels_spacing_apart(scenes, name):
+    """Car i stands at s = 22 + i·Δs ± 2 m and cars stop before 95 m, so consecutive cars are Δs ± 4 m apart along x
+    (the path's slope is at most 2π·2/100: arc length and x differ by under 2 %) and a scene holds the cars of
+    22 + i·Δs < 95 m, give or take the one whose jitter moves it across."""
+    for level in range(1, LEVEL_COUNT + 1):
+        scene = scenes[name, level]
+        spacing = level_knobs("narrow", level, SUITES[name].levels)["spacing"]
+        valid = np.asarray(scene.obstacles.valid)
+        nominal = np.sum(22.0 + spacing * np.arange(8) < 95.0)
+        assert set(np.unique(valid.sum(1))) <= {nominal - 1, nominal, nominal + 1}, (name, level)
+        x = np.asarray(scene.obstacles.position[..., 0])
+        step = np.diff(x, axis=1)[valid[:, 1:]]
+        assert np.all(np.abs(step - spacing) <= 4.0 + 0.02 * 95.0), (name, level, step.min(), step.max())
+
+
+def test_narrow_v2_supersedes_v1_and_its_spacing_shrinks():
+    v1, v2 = SUITES["narrow-v1"], SUITES["narrow-v2"]
+    assert v1.superseded_by == "narrow-v2" and v2.superseded_by is None
+    assert "narrow-v1" not in CURRENT and "narrow-v2" in CURRENT
+    assert sorted(SUITES[name].family for name in CURRENT) == sorted(jaxavoid.suites.FAMILIES)
+    assert [row[1] for row in v1.level_table] == [25.0] * LEVEL_COUNT
+    assert all(a[1] > b[1] for a, b in zip(v2.level_table[:-1], v2.level_table[1:], strict=True))
+
+
+@pytest.mark.parametrize("levels", [((1.0, 2.0),) * 4, ((1.0,),) * 5, ((1.0, float("nan")),) * 5, "abc"])
+def test_a_bad_level_table_is_refused(levels):
+    with pytest.raises(jaxavoid.ValidationError, match="levels for family 'narrow'"):
+        generate("narrow", 1, jax.random.split(jax.random.key(0), 2), levels)
 
 
 def test_keys_are_pinned_threefry_and_sliced_consistently(scenes):
@@ -96,12 +139,12 @@ def test_bad_requests_are_refused(call, field):
 
 def test_the_knob_lowers_the_papers_success():
     """At 256 scenes per level (one evaluate call of 3,072 episodes, about a minute on 2 busy cores): the paper's
-    method's success at level 5 lies below level 1 with a one-sided 95 % interval, on every suite."""
+    method's success at level 5 lies below level 1 with a one-sided 95 % interval, on every current suite."""
     from jaxavoid.experiments.suite_compare import evaluate_suites, knob_check, summarise
 
-    episodes = evaluate_suites(list(SUITES), (1, 5), ("paper",), count=FIRST)
+    episodes = evaluate_suites(list(CURRENT), (1, 5), ("paper",), count=FIRST)
     check = knob_check(summarise(episodes))
-    assert list(check["suite"]) == list(SUITES)
+    assert list(check["suite"]) == list(CURRENT)
     assert check["holds"].all(), check.to_string()
     assert (check["n_low"] == FIRST).all()
 

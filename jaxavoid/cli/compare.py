@@ -54,7 +54,7 @@ def add_compare_command(commands) -> None:
                                f"(default: {SimConfig().dt:g})")
     suites = parser.add_argument_group("named suites (jaxavoid.suite)")
     suites.add_argument("--suite", metavar="NAME", default=None,
-                        help="every method on the suite NAME (narrow-v1, ...) at each of --levels; writes "
+                        help="every method on the suite NAME (narrow-v2, ...) at each of --levels; writes "
                              "DIR/suite_summary.csv, suite_episodes.csv and suite_levels.png")
     suites.add_argument("--levels", metavar="L,L,...", default="1,2,3,4,5",
                         help="with --suite: comma-separated difficulty levels in [1, 5] (default: all)")

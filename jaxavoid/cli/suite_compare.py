@@ -4,6 +4,7 @@ on the named suites (:mod:`jaxavoid.experiments.suite_compare`), printed, with t
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from jaxavoid.experiments.storage import atomic_csv
 from jaxavoid.model.params import Params
 from jaxavoid.planners import METHODS
 from jaxavoid.rl.policy_file import load_policy
-from jaxavoid.suites import KEYS_PER_LEVEL, SUITES
+from jaxavoid.suites import CURRENT, KEYS_PER_LEVEL, SUITES
 
 
 def run_suites(args: argparse.Namespace, parser: argparse.ArgumentParser, folder: Path, start: float) -> int:
@@ -28,10 +29,13 @@ def run_suites(args: argparse.Namespace, parser: argparse.ArgumentParser, folder
         if args.policy is not None:
             params, methods = Params(policy=load_policy(args.policy)), (*METHODS, "policy")
         if args.suites:
-            names, levels, prefix = list(SUITES), (args.level,), "leaderboard"
+            names, levels, prefix = list(CURRENT), (args.level,), "leaderboard"
             count = args.suite_roads or suite_compare.LEADERBOARD_ROADS
         else:
             names, levels, prefix = [args.suite], suite_compare.parse_levels(args.levels), "suite"
+            successor = SUITES[args.suite].superseded_by if args.suite in SUITES else None
+            if successor:
+                print(f"note: {args.suite} is superseded by {successor} (jaxavoid.suites.registry)", file=sys.stderr)
             count = args.suite_roads or KEYS_PER_LEVEL
         timings: dict[str, float] = {}
         episodes = suite_compare.evaluate_suites(names, levels, methods, count=count, params=params,

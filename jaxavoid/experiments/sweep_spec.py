@@ -24,7 +24,7 @@ Example (every key but ``parameters`` and ``sampler.samples`` — for the sample
 
     [scenarios]
     generator = "random_road"         # or "paper_road" (distances = [30, 20, 10], kinds = ["static", ...]), or
-                                      # "suite" (name = "narrow-v1", level = 3, count: its first scenes)
+                                      # "suite" (name = "narrow-v2", level = 3, count: its first scenes)
     count = 256
     seed = 0
     num_obstacles = [4, 8]            # any other random_road option: road_length, curvature_amplitude, ...

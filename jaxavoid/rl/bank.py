@@ -9,7 +9,7 @@ Sources (``PPOConfig.bank``, the ``bank`` key of a training TOML's ``[ppo]`` tab
     "suite:NAME:LEVEL"         jaxavoid.suite(NAME, LEVEL, 512): keys 0–511 of the suite's level
     "suite:NAME:LEVEL:COUNT"   jaxavoid.suite(NAME, LEVEL, COUNT): keys 0 … COUNT − 1
 
-for example ``bank = ["random:2048", "paper", "suite:narrow-v1:3", "suite:dense-v1:1"]``. ``AvoidEnv.reset``
+for example ``bank = ["random:2048", "paper", "suite:narrow-v2:3", "suite:dense-v1:1"]``. ``AvoidEnv.reset``
 draws a row of the joined bank uniformly, so each source is drawn in proportion to its scene count. Sources differ
 in path vertices M and edge segments K (random roads 16 and 15, the paper's road 2 and 1, suites 9 and 8) and may
 differ in obstacle rows N: every source is padded to the largest of each

@@ -12,7 +12,7 @@ The run's description comes from :class:`TrainingSpec`, or a TOML file (:func:`s
     chunk = 8            # updates per compiled chunk (progress, checkpoints)
     [ppo]                # any PPOConfig field
     total_timesteps = 4194304
-    bank = ["random", "paper", "suite:narrow-v1:3"]   # the scenario bank (jaxavoid.rl.bank)
+    bank = ["random", "paper", "suite:narrow-v2:3"]   # the scenario bank (jaxavoid.rl.bank)
     [ppo.layout]         # any PolicyLayout field
     action = "direction"
     [[reward]]           # one table per reward setting (RewardParams fields); none: the defaults

@@ -8,17 +8,21 @@ to its left (the passing / oncoming lane): edges 1.75 m right and 5.25 m left of
 padding rows invalid; the vehicle starts on the path's first point at 9–11 m/s.
 
 A family's difficulty is a table of five *levels* (:data:`LEVELS`), each row a few numbers (the *knob*, named in
-:data:`KNOBS`); level 1 is the easiest. Obstacles are placed in the road frame: at arc length s, lateral offset d
-(left positive) with P(s), P′(s) from :func:`jaxavoid.model.path.point_at`, position P(s) + d·n(s) with
-n = (−P′_y, P′_x), velocity v_s·P′(s) + v_d·n(s). Lateral offsets below use the lane frame: the ego lane's centre
-is d = 0, the passing lane's d = 3.5 m, the right edge d = −1.75 m, the left edge d = 5.25 m.
+:data:`KNOBS`); level 1 is the easiest. A suite may bring its own table for its family (``levels`` of
+:func:`generate`; :data:`jaxavoid.suites.registry.SUITES`), so that a harder version of a family needs no new code.
+Obstacles are placed in the road frame: at arc length s, lateral offset d (left positive) with P(s), P′(s) from
+:func:`jaxavoid.model.path.point_at`, position P(s) + d·n(s) with n = (−P′_y, P′_x), velocity v_s·P′(s) + v_d·n(s).
+Lateral offsets below use the lane frame: the ego lane's centre is d = 0, the passing lane's d = 3.5 m, the right
+edge d = −1.75 m, the left edge d = 5.25 m.
 
 Families (``family`` argument):
 
 - ``dense``: traffic of every kind (parked, crossing, oncoming, same direction, as in ``random_road``); the knob is
   the obstacle count and the length of road they share (density);
-- ``narrow``: parked cars alternating sides every 25 m; the knob is the gap width w, the free width beside each
-  car: a car on the right stands at d = 5.25 − w − r, one on the left at d = −1.75 + w + r;
+- ``narrow``: parked cars alternating sides, a spacing Δs apart; the knob is the gap width w, the free width beside
+  each car (a car on the right stands at d = 5.25 − w − r, one on the left at d = −1.75 + w + r), and Δs. The
+  other side of each car is free too, 7 − w − 2r wide, so one car alone never leaves less than 3.5 − r ≈ 2.5 m for
+  the vehicle's 2 m disc; what makes a passage hard is a short Δs, a slalom between cars on alternating sides;
 - ``crossing``: several pedestrians crossing at random times: pedestrian i, at s_i, reaches the ego lane's centre
   at t_i = s_i / v_0 + u_i (u_i uniform in ±jitter; v_0 the start speed), from either side; the knob is their
   count, their speed and the jitter (a smaller jitter: timed closer to the vehicle's arrival);
@@ -53,11 +57,10 @@ CAPACITY = 8
 LEFT_EDGE, RIGHT_EDGE = 1.5 * LANE_WIDTH, 0.5 * LANE_WIDTH  # m left / right of the path: the ego and passing lane
 PASSING_LANE = LANE_WIDTH  # m, the passing lane's centre
 START_SPEED = (9.0, 11.0)  # m/s
-NARROW_SPACING = 25.0  # m between the parked cars of a narrow passage
 
 KNOBS = {
     "dense": ("count", "window"),
-    "narrow": ("gap",),
+    "narrow": ("gap", "spacing"),
     "crossing": ("count", "speed_low", "speed_high", "jitter"),
     "cutin": ("count", "gap", "delta_v"),
     "oncoming": ("blockers", "count", "speed_low", "speed_high", "spacing"),
@@ -68,8 +71,8 @@ KNOBS = {
 LEVELS = {
     # obstacles; metres of road they share, from s = 25 m
     "dense": ((2, 70.0), (3, 65.0), (5, 55.0), (6, 45.0), (8, 35.0)),
-    # gap width w, m (the vehicle's disc is 2 m wide)
-    "narrow": ((5.0,), (4.4,), (3.8,), (3.2,), (2.6,)),
+    # gap width w, m (the vehicle's disc is 2 m wide); spacing Δs between the cars, m
+    "narrow": ((5.0, 25.0), (4.4, 25.0), (3.8, 25.0), (3.2, 25.0), (2.6, 25.0)),
     # pedestrians; speed range, m/s; timing jitter, s
     "crossing": ((2, 0.8, 1.4, 3.0), (3, 1.0, 1.7, 2.5), (4, 1.2, 2.0, 2.0), (5, 1.4, 2.3, 1.5), (6, 1.6, 2.6, 1.0)),
     # cars cutting in; gap at the cut-in, m; speed deficit Δv, m/s
@@ -93,25 +96,41 @@ def check_range(name: str, value, low: int, high: int) -> None:
         raise ValidationError(f"{name} must be an integer in [{low}, {high}], got {value!r}")
 
 
-def level_knobs(family: str, level: int) -> dict[str, float]:
-    """The knob of ``family`` at ``level`` (1–5) by name; refused with a ValidationError otherwise."""
+def check_levels(family: str, levels) -> None:
+    """A level table for ``family``: :data:`LEVEL_COUNT` rows of ``len(KNOBS[family])`` finite numbers each."""
+    width = len(KNOBS[family])
+    if (not isinstance(levels, (tuple, list)) or len(levels) != LEVEL_COUNT
+            or any(not isinstance(row, (tuple, list)) or len(row) != width for row in levels)
+            or not all(math.isfinite(float(v)) for row in levels for v in row)):
+        raise ValidationError(f"levels for family {family!r} must be {LEVEL_COUNT} rows of {width} finite numbers "
+                              f"({', '.join(KNOBS[family])}), got {levels!r}")
+
+
+def level_knobs(family: str, level: int, levels=None) -> dict[str, float]:
+    """The knob of ``family`` at ``level`` (1–5) by name, from ``levels`` (a table like ``LEVELS[family]``) or the
+    family's own :data:`LEVELS`; refused with a ValidationError otherwise."""
     if family not in LEVELS:
         raise ValidationError(f"family must be one of {list(FAMILIES)}, got {family!r}")
     check_range("level", level, 1, LEVEL_COUNT)
-    return dict(zip(KNOBS[family], (float(v) for v in LEVELS[family][level - 1]), strict=True))
+    if levels is None:
+        levels = LEVELS[family]
+    check_levels(family, levels)
+    return dict(zip(KNOBS[family], (float(v) for v in levels[level - 1]), strict=True))
 
 
-def generate(family: str, level: int, keys) -> Scenario:
+def generate(family: str, level: int, keys, levels=None) -> Scenario:
     """One scenario of ``family`` at ``level`` per key of ``keys`` (K,), in one vectorised call: a batched
     :class:`~jaxavoid.model.scenarios.Scenario` with K scenes, :data:`CAPACITY` obstacle rows, road edges on.
+    ``levels`` replaces ``LEVELS[family]`` (a suite's own table); the other families (an urban scene's rows) keep
+    their :data:`LEVELS`.
 
     Family and level are traced (one compilation serves every suite): each key's rows are drawn by every family's
     row generator and the scene keeps ``family``'s."""
-    level_knobs(family, level)
+    level_knobs(family, level, levels)
     if jnp.ndim(keys) != 1 or not jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key):
         raise ValidationError(f"keys must be a 1-D array of typed PRNG keys, got shape {jnp.shape(keys)}")
     knobs = {f"{name}.{knob}": jnp.asarray(value, jnp.float32) for name in FAMILIES
-             for knob, value in level_knobs(name, level).items()}
+             for knob, value in level_knobs(name, level, levels if name == family else None).items()}
     return _generate(keys, jnp.asarray(FAMILIES.index(family)), knobs)
 
 
@@ -192,12 +211,12 @@ def _dense_rows(key, start_speed, knobs, dtype):
 
 
 def _narrow_rows(key, start_speed, knobs, dtype):
-    """Parked cars every 25 m (±2 m) from 22 m, alternating sides (the first one's side random), radius 0.9–1.1 m,
-    gap ``gap`` ± 0.1 m (at most 7 m − 2r: the car stays wholly on the carriageway)."""
+    """Parked cars every ``spacing`` m (±2 m) from 22 m up to 95 m, alternating sides (the first one's side random),
+    radius 0.9–1.1 m, gap ``gap`` ± 0.1 m (at most 7 m − 2r: the car stays wholly on the carriageway)."""
     k_first, k_s, k_radius, k_gap = jax.random.split(key, 4)
     first = jnp.where(jax.random.bernoulli(k_first), 1.0, -1.0)
     side = first * jnp.where(jnp.arange(CAPACITY) % 2 == 0, 1.0, -1.0)
-    s = 22.0 + NARROW_SPACING * jnp.arange(CAPACITY) + _uniform(k_s, -2.0, 2.0, dtype)
+    s = 22.0 + knobs["spacing"] * jnp.arange(CAPACITY) + _uniform(k_s, -2.0, 2.0, dtype)
     radius = _uniform(k_radius, 0.9, 1.1, dtype)
     width = LEFT_EDGE + RIGHT_EDGE
     gap = jnp.minimum(knobs["gap"] + _uniform(k_gap, -0.1, 0.1, dtype), width - 2 * radius)  # the car on the road
