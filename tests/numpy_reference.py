@@ -130,7 +130,7 @@ DEFAULT_PARAMS = {
         "squeeze_clearance": 0.15,  # m, its passage leaves at least this on each side of the vehicle
         "squeeze_preview": 4.0,  # m, the pass line is aimed at at least this far ahead
         "squeeze_aim": 1.0,  # m, approaching, the pass line is aimed at this far before the obstacle
-        "squeeze_speed": 6.0,  # m/s, the speed cap while squeezing
+        "squeeze_speed": 9.0,  # m/s, the speed cap while squeezing
     },
     "apf": {
         "attraction_gain": 1.0,
@@ -619,6 +619,20 @@ def _pass_line(p, theta, q, u, r, valid, a, b, ok, prm, open_passages=False):
     squeezable = np.zeros(len(r), dtype=bool)
     along = np.zeros(len(r))
     near = []  # (along, pass line, front) of the squeezable rows near ahead
+    width = 2.0 * (r_v + pl["squeeze_clearance"])
+    parked = [bool(valid[j]) and float(np.hypot(*(q[j] - p))) - r[j] <= pl["sensing_range"]
+              and u[j][0] == 0.0 and u[j][1] == 0.0 for j in range(len(r))]
+
+    def narrowed(i, to_left):  # spec "Squeezing past" 1: another parked row in row i's passage
+        for j in range(len(r)):
+            if j == i or not (parked[i] and parked[j]):
+                continue
+            if float(np.hypot(*(q[i] - q[j]))) - r[i] - r[j] >= width:
+                continue
+            if (sides[j + 1, 1] > sides[i + 1, 1]) if to_left else (sides[j + 1, 1] < sides[i + 1, 1]):
+                return True
+        return False
+
     for i in range(len(r)):
         e = q[i] - p
         along[i] = float(e @ unit)
@@ -626,8 +640,8 @@ def _pass_line(p, theta, q, u, r, valid, a, b, ok, prm, open_passages=False):
         passage = max(room_left, room_right)
         fit = passage - corridor - pl["passage_slack"]
         sensed = bool(valid[i]) and float(np.hypot(*e)) - r[i] <= pl["sensing_range"]
-        if not (sensed and u[i][0] == 0.0 and u[i][1] == 0.0 and passage >= 2.0 * (r_v + pl["squeeze_clearance"])
-                and (open_passages or fit < d_safe)):
+        if not (sensed and u[i][0] == 0.0 and u[i][1] == 0.0 and passage >= width
+                and (open_passages or fit < d_safe) and not narrowed(i, room_left >= room_right)):
             continue
         squeezable[i] = True
         fitted[i] = fit - 0.05  # the passage left 5 cm open

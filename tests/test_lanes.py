@@ -359,7 +359,7 @@ def test_the_car_squeezes_past_a_margin_closed_parked_car():
     x, speed = np.asarray(trajectory.vehicle.x[0]), np.asarray(trajectory.vehicle.speed[0])
     beside = np.abs(x - 40.0) < 2.0
     # V_ref is capped at squeeze_speed; the speed follows V_ref through the first-order low-level loop, from above
-    assert np.any(beside) and np.all(speed[beside] <= 6.0 + 0.01)
+    assert np.any(beside) and np.all(speed[beside] <= float(ja.Params().planner.squeeze_speed) + 0.01)
     reference, reference_metrics = _float64_matches_reference(lambda: _squeeze_scene(start=(0.0, 0.0)), ja.Params(),
                                                               config)
     assert reference_metrics["success"] and np.sum(reference["squeezing"]) > 20

@@ -115,7 +115,7 @@ class PlannerParams:
     squeeze_preview: Any = _param(4.0, POSITIVE, "m", "squeezing: the pass line is aimed at at least this far ahead")
     squeeze_aim: Any = _param(1.0, NON_NEGATIVE, "m",
                               "squeezing: approaching, the pass line is aimed at this far before the obstacle")
-    squeeze_speed: Any = _param(6.0, NON_NEGATIVE, "m/s", "squeezing: the speed cap while passing")
+    squeeze_speed: Any = _param(9.0, NON_NEGATIVE, "m/s", "squeezing: the speed cap while passing")
 
 
 @pytree_dataclass

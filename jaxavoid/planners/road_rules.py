@@ -4,7 +4,8 @@ free-sector search (:mod:`jaxavoid.planners.free_sectors`, eq 18–20) cannot se
 - :func:`close_to_edges`: an obstacle that leaves no corridor to an edge blocks every direction past it on that side;
 - :func:`target_reachable`: the sub-target direction is judged as far as the sub-target, not the edges' look-ahead;
 - :func:`passage_speed_limit`: the speed from which the vehicle can still stop before a closed road;
-- :func:`squeeze_plan`: a lateral plan past a parked obstacle beside which the vehicle fits, but not with the margin;
+- :func:`squeeze_plan`: a lateral plan past a parked obstacle beside which the vehicle fits, but not with the margin
+  (and no other parked obstacle stands in that passage, :func:`narrowed_passage`);
   :func:`stuck_pass`: the same plan past any parked obstacle it fits beside, for a car that finds no free sector;
 - :func:`lane_view`: gap acceptance (the lane is left to pass only when the oncoming traffic leaves time: else the
   lane line is the road's left edge, :func:`restricted_edges`) and car following (a speed cap behind a car ahead).
@@ -323,6 +324,24 @@ class SqueezePlan:
 SQUEEZE_OPENING = 0.05
 
 
+def narrowed_passage(obstacles: Obstacles, geometry: LaneGeometry, parked, width):
+    """Whether another parked row stands in each row's passage (N,): a row j ≠ i, both ``parked`` (sensed, at
+    rest), whose disc comes within ``width`` of row i's (‖q_i − q_j‖ − r_i − r_j < width) on the side of i's
+    passage (e_R(q_j) > e_R(q_i) when i's room to the left edge is the larger, else e_R(q_j) < e_R(q_i)). Each row's
+    room is measured to the edges alone, so without this a wall of parked cars across the road was squeezable row by
+    row, the squeeze's approach cap let the car come at ``squeeze_speed``, and the rows that close the road only
+    together were seen too late to stop (``tests/test_road.py``'s blocked carriageway, from 8 m/s)."""
+    px, py = obstacles.position[:, 0], obstacles.position[:, 1]
+    gap = (safe_hypot(px[:, None] - px[None, :], py[:, None] - py[None, :])
+           - obstacles.radius[:, None] - obstacles.radius[None, :])
+    others = ~jnp.eye(px.shape[0], dtype=bool)
+    linked = parked[:, None] & parked[None, :] & others & (gap < width)
+    to_left = (geometry.left - obstacles.radius) >= (geometry.right - obstacles.radius)
+    beside = jnp.where(to_left[:, None], geometry.right[None, :] > geometry.right[:, None],
+                       geometry.right[None, :] < geometry.right[:, None])
+    return jnp.any(linked & beside, axis=1)
+
+
 def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdges, direction,
                  geometry: LaneGeometry | None = None, *, open_passages: bool = False) -> SqueezePlan:
     """The pass line past the nearest squeezable row for one vehicle (:class:`SqueezePlan`); ``direction`` the
@@ -331,7 +350,8 @@ def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdge
 
     With e_L, e_R the signed distances to the left and right edge, a row's rooms are ℓ_i = e_L(q_i) − r_i and
     ϱ_i = e_R(q_i) − r_i, its passage g_i = max(ℓ_i, ϱ_i). It is *squeezable* when it is sensed, at rest (u_i = 0),
-    g_i ≥ 2·(r_v + ``squeeze_clearance``) and f_i = g_i − (2·r_v + ``edge_margin``) − ``passage_slack`` < d_safe:
+    g_i ≥ 2·(r_v + ``squeeze_clearance``), no other parked row narrows its passage (:func:`narrowed_passage`) and
+    f_i = g_i − (2·r_v + ``edge_margin``) − ``passage_slack`` < d_safe:
     with d_safe the closed-road rule closes it, with the margin m_i = f_i − ``SQUEEZE_OPENING`` its passage is
     open (m_i < 0 where the passage is narrower than the corridor and the slack: it still fits the vehicle). The
     nearest squeezable row B ahead (along the road, −(r_B + r_v) < a_B < ``squeeze_range``) sets the pass line,
@@ -354,7 +374,8 @@ def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdge
     passage = jnp.maximum(left_room, right_room)
     still = (obstacles.velocity[:, 0] == 0.0) & (obstacles.velocity[:, 1] == 0.0)
     fit = passage - corridor - planner.passage_slack
-    squeezable = sensed & still & (passage >= 2.0 * (vehicle.radius + planner.squeeze_clearance))
+    width = 2.0 * (vehicle.radius + planner.squeeze_clearance)
+    squeezable = sensed & still & (passage >= width) & ~narrowed_passage(obstacles, geometry, sensed & still, width)
     if not open_passages:
         squeezable = squeezable & (fit < planner.safety_margin)
     near = squeezable & (along > -(obstacles.radius + vehicle.radius)) & (along < planner.squeeze_range)
