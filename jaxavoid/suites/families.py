@@ -99,11 +99,18 @@ def check_range(name: str, value, low: int, high: int) -> None:
 def check_levels(family: str, levels) -> None:
     """A level table for ``family``: :data:`LEVEL_COUNT` rows of ``len(KNOBS[family])`` finite numbers each."""
     width = len(KNOBS[family])
-    if (not isinstance(levels, (tuple, list)) or len(levels) != LEVEL_COUNT
-            or any(not isinstance(row, (tuple, list)) or len(row) != width for row in levels)
-            or not all(math.isfinite(float(v)) for row in levels for v in row)):
+    shaped = (isinstance(levels, (tuple, list)) and len(levels) == LEVEL_COUNT
+              and all(isinstance(row, (tuple, list)) and len(row) == width for row in levels))
+    if not shaped or not all(_finite_number(v) for row in levels for v in row):
         raise ValidationError(f"levels for family {family!r} must be {LEVEL_COUNT} rows of {width} finite numbers "
                               f"({', '.join(KNOBS[family])}), got {levels!r}")
+
+
+def _finite_number(value) -> bool:
+    try:
+        return not isinstance(value, bool) and math.isfinite(float(value))
+    except (TypeError, ValueError):
+        return False
 
 
 def level_knobs(family: str, level: int, levels=None) -> dict[str, float]:
