@@ -15,7 +15,7 @@ from jaxavoid.experiments.storage import atomic_csv
 from jaxavoid.model.params import Params
 from jaxavoid.planners import METHODS
 from jaxavoid.rl.policy_file import load_policy
-from jaxavoid.suites import CURRENT, KEYS_PER_LEVEL, SUITES
+from jaxavoid.suites import CURRENT, KEYS_PER_LEVEL, get_suite
 
 
 def run_suites(args: argparse.Namespace, parser: argparse.ArgumentParser, folder: Path, start: float) -> int:
@@ -33,7 +33,7 @@ def run_suites(args: argparse.Namespace, parser: argparse.ArgumentParser, folder
             count = args.suite_roads or suite_compare.LEADERBOARD_ROADS
         else:
             names, levels, prefix = [args.suite], suite_compare.parse_levels(args.levels), "suite"
-            successor = SUITES[args.suite].superseded_by if args.suite in SUITES else None
+            successor = get_suite(args.suite).superseded_by
             if successor:
                 print(f"note: {args.suite} is superseded by {successor} (jaxavoid.suites.registry)", file=sys.stderr)
             count = args.suite_roads or KEYS_PER_LEVEL
