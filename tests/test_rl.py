@@ -15,7 +15,7 @@ from jaxavoid.model.scenarios import paper_road  # noqa: E402
 from jaxavoid.model.scene_rules import SceneLimits, scene_params  # noqa: E402
 from jaxavoid.planners import decide as planner_decide  # noqa: E402
 from jaxavoid.planners import get_planner  # noqa: E402
-from jaxavoid.planners.policy import PolicyLayout, PolicyWeights, observe, policy_action  # noqa: E402
+from jaxavoid.planners.policy import PolicyLayout, PolicyWeights, act, observe, policy_action  # noqa: E402
 from jaxavoid.rl.env import AvoidEnv, EnvState  # noqa: E402
 from jaxavoid.sim.carry import initial_carry  # noqa: E402
 from jaxavoid.sim.loop import context_of, sense, step  # noqa: E402
@@ -168,6 +168,59 @@ def test_a_zero_policy_is_the_direct_planner():
         for field in dataclasses.fields(direct):
             np.testing.assert_array_equal(np.asarray(getattr(policy, field.name)),
                                           np.asarray(getattr(direct, field.name)), err_msg=field.name)
+
+
+def test_a_zero_residual_policy_is_the_paper_planner(roads):
+    """The residual mode's output 0 is the free-sector planner's own command: every metric of the paper's method, bit
+    for bit, through the loop and through the environment's step."""
+    layout = PolicyLayout(action="residual", hidden=(8,))
+    zero = dataclasses.replace(_random_weights(jax.random.key(0), layout),
+                               kernels=(jnp.ones((layout.observation_size, 8)), jnp.zeros((8, 2))))
+    paper = evaluate(roads, Params(), SimConfig()).metrics
+    policy = evaluate(roads, Params(policy=zero), SimConfig(method="policy")).metrics
+    for field in dataclasses.fields(paper):
+        np.testing.assert_array_equal(np.asarray(getattr(policy, field.name)), np.asarray(getattr(paper, field.name)),
+                                      err_msg=field.name)
+    assert 0 < int(np.sum(paper.success)) < len(paper.success)  # episodes that differ
+    config = SimConfig(record=True)
+    scenario = roads[2]
+    carry = _carry_after(scenario, 30, config)
+    expected, _ = jax.jit(lambda c: step(c, scenario, Params(), config))(carry)
+    env = AvoidEnv(roads, SimConfig(), layout)
+    state = EnvState(time=jnp.asarray(30, jnp.int32), loop=carry.state, index=jnp.asarray(2, jnp.int32))
+    _, new, _, _, _ = jax.jit(env.step_env)(jax.random.PRNGKey(0), state, jnp.zeros(2), env.default_params)
+    for got, want in zip(jax.tree_util.tree_leaves(new.loop), jax.tree_util.tree_leaves(expected.state), strict=True):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
+def test_a_residual_action_adds_its_share_of_the_bounds_to_the_planner_command(roads):
+    """(a, ω) = (a_p + r·a_1·a_max, ω_p + r·a_2·Ω_max), clipped by eq 9 (hand-computed from the planner's own
+    decision), with the planner's φ_s."""
+    config, params = SimConfig(), Params()
+    layout = PolicyLayout(action="residual", residual_scale=0.25)
+    scenario = roads[4]
+    carry = _carry_after(scenario, 20, config)
+    sim = scene_params(params, scenario.limits, scenario.vehicle.speed)
+    situation, _, _ = sense(carry.state, scenario, sim, config)
+    context = context_of(scenario)
+
+    @jax.jit
+    def both(action):
+        return (act(action, situation, sim, layout, context, config),
+                planner_decide(get_planner("paper"), situation, sim, context, config))
+
+    vehicle = sim.vehicle
+    for action in ([0.4, -0.6], [1.0, 1.0], [-3.0, 0.0]):
+        got, rule = both(jnp.asarray(action, jnp.float32))
+        a1, a2 = np.clip(action, -1.0, 1.0)
+        accel = np.clip(float(rule.control.accel) + 0.25 * a1 * float(vehicle.max_accel),
+                        -float(vehicle.max_accel), float(vehicle.max_accel))
+        steer_rate = np.clip(float(rule.control.steer_rate) + 0.25 * a2 * float(vehicle.max_steer_rate),
+                             -float(vehicle.max_steer_rate), float(vehicle.max_steer_rate))
+        assert float(got.control.accel) == pytest.approx(accel, abs=1e-6)
+        assert float(got.control.steer_rate) == pytest.approx(steer_rate, abs=1e-6)
+        assert float(got.direction) == float(rule.direction)
+        assert bool(got.has_candidate) == bool(rule.has_candidate)
 
 
 def test_the_policy_method_without_weights_is_refused():

@@ -174,6 +174,16 @@ def test_the_policy_file_round_trips(tmp_path):
              bias1=np.zeros(1), meta=np.array(json.dumps(meta)))
     with pytest.raises(ValidationError, match="layer 0 has shapes"):
         load_policy(tmp_path / "wrong.npz")
+    arrays = {f"{kind}{i}": np.asarray(leaf) for kind, leaves in (("kernel", weights.kernels), ("bias", weights.biases))
+              for i, leaf in enumerate(leaves)}
+    for bad_layout in ({**meta["layout"], "colour": "red"}, {"action": "direction"}):
+        np.savez(tmp_path / "layout.npz", **arrays, meta=np.array(json.dumps({**meta, "layout": bad_layout})))
+        with pytest.raises(ValidationError, match="bad policy layout"):
+            load_policy(tmp_path / "layout.npz")
+    np.savez(tmp_path / "action.npz", **arrays,
+             meta=np.array(json.dumps({**meta, "layout": {**meta["layout"], "action": "teleport"}})))
+    with pytest.raises(ValidationError, match="policy.action"):
+        load_policy(tmp_path / "action.npz")
 
 
 def test_legacy_step_has_five_values(env):

@@ -22,6 +22,10 @@ trained there drives here unchanged:
     (eq 6–7) follows exactly as it follows the free-sector planner's choice; a = 0 is the direct planner.
   - ``"control"`` (A = 2): the normalised command (a_1·a_max, a_2·Ω_max), clipped by eq 9; φ_s is reported as the
     heading θ.
+  - ``"residual"`` (A = 2): the free-sector planner's command (eq 18–20 and the tracking law, with its road rules)
+    corrected, (a_p + a_1·r·a_max, ω_p + a_2·r·Ω_max) with r = ``residual_scale``, clipped by eq 9; φ_s is the
+    planner's. a = 0 is the paper's planner exactly, so learning starts from it: the paper's "correction" of the
+    avoidance mapping (§1.3) read as a learned correction on top of the rule.
 
 - :func:`mlp`, the network: tanh hidden layers, a linear output (the Gaussian policy's mean; the planner acts on
   the mean, clipped).
@@ -46,9 +50,10 @@ from jaxavoid.model.dynamics import Control, clip_control
 from jaxavoid.model.obstacles import Obstacles
 from jaxavoid.model.params import Params, SimConfig
 from jaxavoid.model.road import first_nearest, side_edge_distances
+from jaxavoid.planners import free_sectors
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction
 
-ACTION_MODES = ("direction", "control")
+ACTION_MODES = ("direction", "control", "residual")
 EGO_FEATURES = ("lateral_offset", "sin_heading_error", "cos_heading_error", "speed", "steer")
 TARGET_FEATURES = ("target_x", "target_y", "rho", "sin_target_bearing", "cos_target_bearing", "target_rate")
 OBSTACLE_FEATURES = ("x", "y", "vx", "vy", "radius", "valid")
@@ -57,6 +62,7 @@ EDGE_FEATURES = ("left_edge", "right_edge")
 LATERAL_SCALE, TARGET_SCALE, OBSTACLE_SCALE, VELOCITY_SCALE, RATE_SCALE, EDGE_SCALE = 3.0, 20.0, 30.0, 15.0, 2.0, 5.0
 EDGE_CAP = 10.0  # m: an edge farther than this is as good as none; also the value for an open area
 _RANGE = Interval(0.0, math.pi, low_open=True)
+_SCALE = Interval(0.0, 2.0, low_open=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,19 +70,22 @@ class PolicyLayout:
     """What a policy's numbers mean (static: hashable, not traced).
 
     Attributes:
-        action: ``"direction"`` or ``"control"`` (module docstring).  obstacles: K, obstacle rows observed.
-        direction_range: rad, φ_s − φ_T at a = ±1 (``"direction"`` only).  hidden: the hidden layer widths.
+        action: ``"direction"``, ``"control"`` or ``"residual"`` (module docstring).  obstacles: K, obstacle rows
+        observed.  direction_range: rad, φ_s − φ_T at a = ±1 (``"direction"`` only).  residual_scale: r, the
+        correction at a = ±1 as a share of a_max and Ω_max (``"residual"`` only).  hidden: the hidden layer widths.
     """
 
     action: str = "direction"
     obstacles: int = 6
     direction_range: float = 1.2
     hidden: tuple[int, ...] = (64, 64)
+    residual_scale: float = 0.25
 
     def __post_init__(self):
         check_choice("policy.action", self.action, ACTION_MODES)
         check_int("policy.obstacles", self.obstacles, 1)
         check_float("policy.direction_range", self.direction_range, _RANGE, unit="rad")
+        check_float("policy.residual_scale", self.residual_scale, _SCALE)
         object.__setattr__(self, "hidden", tuple(self.hidden))
         if not self.hidden:
             raise ValidationError("policy.hidden must name at least one hidden layer width")
@@ -90,7 +99,7 @@ class PolicyLayout:
 
     @property
     def action_size(self) -> int:
-        """A: 1 for ``"direction"``, 2 for ``"control"``."""
+        """A: 1 for ``"direction"``, 2 for ``"control"`` and ``"residual"``."""
         return 1 if self.action == "direction" else 2
 
 
@@ -180,18 +189,28 @@ def observe(situation: Situation, context: Context, params: Params, layout: Poli
     return jnp.concatenate([ego, target, rows, edges / EDGE_SCALE]).astype(position.dtype)
 
 
-def act(action, situation: Situation, params: Params, layout: PolicyLayout) -> Decision:
-    """The :class:`~jaxavoid.planners.base.Decision` of ``action`` (A,) (module docstring), clipped to [−1, 1]."""
+def act(action, situation: Situation, params: Params, layout: PolicyLayout, context: Context,
+        config: SimConfig) -> Decision:
+    """The :class:`~jaxavoid.planners.base.Decision` of ``action`` (A,) (module docstring), clipped to [−1, 1].
+    ``context`` and ``config`` serve the ``"residual"`` mode's free-sector decision."""
     action = jnp.clip(action, -1.0, 1.0)
     always = jnp.ones((), bool)
+    vehicle = params.vehicle
     if layout.action == "direction":
         direction = situation.target_direction + layout.direction_range * action[0]
         control = follow_direction(situation, direction, always, params)
-    else:
-        vehicle = params.vehicle
+    elif layout.action == "control":
         control = clip_control(Control(accel=action[0] * vehicle.max_accel,
                                        steer_rate=action[1] * vehicle.max_steer_rate), vehicle)
         direction = situation.state.heading
+    else:
+        rule = free_sectors.hard_decision(situation, params.planner, params, context, config)
+        scale = layout.residual_scale
+        control = clip_control(Control(accel=rule.control.accel + scale * action[0] * vehicle.max_accel,
+                                       steer_rate=rule.control.steer_rate
+                                       + scale * action[1] * vehicle.max_steer_rate), vehicle)
+        return Decision(control=control, direction=rule.direction, has_candidate=rule.has_candidate,
+                        deviates=rule.deviates)
     return Decision(control=control, direction=direction, has_candidate=always, deviates=~always)
 
 
@@ -210,12 +229,19 @@ def _own(params: Params) -> PolicyWeights:
 def hard_decision(situation: Situation, own: Any, params: Params, context: Context, config: SimConfig) -> Decision:
     """The policy's decision; ``deviates`` compares it with the policy's own decision on the same situation with no
     obstacle in view (the protocol's definition), within ``config.avoid_tolerance`` (rad for the direction,
-    a share of a_max and Ω_max for the control)."""
+    a share of a_max and Ω_max for the control). In the ``"residual"`` mode it is the free-sector planner's own
+    ``deviates``, or the correction's reaction to the obstacles (the corrections with and without them, beyond the
+    same tolerance): with a = 0, the paper's definition exactly."""
     layout = own.layout
-    decision = act(policy_action(own, observe(situation, context, params, layout)), situation, params, layout)
+    action = policy_action(own, observe(situation, context, params, layout))
+    decision = act(action, situation, params, layout, context, config)
     empty = dataclasses.replace(situation.obstacles, valid=jnp.zeros_like(situation.obstacles.valid))
     free_situation = dataclasses.replace(situation, obstacles=empty)
-    free = act(policy_action(own, observe(free_situation, context, params, layout)), free_situation, params, layout)
+    free_action = policy_action(own, observe(free_situation, context, params, layout))
+    if layout.action == "residual":
+        reacts = jnp.any(layout.residual_scale * jnp.abs(action - free_action) > config.avoid_tolerance)
+        return dataclasses.replace(decision, deviates=decision.deviates | reacts)
+    free = act(free_action, free_situation, params, layout, context, config)
     if layout.action == "direction":
         deviates = jnp.abs(wrap_angle(decision.direction - free.direction)) > config.avoid_tolerance
     else:

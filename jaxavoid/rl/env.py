@@ -128,7 +128,7 @@ class AvoidEnv(environment.Environment[EnvState, EnvParams]):
         scenario = self.scenario_of(state, params)
         sim = scene_params(params.params, scenario.limits, scenario.vehicle.speed)
         situation, s_dot, obstacles = sense(state.loop, scenario, sim, self.config)
-        decision = act(action, situation, sim, self.layout)
+        decision = act(action, situation, sim, self.layout, context_of(scenario), self.config)
         loop, seen = advance(state.loop, situation, s_dot, decision, obstacles, scenario, sim, self.config)
         new_state = EnvState(time=state.time + 1, loop=loop, index=state.index)
         terms = seen.reward

@@ -3,7 +3,8 @@ architecture, the observation layout (every entry's name) and the action mode. N
 ``jaxavoid.load_policy`` works without the ``rl`` extra.
 
     meta = {"format": "jaxavoid-policy", "version": 1, "layout": {"action", "obstacles", "direction_range",
-            "hidden"}, "architecture": "mlp tanh", "layers": [[in, out], ...], "observation": [names], ...}
+            "residual_scale", "hidden"}, "architecture": "mlp tanh", "layers": [[in, out], ...],
+            "observation": [names], ...}
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ def policy_meta(weights: PolicyWeights, extra: dict | None = None) -> dict:
     layout = weights.layout
     return {"format": FORMAT, "version": VERSION, "architecture": "mlp tanh hidden, linear output (Gaussian mean)",
             "layout": {"action": layout.action, "obstacles": layout.obstacles,
-                       "direction_range": layout.direction_range, "hidden": list(layout.hidden)},
+                       "direction_range": layout.direction_range, "residual_scale": layout.residual_scale,
+                       "hidden": list(layout.hidden)},
             "layers": [list(np.shape(kernel)) for kernel in weights.kernels],
             "observation": observation_names(layout), **(extra or {})}
 
@@ -60,7 +62,10 @@ def load_policy(path) -> PolicyWeights:
         raise ValidationError(f"{str(path)!r} is not a jaxavoid policy file (no meta)") from None
     if meta.get("format") != FORMAT or meta.get("version") != VERSION:
         raise ValidationError(f"{str(path)!r} is not a version-{VERSION} jaxavoid policy file")
-    layout = PolicyLayout(**{**meta["layout"], "hidden": tuple(meta["layout"]["hidden"])})
+    try:
+        layout = PolicyLayout(**{**meta["layout"], "hidden": tuple(meta["layout"]["hidden"])})
+    except (KeyError, TypeError) as error:  # a missing or unknown layout field
+        raise ValidationError(f"{str(path)!r}: bad policy layout in meta ({error})") from None
     count = len(layout.hidden) + 1
     try:
         kernels = tuple(np.asarray(arrays[f"kernel{i}"], np.float32) for i in range(count))
