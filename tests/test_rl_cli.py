@@ -62,6 +62,9 @@ def test_train_writes_the_policy_curves_and_tables(tmp_path, capsys):
     ("seeds = 0\n", "seeds must be"),
     ("[ppo]\nno_such = 1\n", "no_such"),
     ("[[reward]]\nname = 'x'\ngamma = 1.0\n", "unknown field 'gamma'"),
+    ("[[reward]]\nname = 'x'\neta = nan\n", "eta must be a finite number"),
+    ("[[reward]]\nname = 'x'\neta = '2'\n", "eta must be a finite number"),
+    ("[[reward]]\nname = 'x'\neta = true\n", "eta must be a finite number"),
     ("[ppo.layout]\naction = 'fly'\n", "policy.action"),
     ("not toml at all [", "cannot read the training config"),
 ])

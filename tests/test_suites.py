@@ -112,7 +112,8 @@ def test_narrow_v2_supersedes_v1_and_its_spacing_shrinks():
 
 
 @pytest.mark.parametrize("levels", [((1.0, 2.0),) * 4, ((1.0,),) * 5, ((1.0, float("nan")),) * 5, "abc",
-                                    (("a", 2.0),) * 5, ((None, 2.0),) * 5, ((True, 2.0),) * 5])
+                                    (("a", 2.0),) * 5, (("1.5", 2.0),) * 5, ((None, 2.0),) * 5,
+                                    ((True, 2.0),) * 5])
 def test_a_bad_level_table_is_refused(levels):
     with pytest.raises(jaxavoid.ValidationError, match="levels for family 'narrow'"):
         generate("narrow", 1, jax.random.split(jax.random.key(0), 2), levels)

@@ -120,10 +120,15 @@ def check_int(name: str, value, minimum: int) -> None:
         raise ValidationError(f"{name} must be an integer >= {minimum}, got {value!r}")
 
 
+def is_finite_number(value) -> bool:
+    """A finite Python or NumPy real scalar; not a bool, a string or None (configuration values, not traced)."""
+    numeric = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
+    return numeric and math.isfinite(value)
+
+
 def check_float(name: str, value, allowed: Interval, *, unit: str = "") -> None:
     """A static Python float (configuration, not traced)."""
-    numeric = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
-    if not numeric or not math.isfinite(value):
+    if not is_finite_number(value):
         raise ValidationError(f"{name} must be a finite number in {allowed.describe()}, got {value!r}")
     check_values(name, value, allowed, unit=unit)
 

@@ -41,13 +41,12 @@ can cross, unknown samplers, metrics or methods, values of the wrong type.
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 from pathlib import Path
 
 import jax
 
-from jaxavoid.core.validation import MAX_SEED, ValidationError
+from jaxavoid.core.validation import MAX_SEED, ValidationError, is_finite_number
 from jaxavoid.experiments import samplers
 from jaxavoid.experiments.aggregates import DEFAULT_OUTPUTS, OUTPUTS
 from jaxavoid.model.params import Params, SimConfig, split_name, validate_params
@@ -220,7 +219,7 @@ def _parameters(table: dict, sampler: str) -> dict:
         if len(entry) != 1:
             raise ValidationError(f"parameters.{name} must give only {wanted} for the {sampler!r} sampler")
         value = entry[wanted]
-        if not isinstance(value, list) or not all(_is_number(v) for v in value):
+        if not isinstance(value, list) or not all(is_finite_number(v) for v in value):
             raise ValidationError(f"parameters.{name}.{wanted} must be a list of numbers, got {value!r}")
         if wanted == "values" and not value:
             raise ValidationError(f"parameters.{name}.values is empty; list at least one value")
@@ -234,7 +233,7 @@ def _fixed(table: dict, parameters: dict) -> dict:
         split_name(name)
         if name in parameters:
             raise ValidationError(f"fixed.{name} is also a swept parameter; give it in one place")
-        if not _is_number(value):
+        if not is_finite_number(value):
             raise ValidationError(f"fixed.{name} must be a number, got {value!r}")
         fixed[name] = float(value)
     try:
@@ -302,7 +301,3 @@ def _integer(name: str, value, low: int, high: int | None = None) -> int:
         allowed = f">= {low}" if high is None else f"in [{low}, {high}]"
         raise ValidationError(f"{name} must be an integer {allowed}, got {value!r}")
     return value
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)

@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxavoid.core.files import atomic_write
-from jaxavoid.core.validation import ValidationError, check_int
+from jaxavoid.core.validation import ValidationError, check_int, is_finite_number
 from jaxavoid.model.params import RewardParams
 from jaxavoid.planners.policy import PolicyLayout
 from jaxavoid.rl.ppo import PPOConfig, grid, make_train, policy_weights, reward_grid
@@ -66,7 +66,7 @@ class TrainingSpec:
                 raise ValidationError(f"reward setting {name!r}: unknown field {unknown[0]!r}; known: "
                                       f"{', '.join(sorted(REWARD_FIELDS))}")
             for field, value in values:
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+                if not is_finite_number(value):
                     raise ValidationError(f"reward setting {name!r}: {field} must be a finite number, got {value!r}")
         object.__setattr__(self, "rewards", rewards)
 

@@ -43,7 +43,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from jaxavoid.core.validation import ValidationError, check_int
+from jaxavoid.core.validation import ValidationError, check_int, is_finite_number
 from jaxavoid.model.dynamics import VehicleState
 from jaxavoid.model.obstacles import Obstacles
 from jaxavoid.model.path import make_path, point_at
@@ -101,16 +101,9 @@ def check_levels(family: str, levels) -> None:
     width = len(KNOBS[family])
     shaped = (isinstance(levels, (tuple, list)) and len(levels) == LEVEL_COUNT
               and all(isinstance(row, (tuple, list)) and len(row) == width for row in levels))
-    if not shaped or not all(_finite_number(v) for row in levels for v in row):
+    if not shaped or not all(is_finite_number(v) for row in levels for v in row):
         raise ValidationError(f"levels for family {family!r} must be {LEVEL_COUNT} rows of {width} finite numbers "
                               f"({', '.join(KNOBS[family])}), got {levels!r}")
-
-
-def _finite_number(value) -> bool:
-    try:
-        return not isinstance(value, bool) and math.isfinite(float(value))
-    except (TypeError, ValueError):
-        return False
 
 
 def level_knobs(family: str, level: int, levels=None) -> dict[str, float]:
