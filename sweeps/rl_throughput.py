@@ -5,11 +5,13 @@
     python sweeps/rl_throughput.py --profile # where one environment step goes, by function
 
 1. ``AvoidEnv`` under ``vmap`` (gymnax's ``step``, auto-reset included, from the reset pool as in training), random
-   actions in [−1, 1], road edges on:
-   environment steps per second of a jitted ``lax.scan`` of ``--steps`` steps (compile time apart, median of
-   ``--repeats`` runs). Target: 2 × 10⁶ steps/s at 4,096 environments.
+   actions in [−1, 1], road edges on: environment steps per second of a jitted ``lax.scan`` of ``--steps`` steps
+   (compile time apart, median of ``--repeats`` runs), on one device, and split over every device (each device
+   steps its share: ``env_*_devices_steps_per_s``). Target: 2 × 10⁶ steps/s at 4,096 environments.
 2. PPO (:mod:`jaxavoid.rl.ppo`) at the ``jaxavoid train`` defaults: environment steps per second of whole updates
-   (rollout, GAE, the epochs of minibatches), one seed, a jitted chunk of ``--updates`` updates. Target: 3 × 10⁵.
+   (rollout, GAE, the epochs of minibatches), a jitted chunk of ``--updates`` updates: one seed on one device
+   (``ppo_steps_per_s``), and the train defaults' seeds laid over the devices as ``jaxavoid train`` runs them
+   (``ppo_train_defaults_steps_per_s``, all runs' steps). Target: 3 × 10⁵.
 Prints a table and a last line with a JSON object of the figures.
 """
 
@@ -28,17 +30,28 @@ import jax.numpy as jnp
 from throughput import attribute, kernel_stacks, kernel_times, print_profile, shares  # the sibling script
 
 import jaxavoid
+from jaxavoid.core.devices import map_rows
 from jaxavoid.planners.policy import PolicyLayout
 from jaxavoid.rl.env import AvoidEnv
-from jaxavoid.rl.ppo import PPOConfig, make_train
+from jaxavoid.rl.ppo import PPOConfig, device_grid, grid, make_train, reward_grid
+from jaxavoid.rl.training import TrainingSpec
 
 
-def env_rollout(envs: int, steps: int, action: str):
+def env_rollout(envs: int, steps: int, action: str, devices: int = 1):
     """The jitted rollout that section 1 times: key -> (steps,) sums of reward and an observation entry, of
-    ``envs`` environments × ``steps`` random-action steps."""
+    ``envs`` environments × ``steps`` random-action steps; with ``devices`` > 1 the environments are split over
+    the first ``devices`` devices (:func:`jaxavoid.core.devices.map_rows`), each stepping its own share from its
+    own key (sums per device, (devices, steps))."""
     env = AvoidEnv(jaxavoid.random_road(jax.random.key(0), 1024, road=True), layout=PolicyLayout(action=action))
     params = jax.jit(env.with_reset_pool)(env.default_params)  # as PPO steps it: resets read the pool
     size = env.layout.action_size
+    if devices > 1:
+        if envs % devices:
+            raise SystemExit(f"--envs ({envs}) must be a multiple of the device count ({devices})")
+        local = env_rollout(envs // devices, steps, action)
+        chosen = jax.devices()[:devices]
+        return jax.jit(lambda key: map_rows(lambda keys, _: local(keys[0])[None], jax.random.split(key, devices),
+                                            None, chosen))
 
     @jax.jit
     def run(key):
@@ -56,9 +69,9 @@ def env_rollout(envs: int, steps: int, action: str):
     return run
 
 
-def env_throughput(envs: int, steps: int, repeats: int, action: str) -> tuple[float, float]:
-    """(compile s, steps/s) of ``envs`` environments × ``steps`` random-action steps."""
-    run = env_rollout(envs, steps, action)
+def env_throughput(envs: int, steps: int, repeats: int, action: str, devices: int = 1) -> tuple[float, float]:
+    """(compile s, steps/s) of ``envs`` environments × ``steps`` random-action steps (on ``devices`` devices)."""
+    run = env_rollout(envs, steps, action, devices)
     start = time.perf_counter()
     jax.block_until_ready(run(jax.random.PRNGKey(0)))
     compile_s = time.perf_counter() - start
@@ -89,21 +102,27 @@ def profile_env(envs: int, steps: int, action: str = "direction"):
     return shares(own, total, steps), shares(inclusive, total, steps)
 
 
-def ppo_throughput(config: PPOConfig, updates: int, repeats: int) -> tuple[float, float]:
-    """(compile s, environment steps/s including the updates) of one seed."""
+def ppo_throughput(config: PPOConfig, updates: int, repeats: int, seeds: int = 1) -> tuple[float, float]:
+    """(compile s, environment steps/s of all runs including the updates) of ``seeds`` seeds of the default
+    reward, trained as ``jaxavoid train`` trains them (:func:`jaxavoid.rl.ppo.device_grid`: vmapped, laid over
+    the devices; one seed takes one device)."""
     train = make_train(config)
-    runner = jax.jit(train.init)(jax.random.PRNGKey(0))
+    keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(seeds, dtype=jnp.uint32))
+    rewards = reward_grid([{}])
     env_params = train.env.default_params  # an argument, as jaxavoid train passes it (make_train)
-    chunk = jax.jit(lambda r, p: train.chunk(r, None, updates, p))
+    runner = jax.device_get(jax.jit(lambda k, r, p: grid(lambda key, reward: train.init(key, reward, p), k, r))(
+        keys, rewards, env_params))  # on the host between chunks, as jaxavoid train keeps it
+    chunk = jax.jit(lambda r, w, p: device_grid(lambda run, reward, p: train.chunk(run, reward, updates, p), r, w,
+                                                p))
     start = time.perf_counter()
-    runner, _ = jax.block_until_ready(chunk(runner, env_params))
+    runner, _ = jax.device_get(chunk(runner, rewards, env_params))
     compile_s = time.perf_counter() - start
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
-        runner, _ = jax.block_until_ready(chunk(runner, env_params))
+        runner, _ = jax.device_get(chunk(runner, rewards, env_params))
         times.append(time.perf_counter() - start)
-    return compile_s, updates * config.batch_size / statistics.median(times)
+    return compile_s, seeds * updates * config.batch_size / statistics.median(times)
 
 
 def main() -> None:
@@ -126,16 +145,21 @@ def main() -> None:
                                                                        args.repeats)
     config = PPOConfig() if not args.quick else PPOConfig(num_envs=16, num_steps=16, bank_size=16)
     figures = {"cpu_count": os.cpu_count(), "devices": len(jax.devices()), "envs": envs}
+    layouts = [("", 1)] + ([("_devices", len(jax.devices()))] if len(jax.devices()) > 1 else [])
     for action in ("direction", "control"):
-        compile_s, rate = env_throughput(envs, steps, repeats, action)
-        figures[f"env_{action}_steps_per_s"], figures[f"env_{action}_compile_s"] = rate, compile_s
-        print(f"AvoidEnv ({action}), {envs} envs, random actions, road on: {rate:,.0f} steps/s "
-              f"(compile {compile_s:.1f} s; target 2,000,000: {'met' if rate >= 2e6 else 'missed'})")
-    compile_s, rate = ppo_throughput(config, updates, repeats)
-    figures["ppo_steps_per_s"], figures["ppo_compile_s"] = rate, compile_s
-    print(f"PPO ({config.num_envs} envs x {config.num_steps} steps, {config.update_epochs} epochs x "
-          f"{config.num_minibatches} minibatches): {rate:,.0f} env steps/s incl. updates (compile {compile_s:.1f} s; "
-          f"target 300,000: {'met' if rate >= 3e5 else 'missed'})")
+        for suffix, devices in layouts:
+            compile_s, rate = env_throughput(envs, steps, repeats, action, devices)
+            figures[f"env_{action}{suffix}_steps_per_s"], figures[f"env_{action}{suffix}_compile_s"] = rate, compile_s
+            print(f"AvoidEnv ({action}), {envs} envs on {devices} device(s), random actions, road on: {rate:,.0f} "
+                  f"steps/s (compile {compile_s:.1f} s; target 2,000,000: {'met' if rate >= 2e6 else 'missed'})")
+    seeds = TrainingSpec().seeds
+    for key, count in (("ppo", 1), ("ppo_train_defaults", seeds)):
+        compile_s, rate = ppo_throughput(config, updates, repeats, count)
+        figures[f"{key}_steps_per_s"], figures[f"{key}_compile_s"] = rate, compile_s
+        print(f"PPO, {count} seed(s) on {min(count, len(jax.devices()))} device(s) ({config.num_envs} envs x "
+              f"{config.num_steps} steps, {config.update_epochs} epochs x {config.num_minibatches} minibatches): "
+              f"{rate:,.0f} env steps/s incl. updates (compile {compile_s:.1f} s; target 300,000: "
+              f"{'met' if rate >= 3e5 else 'missed'})")
     print(json.dumps(figures))
 
 

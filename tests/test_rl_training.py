@@ -13,10 +13,11 @@ pytest.importorskip("gymnax")
 gymnasium = pytest.importorskip("gymnasium")
 
 from jaxavoid import SimConfig, random_road  # noqa: E402
+from jaxavoid.core.devices import map_rows  # noqa: E402
 from jaxavoid.core.validation import ValidationError  # noqa: E402
 from jaxavoid.planners.policy import PolicyLayout  # noqa: E402
 from jaxavoid.rl import AvoidEnv, AvoidVectorEnv, legacy, load_policy, save_policy  # noqa: E402
-from jaxavoid.rl.ppo import PPOConfig, gae, policy_weights, reward_grid, train_grid  # noqa: E402
+from jaxavoid.rl.ppo import PPOConfig, device_grid, gae, policy_weights, reward_grid, train_grid  # noqa: E402
 from jaxavoid.rl.training import TrainingSpec, run_training  # noqa: E402
 from jaxavoid.sim.carry import initial_carry  # noqa: E402
 
@@ -140,6 +141,26 @@ def test_ppo_trains_reward_settings_by_seeds_in_one_call():
     assert kernels.shape == (3, 2, TINY.layout.observation_size, 8) and np.all(np.isfinite(kernels))
     assert not np.array_equal(kernels[0, 0], kernels[0, 1])  # seeds differ
     assert not np.array_equal(kernels[0, 0], kernels[1, 0])  # the reward setting changed what was learned
+
+
+@pytest.mark.parametrize("share", ["one device", "every device"])
+def test_the_device_grid_runs_every_setting_and_seed_once(share):
+    """R = 3 settings × S = 1 seed over the devices (an odd count: one padded copy, dropped), against the sums by
+    hand: run r·s's cumulative sum of (run + reward) over 4 steps, plus the shared offset."""
+    devices = jax.devices()[:1] if share == "one device" else jax.devices()
+    runs = jnp.arange(3.0).reshape(3, 1)
+    rewards = jnp.asarray([10.0, 20.0, 30.0])
+
+    def function(run, reward, shared):
+        total, _ = jax.lax.scan(lambda carry, _: (carry + run + reward, None), 0.0, None, length=4)
+        return total + shared
+
+    out = jax.jit(lambda r, w, p: device_grid(function, r, w, p, devices))(runs, rewards, 0.5)
+    np.testing.assert_array_equal(np.asarray(out), [[4 * 10.0 + 0.5], [4 * 21.0 + 0.5], [4 * 32.0 + 0.5]])
+    # the rows are laid over the devices, each device holding its own share
+    rows = map_rows(lambda rows, shared: rows * 2.0 + shared, jnp.arange(2.0 * len(devices)), 1.0, devices)
+    np.testing.assert_array_equal(np.asarray(rows), np.arange(2.0 * len(devices)) * 2.0 + 1.0)
+    assert rows.sharding.device_set == set(devices)
 
 
 def test_a_run_resumes_from_its_checkpoint(tmp_path):

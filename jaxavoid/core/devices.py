@@ -62,3 +62,23 @@ def gather_rows(tree, count: int, axis: int, devices=None):
     threads. A copy onto one device is not a collective."""
     gathered = jax.device_put(tree, device_list(devices)[0])
     return jax.tree_util.tree_map(lambda x: jax.lax.slice_in_dim(x, 0, count, axis=axis), gathered)
+
+
+def map_rows(function, rows, shared, devices=None):
+    """``function(rows, shared)`` with the leading axis of every leaf of ``rows`` split over ``devices``
+    (``jax.shard_map`` over :func:`scenario_mesh`): each device runs ``function`` on its own rows, with ``shared``
+    whole on every device, and no device waits on another. The results' leaves have the rows' leading axis.
+    On one device it is ``function(rows, shared)`` itself. Traceable; the row count must be a multiple of the
+    device count (:func:`pad_to_devices`).
+
+    For independent work that is too small to keep both cores of a CPU busy through XLA's own threads: PPO's
+    training runs (one per seed and reward setting), measured 1.47× the env steps/s of the same two runs on one
+    device (``sweeps/rl_throughput.py``)."""
+    devices = device_list(devices)
+    if len(devices) == 1:
+        return function(rows, shared)
+    axis = PartitionSpec(SCENARIO_AXIS)
+    # check_vma=False: scans inside ``function`` start from constants that no device varies, and the rows make
+    # their carries vary; each device's program is the plain function of its rows, so nothing needs the check.
+    return jax.shard_map(function, mesh=scenario_mesh(devices), in_specs=(axis, PartitionSpec()), out_specs=axis,
+                         check_vma=False)(rows, shared)

@@ -49,7 +49,7 @@ from jaxavoid.core.validation import Interval, ValidationError, check_choice, ch
 from jaxavoid.model.dynamics import Control, clip_control
 from jaxavoid.model.obstacles import Obstacles
 from jaxavoid.model.params import Params, SimConfig
-from jaxavoid.model.road import first_nearest, side_edge_distances
+from jaxavoid.model.road import side_edge_distances
 from jaxavoid.planners import free_sectors
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction
 
@@ -137,10 +137,11 @@ def path_frame(path, position, heading):
     the left of the path; the heading error θ − atan2(t) wrapped to [−π, π]."""
     start, vector = path.points[:-1], path.points[1:] - path.points[:-1]
     gx, gy = offset_from_segment(position[0] - start[:, 0], position[1] - start[:, 1], vector[:, 0], vector[:, 1])
-    nearest = first_nearest(gx * gx + gy * gy)
-    tangent = jnp.sum(jnp.where(nearest[:, None], path.tangent, 0.0), axis=0)
-    offset = jnp.stack([jnp.sum(jnp.where(nearest, gx, 0.0)), jnp.sum(jnp.where(nearest, gy, 0.0))])
-    lateral = tangent[0] * offset[1] - tangent[1] * offset[0]
+    # One index, the first of exact ties (as road.first_nearest's mask), read by a gather: the mask's sums over
+    # the segments were most of the observation's time (sweeps/rl_throughput.py --profile).
+    nearest = jnp.argmin(gx * gx + gy * gy)
+    tangent = path.tangent[nearest]
+    lateral = tangent[0] * gy[nearest] - tangent[1] * gx[nearest]
     return lateral, wrap_angle(heading - safe_atan2(tangent[1], tangent[0]))
 
 

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from jaxavoid.core.devices import device_list, map_rows, pad_to_devices
 from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.core.validation import NON_NEGATIVE, POSITIVE, Interval, ValidationError, check_float, check_int
 from jaxavoid.model.padding import scene_sizes
@@ -367,9 +368,32 @@ def grid(function, keys, rewards):
     return jax.vmap(jax.vmap(function, in_axes=(0, None)), in_axes=(None, 0))(keys, rewards)
 
 
+def device_grid(function, runs, rewards, shared, devices=None):
+    """``function(run, reward, shared)`` for every reward setting r and seed s: ``runs`` with leading axes (R, S)
+    (runners, or keys), ``rewards`` with leading axis R, ``shared`` the same for all (the environment's
+    parameters). The R·S runs are vmapped and laid over ``devices`` (default: every device;
+    :func:`jaxavoid.core.devices.map_rows`), padded to a multiple of their count with copies of the last run,
+    which are dropped again; fewer runs than devices take one device each. Results have leading axes (R, S).
+    Traceable.
+
+    Each device vmaps its own share of the runs, so the last bits of a run can depend on how many runs share a
+    device (XLA vectorises a batch of 1 and of 2 differently); a run on the same devices is the same run."""
+    settings, seeds = jax.tree_util.tree_leaves(runs)[0].shape[:2]
+    count = settings * seeds
+    flat_runs = jax.tree_util.tree_map(lambda x: x.reshape((count, *x.shape[2:])), runs)
+    flat_rewards = jax.tree_util.tree_map(lambda x: jnp.repeat(x, seeds, axis=0), rewards)
+    devices = device_list(devices)[:count]  # a padded copy of the only run would take a core from it
+    rows, _ = pad_to_devices((flat_runs, flat_rewards), count, devices)
+    out = map_rows(lambda rows, shared: jax.vmap(function, in_axes=(0, 0, None))(*rows, shared), rows, shared,
+                   devices)
+    return jax.tree_util.tree_map(lambda x: x[:count].reshape((settings, seeds, *x.shape[1:])), out)
+
+
 def train_grid(config: PPOConfig, seeds, rewards: RewardParams):
-    """R reward settings × S seeds trained in one jitted, vmapped call: (Runner, metrics) with axes (R, S, …)."""
+    """R reward settings × S seeds trained in one jitted, vmapped call over the devices (:func:`device_grid`):
+    (Runner, metrics) with axes (R, S, …)."""
     train = make_train(config)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds, jnp.uint32))
-    run = jax.jit(lambda k, r, p: grid(lambda key, reward: train(key, reward, p), k, r))
+    settings = jax.tree_util.tree_leaves(rewards)[0].shape[0]
+    run = jax.jit(lambda k, r, p: device_grid(train, jnp.broadcast_to(k, (settings, *k.shape)), r, p))
     return run(keys, rewards, train.env.default_params)

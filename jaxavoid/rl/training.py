@@ -38,7 +38,7 @@ from jaxavoid.core.files import atomic_write
 from jaxavoid.core.validation import ValidationError, check_int, is_finite_number
 from jaxavoid.model.params import RewardParams
 from jaxavoid.planners.policy import PolicyLayout
-from jaxavoid.rl.ppo import PPOConfig, grid, make_train, policy_weights, reward_grid
+from jaxavoid.rl.ppo import PPOConfig, device_grid, grid, make_train, policy_weights, reward_grid
 
 CHECKPOINT = "checkpoint.npz"
 REWARD_FIELDS = {field.name for field in dataclasses.fields(RewardParams)}
@@ -172,19 +172,21 @@ def run_training(spec: TrainingSpec, folder=None, *, progress: bool = True, stop
     restored = None if folder is None else _load_checkpoint(folder, spec, jax.eval_shape(init, keys, rewards,
                                                                                          env_params))
     runner, metrics = (init(keys, rewards, env_params), {}) if restored is None else restored
+    # On the host between chunks: each chunk's output is laid over the devices (ppo.device_grid), and fed back
+    # as it is, its other placement would compile the chunk a second time.
+    runner = jax.device_get(runner)
     done = 0 if not metrics else next(iter(metrics.values())).shape[-1]
     total = spec.ppo.num_updates
 
     @functools.partial(jax.jit, static_argnames="count")
     def chunk(runner, rewards, env_params, count):
-        one = jax.vmap(lambda r, w: train.chunk(r, w, count, env_params), in_axes=(0, None))
-        return jax.vmap(one)(runner, rewards)
+        return device_grid(lambda r, w, p: train.chunk(r, w, count, p), runner, rewards, env_params)
 
     bar = _progress(total, done, progress)
     stop = total if stop_after is None else min(total, done + stop_after)
     while done < stop:
         count = min(spec.chunk, total - done)
-        runner, new = chunk(runner, rewards, env_params, count)
+        runner, new = jax.device_get(chunk(runner, rewards, env_params, count))
         new = {name: np.asarray(values) for name, values in new.items()}  # (R, S, count)
         metrics = new if not metrics else {n: np.concatenate([metrics[n], new[n]], axis=-1) for n in new}
         done += count
