@@ -11,7 +11,7 @@ The run's description comes from :class:`TrainingSpec`, or a TOML file (:func:`s
     seeds = 4            # S, seeds 0..S−1
     chunk = 8            # updates per compiled chunk (progress, checkpoints)
     [ppo]                # any PPOConfig field
-    total_timesteps = 4194304
+    total_timesteps = 41943040
     bank = ["random", "paper", "suite:narrow-v2:3"]   # the scenario bank (jaxavoid.rl.bank)
     [ppo.layout]         # any PolicyLayout field
     action = "direction"
