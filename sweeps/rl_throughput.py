@@ -42,9 +42,6 @@ def env_rollout(envs: int, steps: int, action: str, devices: int = 1):
     ``envs`` environments × ``steps`` random-action steps; with ``devices`` > 1 the environments are split over
     the first ``devices`` devices (:func:`jaxavoid.core.devices.map_rows`), each stepping its own share from its
     own key (sums per device, (devices, steps))."""
-    env = AvoidEnv(jaxavoid.random_road(jax.random.key(0), 1024, road=True), layout=PolicyLayout(action=action))
-    params = jax.jit(env.with_reset_pool)(env.default_params)  # as PPO steps it: resets read the pool
-    size = env.layout.action_size
     if devices > 1:
         if envs % devices:
             raise SystemExit(f"--envs ({envs}) must be a multiple of the device count ({devices})")
@@ -52,6 +49,9 @@ def env_rollout(envs: int, steps: int, action: str, devices: int = 1):
         chosen = jax.devices()[:devices]
         return jax.jit(lambda key: map_rows(lambda keys, _: local(keys[0])[None], jax.random.split(key, devices),
                                             None, chosen))
+    env = AvoidEnv(jaxavoid.random_road(jax.random.key(0), 1024, road=True), layout=PolicyLayout(action=action))
+    params = jax.jit(env.with_reset_pool)(env.default_params)  # as PPO steps it: resets read the pool
+    size = env.layout.action_size
 
     @jax.jit
     def run(key):
