@@ -25,6 +25,11 @@ if _OWN_CACHE:
 import jax  # noqa: E402  (after the cache settings: JAX reads them when it is imported)
 import pytest  # noqa: E402
 
+# Before any test module: importing gymnax starts JAX's CPU backend, after which jaxavoid leaves the device count as
+# it is (one device), so a learning test file that imports gymnax first would run on one device, unlike
+# `jaxavoid train`.
+import jaxavoid  # noqa: E402
+
 jax.config.update("jax_numpy_rank_promotion", "raise")
 if _OWN_CACHE:  # in case a plugin imported JAX before this file: it is still unused here, so this takes effect
     jax.config.update("jax_compilation_cache_dir", _CACHE_DIR)
@@ -34,8 +39,6 @@ if _OWN_CACHE:  # in case a plugin imported JAX before this file: it is still un
 
 @pytest.fixture(scope="session")
 def default_params():
-    import jaxavoid
-
     return jaxavoid.Params()
 
 

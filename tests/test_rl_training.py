@@ -163,6 +163,32 @@ def test_the_device_grid_runs_every_setting_and_seed_once(share):
     assert rows.sharding.device_set == set(devices)
 
 
+def _lowered(function):
+    """How many programs JAX lowered to MLIR while ``function()`` ran."""
+    durations = []
+
+    def listen(event, duration, **_):
+        if event == "/jax/core/compile/jaxpr_to_mlir_module_duration":
+            durations.append(duration)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        function()
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    return len(durations)
+
+
+def test_later_chunks_compile_nothing():
+    """A warm process lowers the same programs (the initial state, the chunk) for three chunks as for one: a chunk's
+    output, laid over the devices and fed back as it came out, would compile the next chunk again."""
+    spec = TrainingSpec(ppo=TINY.replace(total_timesteps=8 * 16 * 3), seeds=2, rewards=(("guided", {}),), chunk=1)
+    run_training(spec, None, progress=False, stop_after=1)  # warm: the bank, the environment, small eager programs
+    three = _lowered(lambda: run_training(spec, None, progress=False))
+    one = _lowered(lambda: run_training(spec, None, progress=False, stop_after=1))
+    assert three == one
+
+
 def test_a_run_resumes_from_its_checkpoint(tmp_path):
     spec = TrainingSpec(ppo=TINY.replace(total_timesteps=8 * 16 * 3), seeds=2, rewards=(("guided", {}),), chunk=1)
     whole = run_training(spec, tmp_path / "whole", progress=False)
