@@ -33,8 +33,8 @@ import jaxavoid
 from jaxavoid.core.devices import map_rows
 from jaxavoid.planners.policy import PolicyLayout
 from jaxavoid.rl.env import AvoidEnv
-from jaxavoid.rl.ppo import PPOConfig, device_grid, grid, make_train, reward_grid
-from jaxavoid.rl.training import TrainingSpec
+from jaxavoid.rl.ppo import PPOConfig, make_train, reward_grid
+from jaxavoid.rl.training import TrainingSpec, grid_steps
 
 
 def env_rollout(envs: int, steps: int, action: str, devices: int = 1):
@@ -110,17 +110,15 @@ def ppo_throughput(config: PPOConfig, updates: int, repeats: int, seeds: int = 1
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(seeds, dtype=jnp.uint32))
     rewards = reward_grid([{}])
     env_params = train.env.default_params  # an argument, as jaxavoid train passes it (make_train)
-    runner = jax.device_get(jax.jit(lambda k, r, p: grid(lambda key, reward: train.init(key, reward, p), k, r))(
-        keys, rewards, env_params))  # on the host between chunks, as jaxavoid train keeps it
-    chunk = jax.jit(lambda r, w, p: device_grid(lambda run, reward, p: train.chunk(run, reward, updates, p), r, w,
-                                                p))
+    init, chunk = grid_steps(train)  # jaxavoid train's own calls
+    runner = init(keys, rewards, env_params)
     start = time.perf_counter()
-    runner, _ = jax.device_get(chunk(runner, rewards, env_params))
+    runner, _ = chunk(runner, rewards, env_params, updates)
     compile_s = time.perf_counter() - start
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
-        runner, _ = jax.device_get(chunk(runner, rewards, env_params))
+        runner, _ = chunk(runner, rewards, env_params, updates)
         times.append(time.perf_counter() - start)
     return compile_s, seeds * updates * config.batch_size / statistics.median(times)
 

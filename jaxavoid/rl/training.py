@@ -156,6 +156,26 @@ def _load_checkpoint(folder: Path, spec: TrainingSpec, template):
     return jax.tree_util.tree_unflatten(treedef, restored), metrics
 
 
+def grid_steps(train):
+    """The two compiled calls of a training run of R settings × S seeds, as :func:`run_training` makes them:
+    ``init(keys (S, 2), rewards (R,), env_params)`` → the (R, S) runners (traceable: ``jax.eval_shape`` gives the
+    checkpoint's template), and ``chunk(runner, rewards, env_params, count)`` → (runner, metrics (R, S, count)),
+    ``count`` updates of every run laid over the devices (:func:`jaxavoid.rl.ppo.device_grid`), taking and giving
+    host arrays."""
+    init = jax.jit(lambda k, r, p: grid(lambda key, reward: train.init(key, reward, p), k, r))
+
+    @functools.partial(jax.jit, static_argnames="count")
+    def compiled(runner, rewards, env_params, count):
+        return device_grid(lambda r, w, p: train.chunk(r, w, count, p), runner, rewards, env_params)
+
+    def chunk(runner, rewards, env_params, count):
+        # In and out through the host: a chunk's output is laid over the devices, and fed back as it came out, its
+        # other placement (or the initial runner's, on one device) would compile the chunk a second time.
+        return jax.device_get(compiled(jax.device_get(runner), rewards, env_params, count))
+
+    return init, chunk
+
+
 def run_training(spec: TrainingSpec, folder=None, *, progress: bool = True, stop_after: int | None = None
                  ) -> TrainingResult:
     """Train ``spec`` (R settings × S seeds, one vmapped call per chunk), checkpointing into ``folder`` after every
@@ -165,28 +185,21 @@ def run_training(spec: TrainingSpec, folder=None, *, progress: bool = True, stop
     rewards = reward_grid([dict(values) for _, values in spec.rewards])
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(spec.seeds, dtype=jnp.uint32))
     env_params = train.env.default_params  # an argument, not a constant of the compiled program (make_train)
-    init = jax.jit(lambda k, r, p: grid(lambda key, reward: train.init(key, reward, p), k, r))
+    init, chunk = grid_steps(train)
     folder = None if folder is None else Path(folder)
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
     restored = None if folder is None else _load_checkpoint(folder, spec, jax.eval_shape(init, keys, rewards,
                                                                                          env_params))
     runner, metrics = (init(keys, rewards, env_params), {}) if restored is None else restored
-    # On the host between chunks: each chunk's output is laid over the devices (ppo.device_grid), and fed back
-    # as it is, its other placement would compile the chunk a second time.
-    runner = jax.device_get(runner)
+    runner = jax.device_get(runner)  # the result's runner is on the host, whether or not a chunk runs
     done = 0 if not metrics else next(iter(metrics.values())).shape[-1]
     total = spec.ppo.num_updates
-
-    @functools.partial(jax.jit, static_argnames="count")
-    def chunk(runner, rewards, env_params, count):
-        return device_grid(lambda r, w, p: train.chunk(r, w, count, p), runner, rewards, env_params)
-
     bar = _progress(total, done, progress)
     stop = total if stop_after is None else min(total, done + stop_after)
     while done < stop:
         count = min(spec.chunk, total - done)
-        runner, new = jax.device_get(chunk(runner, rewards, env_params, count))
+        runner, new = chunk(runner, rewards, env_params, count)
         new = {name: np.asarray(values) for name, values in new.items()}  # (R, S, count)
         metrics = new if not metrics else {n: np.concatenate([metrics[n], new[n]], axis=-1) for n in new}
         done += count
