@@ -10,14 +10,17 @@ import pytest
 
 PROBE = ("import json, jax, jaxavoid; "
          "print(json.dumps([len(jax.devices()), bool(jax.config.values['jax_cpu_enable_async_dispatch'])]))")
+FLAGS_PROBE = "import os, jax, jaxavoid; jax.devices(); print(repr(os.environ.get('XLA_FLAGS')))"
 
 
-def _probe(**environment):
+def _probe(probe=PROBE, **environment):
     env = {k: v for k, v in os.environ.items()
-           if k not in ("JAXAVOID_CPU_DEVICES", "JAX_CPU_ENABLE_ASYNC_DISPATCH", "XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
+           if k not in ("JAXAVOID_CPU_DEVICES", "JAX_CPU_ENABLE_ASYNC_DISPATCH", "XLA_FLAGS", "JAX_NUM_CPU_DEVICES",
+                         "JAXAVOID_XLA_CLASSIC_EMITTERS")}
     env.update(environment)
-    output = subprocess.run([sys.executable, "-c", PROBE], env=env, check=True, capture_output=True, text=True)
-    return json.loads(output.stdout.strip().splitlines()[-1])
+    output = subprocess.run([sys.executable, "-c", probe], env=env, check=True, capture_output=True, text=True)
+    last = output.stdout.strip().splitlines()[-1]
+    return json.loads(last) if probe == PROBE else last
 
 
 def test_defaults_use_every_core_and_inline_dispatch():
@@ -34,3 +37,41 @@ def test_environment_overrides(environment, expected):
     devices, asynchronous = _probe(**environment)
     assert asynchronous == expected[1]
     assert devices == (expected[0] if expected[0] is not None else (os.cpu_count() or 1))
+
+
+def test_classic_emitters_are_added_on_request_unless_the_user_chose():
+    """XLA_FLAGS as the process holds it once jaxavoid is imported and the backend has started: the flag is added
+    on request (JAXAVOID_XLA_CLASSIC_EMITTERS=1, as this suite runs) on the measured jaxlib release, not by default,
+    kept out when the user named the setting or turned configuration off, appended to the user's other flags, and not
+    added once the backend has started."""
+    import jaxlib
+
+    from jaxavoid.core.config import CLASSIC_EMITTERS_FLAG, CLASSIC_EMITTERS_JAXLIB
+
+    low, high = CLASSIC_EMITTERS_JAXLIB
+    tested = low <= tuple(int(part) for part in jaxlib.__version__.split(".")[:2]) < high
+    asked = {"JAXAVOID_XLA_CLASSIC_EMITTERS": "1"}
+    assert _probe(FLAGS_PROBE) == "None" == _probe(FLAGS_PROBE, JAXAVOID_XLA_CLASSIC_EMITTERS="0")
+    assert _probe(FLAGS_PROBE, **asked) == (repr(CLASSIC_EMITTERS_FLAG) if tested else "None")
+    assert _probe(FLAGS_PROBE, XLA_FLAGS="--xla_cpu_use_fusion_emitters=true", **asked) == repr(
+        "--xla_cpu_use_fusion_emitters=true")
+    assert _probe(FLAGS_PROBE, JAXAVOID_NO_CONFIGURE="1", **asked) == "None"
+    own = "--xla_force_host_platform_device_count=1"
+    assert _probe(FLAGS_PROBE, XLA_FLAGS=own, **asked) == repr(f"{own} {CLASSIC_EMITTERS_FLAG}" if tested else own)
+    started_first = "import os, jax; jax.devices(); import jaxavoid; print(repr(os.environ.get('XLA_FLAGS')))"
+    assert _probe(started_first, **asked) == "None"  # XLA has read its flags already: nothing changed
+
+
+OUTCOMES_PROBE = ("import json, jax, numpy as np, jaxavoid as ja; "
+                  "roads = ja.random_road(jax.random.key(0), 64, road=True); "
+                  "out = {m: [np.asarray(getattr(ja.evaluate(roads, ja.Params(), ja.SimConfig(method=m, horizon=200))"
+                  ".metrics, k)).astype(int).tolist() for k in ('success', 'collision', 'off_road')] "
+                  "for m in ('paper', 'apf', 'dwa')}; print(json.dumps(out))")
+
+
+def test_classic_and_default_emitters_give_the_same_outcomes():
+    """The suite runs on XLA's classic CPU emitters (tests/conftest.py); users run XLA's default ones. On 64 roads
+    with edges, 200 steps, the three planners end every episode the same way under both."""
+    classic = _probe(OUTCOMES_PROBE, JAXAVOID_XLA_CLASSIC_EMITTERS="1")
+    default = _probe(OUTCOMES_PROBE, JAXAVOID_XLA_CLASSIC_EMITTERS="0")
+    assert json.loads(classic) == json.loads(default)

@@ -1,9 +1,9 @@
 """JAX's process-wide configuration for jaxavoid on the CPU: the one place that changes it.
 
 Importing ``jaxavoid`` calls :func:`configure_cpu` once with its defaults, unless the environment variable
-``JAXAVOID_NO_CONFIGURE=1`` is set; nothing else in the package touches ``jax.config``. The command line calls
-:func:`configure_cpu` itself. Both settings only matter on the CPU and are skipped, silently, once JAX has started
-its backends (jaxavoid imported after a first JAX computation): the user's own choice always wins.
+``JAXAVOID_NO_CONFIGURE=1`` is set; nothing else in the package touches ``jax.config`` or ``XLA_FLAGS``. The
+command line calls :func:`configure_cpu` itself. The settings only matter on the CPU and are skipped, silently, once
+JAX has started its backends (jaxavoid imported after a first JAX computation): the user's own choice always wins.
 """
 
 from __future__ import annotations
@@ -13,10 +13,17 @@ import os
 import jax
 
 NO_CONFIGURE_VARIABLE = "JAXAVOID_NO_CONFIGURE"
+CLASSIC_EMITTERS_VARIABLE = "JAXAVOID_XLA_CLASSIC_EMITTERS"
+CLASSIC_EMITTERS_FLAG = "--xla_cpu_use_fusion_emitters=false"
+# The jaxlib releases whose XLA has the flag and on which its effect was measured: XLA aborts the process on a flag
+# it does not know, so an untested release is left with XLA's default rather than risked.
+CLASSIC_EMITTERS_JAXLIB = ((0, 10), (0, 11))
 
 
-def configure_cpu(devices: int | None = None, *, inline_dispatch: bool = True) -> dict[str, object]:
-    """Split the CPU into ``devices`` JAX devices and run single-device calls on the calling thread.
+def configure_cpu(devices: int | None = None, *, inline_dispatch: bool = True,
+                  classic_emitters: bool | None = None) -> dict[str, object]:
+    """Split the CPU into ``devices`` JAX devices, run single-device calls on the calling thread, and, on request,
+    compile with XLA's classic CPU emitters.
 
     Args:
         devices: CPU devices to create, so that ``evaluate`` shards scenarios over every core. Default:
@@ -27,6 +34,15 @@ def configure_cpu(devices: int | None = None, *, inline_dispatch: bool = True) -
             dispatching to a worker thread buys no overlap, and the hand-over costs more than one single-vehicle
             decision: 54–96 µs per decision with it, 24 µs without (``compare.decision_latency``). Sharded
             computations are not affected. Left alone when ``JAX_CPU_ENABLE_ASYNC_DISPATCH`` is set.
+        classic_emitters: add ``--xla_cpu_use_fusion_emitters=false`` to ``XLA_FLAGS``, which XLA reads when its
+            CPU backend starts. Default: ``JAXAVOID_XLA_CLASSIC_EMITTERS=1`` in the environment, else off. With
+            XLA's classic element-wise emitters the closed loop compiles 25–35 % faster and DWA's 45 predicted
+            samples per decision run 1.5–3× faster, but the paper's method with road edges runs 10–20 % slower
+            (measured on jaxlib 0.10.2, a 2-core AVX-512 CPU; docs/devices-and-scale.md): worth it for short,
+            compile-bound runs such as the test suite, not for large batches of the paper's method. Results
+            differ in float32's last bits. Only on jaxlib 0.10.x, where it was measured (XLA stops the process on
+            a flag it does not know), and left alone when ``XLA_FLAGS`` already names
+            ``xla_cpu_use_fusion_emitters``.
 
     Returns the settings that were applied, ``{"jax_num_cpu_devices": N, ...}`` (empty when none was).
     """
@@ -41,6 +57,10 @@ def configure_cpu(devices: int | None = None, *, inline_dispatch: bool = True) -
     if inline_dispatch and "JAX_CPU_ENABLE_ASYNC_DISPATCH" not in os.environ and _update(
             "jax_cpu_enable_async_dispatch", False):
         applied["jax_cpu_enable_async_dispatch"] = False
+    if classic_emitters is None:
+        classic_emitters = os.environ.get(CLASSIC_EMITTERS_VARIABLE, "").strip() not in ("", "0")
+    if classic_emitters and _add_xla_flag(CLASSIC_EMITTERS_FLAG):
+        applied["XLA_FLAGS"] = CLASSIC_EMITTERS_FLAG
     return applied
 
 
@@ -56,4 +76,20 @@ def _update(name: str, value) -> bool:
         jax.config.update(name, value)
     except RuntimeError:  # backends already initialised: keep what the user has
         return False
+    return True
+
+
+def _add_xla_flag(flag: str) -> bool:
+    """Append ``flag`` to ``XLA_FLAGS`` while XLA has not read it yet, on the tested jaxlib releases only."""
+    import jaxlib
+    from jax._src import xla_bridge
+
+    release = tuple(int(part) for part in jaxlib.__version__.split(".")[:2])
+    low, high = CLASSIC_EMITTERS_JAXLIB
+    current = os.environ.get("XLA_FLAGS", "")
+    if not low <= release < high or flag.split("=")[0] in current:
+        return False
+    if getattr(xla_bridge, "backends_are_initialized", lambda: True)():
+        return False  # XLA has read its flags: the running backend would not see the change
+    os.environ["XLA_FLAGS"] = f"{current} {flag}".strip()
     return True
