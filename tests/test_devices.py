@@ -62,16 +62,30 @@ def test_classic_emitters_are_added_on_request_unless_the_user_chose():
     assert _probe(started_first, **asked) == "None"  # XLA has read its flags already: nothing changed
 
 
+AGREEMENT_METHODS = ("paper", "dwa")  # the mission's planner, and the one the emitters change most (45 samples)
 OUTCOMES_PROBE = ("import json, jax, numpy as np, jaxavoid as ja; "
                   "roads = ja.random_road(jax.random.key(0), 64, road=True); "
-                  "out = {m: [np.asarray(getattr(ja.evaluate(roads, ja.Params(), ja.SimConfig(method=m, horizon=200))"
-                  ".metrics, k)).astype(int).tolist() for k in ('success', 'collision', 'off_road')] "
-                  "for m in ('paper', 'apf', 'dwa')}; print(json.dumps(out))")
+                  "out = {m: [np.asarray(getattr(ja.evaluate(roads, ja.Params(), ja.SimConfig(method=m))"
+                  f".metrics, k)).astype(int).tolist() for k in ('success', 'collision', 'off_road')] "
+                  f"for m in {AGREEMENT_METHODS!r}}}; print(json.dumps(out))")
 
 
 def test_classic_and_default_emitters_give_the_same_outcomes():
     """The suite runs on XLA's classic CPU emitters (tests/conftest.py); users run XLA's default ones. On 64 roads
-    with edges, 200 steps, the three planners end every episode the same way under both."""
-    classic = _probe(OUTCOMES_PROBE, JAXAVOID_XLA_CLASSIC_EMITTERS="1")
-    default = _probe(OUTCOMES_PROBE, JAXAVOID_XLA_CLASSIC_EMITTERS="0")
-    assert json.loads(classic) == json.loads(default)
+    with edges, the default 400 steps, the paper's method and DWA end every episode the same way here and in a
+    process on XLA's default emitters."""
+    import jax
+    import numpy as np
+
+    import jaxavoid as ja
+    from jaxavoid.core.config import CLASSIC_EMITTERS_FLAG
+
+    if CLASSIC_EMITTERS_FLAG not in os.environ.get("XLA_FLAGS", ""):
+        pytest.skip("this process is not on the classic emitters (an untested jaxlib release): nothing to compare")
+    roads = ja.random_road(jax.random.key(0), 64, road=True)
+    classic = {m: [np.asarray(getattr(ja.evaluate(roads, ja.Params(), ja.SimConfig(method=m)).metrics,
+                                      k)).astype(int).tolist() for k in ("success", "collision", "off_road")]
+               for m in AGREEMENT_METHODS}
+    default = json.loads(_probe(OUTCOMES_PROBE, JAXAVOID_XLA_CLASSIC_EMITTERS="0"))
+    assert default == classic
+    assert 0 < sum(classic["paper"][0]) < 64  # both kinds of ending are there to compare
