@@ -59,7 +59,7 @@ def configure_cpu(devices: int | None = None, *, inline_dispatch: bool = True,
         applied["jax_cpu_enable_async_dispatch"] = False
     if classic_emitters is None:
         classic_emitters = os.environ.get(CLASSIC_EMITTERS_VARIABLE, "").strip() not in ("", "0")
-    if classic_emitters and _add_xla_flag(CLASSIC_EMITTERS_FLAG):
+    if classic_emitters and _add_classic_emitters_flag():
         applied["XLA_FLAGS"] = CLASSIC_EMITTERS_FLAG
     return applied
 
@@ -79,17 +79,18 @@ def _update(name: str, value) -> bool:
     return True
 
 
-def _add_xla_flag(flag: str) -> bool:
-    """Append ``flag`` to ``XLA_FLAGS`` while XLA has not read it yet, on the tested jaxlib releases only."""
+def _add_classic_emitters_flag() -> bool:
+    """Append the classic emitters' flag to ``XLA_FLAGS`` while XLA has not read it yet, on the tested jaxlib
+    releases only."""
     import jaxlib
     from jax._src import xla_bridge
 
     release = tuple(int(part) for part in jaxlib.__version__.split(".")[:2])
     low, high = CLASSIC_EMITTERS_JAXLIB
     current = os.environ.get("XLA_FLAGS", "")
-    if not low <= release < high or flag.split("=")[0] in current:
+    if not low <= release < high or CLASSIC_EMITTERS_FLAG.split("=")[0] in current:
         return False
     if getattr(xla_bridge, "backends_are_initialized", lambda: True)():
         return False  # XLA has read its flags: the running backend would not see the change
-    os.environ["XLA_FLAGS"] = f"{current} {flag}".strip()
+    os.environ["XLA_FLAGS"] = f"{current} {CLASSIC_EMITTERS_FLAG}".strip()
     return True
