@@ -44,12 +44,9 @@ def test_classic_emitters_are_added_on_request_unless_the_user_chose():
     on request (JAXAVOID_XLA_CLASSIC_EMITTERS=1, as this suite runs) on the measured jaxlib release, not by default,
     kept out when the user named the setting or turned configuration off, appended to the user's other flags, and not
     added once the backend has started."""
-    import jaxlib
+    from jaxavoid.core.config import CLASSIC_EMITTERS_FLAG, classic_emitters_tested
 
-    from jaxavoid.core.config import CLASSIC_EMITTERS_FLAG, CLASSIC_EMITTERS_JAXLIB
-
-    low, high = CLASSIC_EMITTERS_JAXLIB
-    tested = low <= tuple(int(part) for part in jaxlib.__version__.split(".")[:2]) < high
+    tested = classic_emitters_tested()
     asked = {"JAXAVOID_XLA_CLASSIC_EMITTERS": "1"}
     assert _probe(FLAGS_PROBE) == "None" == _probe(FLAGS_PROBE, JAXAVOID_XLA_CLASSIC_EMITTERS="0")
     assert _probe(FLAGS_PROBE, **asked) == (repr(CLASSIC_EMITTERS_FLAG) if tested else "None")

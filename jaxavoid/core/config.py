@@ -79,16 +79,21 @@ def _update(name: str, value) -> bool:
     return True
 
 
+def classic_emitters_tested() -> bool:
+    """Whether the installed jaxlib is one of the releases where the classic emitters' flag was measured."""
+    import jaxlib
+
+    low, high = CLASSIC_EMITTERS_JAXLIB
+    return low <= tuple(int(part) for part in jaxlib.__version__.split(".")[:2]) < high
+
+
 def _add_classic_emitters_flag() -> bool:
     """Append the classic emitters' flag to ``XLA_FLAGS`` while XLA has not read it yet, on the tested jaxlib
     releases only."""
-    import jaxlib
     from jax._src import xla_bridge
 
-    release = tuple(int(part) for part in jaxlib.__version__.split(".")[:2])
-    low, high = CLASSIC_EMITTERS_JAXLIB
     current = os.environ.get("XLA_FLAGS", "")
-    if not low <= release < high or CLASSIC_EMITTERS_FLAG.split("=")[0] in current:
+    if not classic_emitters_tested() or CLASSIC_EMITTERS_FLAG.split("=")[0] in current:
         return False
     if getattr(xla_bridge, "backends_are_initialized", lambda: True)():
         return False  # XLA has read its flags: the running backend would not see the change
