@@ -65,7 +65,7 @@ def edges_from_polylines(left, right, capacity: int, dtype) -> RoadEdges:
                      valid=jnp.asarray(np.stack(valids)))
 
 
-SEGMENT_LANES = 8  # the CPU's float32 vector width (AVX2): rows of segments are padded to a multiple of it
+SEGMENT_LANES = 16  # float32 lanes of an AVX-512 register (two of AVX2's): rows of segments are padded to a multiple
 
 
 def pad_segments(edges: RoadEdges | None, multiple: int = SEGMENT_LANES) -> RoadEdges | None:
@@ -73,7 +73,9 @@ def pad_segments(edges: RoadEdges | None, multiple: int = SEGMENT_LANES) -> Road
     Invalid segments add nothing (every reduction over segments masks them), but a row of 15 segments keeps
     XLA:CPU from vectorising the per-segment work: 16 run the planner's edge rows 3.7x faster (measured, batch
     4,096). The code XLA emits for 16 rounds a few results differently (1 ulp in 160 of 24,576 edge-row values).
-    Traceable; shapes are static."""
+    Rows of 8 (the scenario suites' roads) are padded to 16 too: on an AVX-512 CPU the whole closed loop on them
+    ran 1.2-1.35x (paper), 1.1-1.3x (APF) and 1.5x (DWA) faster than with rows of 8, every outcome unchanged
+    (docs/performance.md). Traceable; shapes are static."""
     if edges is None:
         return None
     pad = -edges.valid.shape[-1] % multiple
