@@ -59,6 +59,28 @@ def test_classic_emitters_are_added_on_request_unless_the_user_chose():
     assert _probe(started_first, **asked) == "None"  # XLA has read its flags already: nothing changed
 
 
+def test_a_backend_started_first_with_fewer_devices_is_warned_of():
+    """JAX's CPU backend started before ``import jaxavoid`` (a first computation here; gymnax's import does the
+    same) keeps its one device: a RuntimeWarning names the count, and none is given when jaxavoid came first, when
+    one device was asked for, or when the user chose the count."""
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
+    warning = "RuntimeWarning: jaxavoid: JAX's CPU backend was started before jaxavoid was imported"
+
+    def run(code, devices):
+        done = subprocess.run([sys.executable, "-W", "always", "-c", f"{code}; print(len(jax.devices()))"],
+                              check=True, capture_output=True, text=True, env=dict(env, JAXAVOID_CPU_DEVICES=devices))
+        return int(done.stdout.strip().splitlines()[-1]), done.stderr
+
+    started_first = "import jax; jax.devices(); import jaxavoid"
+    count, stderr = run(started_first, "2")
+    assert count == 1
+    assert f"{warning}, with 1 CPU device(s) instead of 2" in stderr and "JAXAVOID_CPU_DEVICES=1" in stderr
+    chosen = "import jax; jax.config.update('jax_num_cpu_devices', 1); jax.devices(); import jaxavoid"
+    for code, devices, expected in (("import jaxavoid, jax", "2", 2), (started_first, "1", 1), (chosen, "2", 1)):
+        count, stderr = run(code, devices)
+        assert count == expected and warning not in stderr, code
+
+
 AGREEMENT_METHODS = ("paper", "dwa")  # the mission's planner, and the one the emitters change most (45 samples)
 OUTCOMES_PROBE = ("import json, jax, numpy as np, jaxavoid as ja; "
                   "roads = ja.random_road(jax.random.key(0), 64, road=True); "

@@ -2,13 +2,15 @@
 
 Importing ``jaxavoid`` calls :func:`configure_cpu` once with its defaults, unless the environment variable
 ``JAXAVOID_NO_CONFIGURE=1`` is set; nothing else in the package touches ``jax.config`` or ``XLA_FLAGS``. The
-command line calls :func:`configure_cpu` itself. The settings only matter on the CPU and are skipped, silently, once
-JAX has started its backends (jaxavoid imported after a first JAX computation): the user's own choice always wins.
+command line calls :func:`configure_cpu` itself. The settings only matter on the CPU and are skipped once JAX has
+started its backends (jaxavoid imported after a first JAX computation, or after a library that starts them): the
+user's own choice always wins. When that leaves fewer CPU devices than cores, a ``RuntimeWarning`` says so once.
 """
 
 from __future__ import annotations
 
 import os
+import warnings
 
 import jax
 
@@ -52,8 +54,11 @@ def configure_cpu(devices: int | None = None, *, inline_dispatch: bool = True,
         devices = int(wanted) if wanted.strip().isdigit() else (os.cpu_count() or 1)
     chosen = jax.config.jax_num_cpu_devices != -1 or "xla_force_host_platform_device_count" in os.environ.get(
         "XLA_FLAGS", "")
-    if devices > 1 and not chosen and _update("jax_num_cpu_devices", devices):
-        applied["jax_num_cpu_devices"] = devices
+    if devices > 1 and not chosen:
+        if _update("jax_num_cpu_devices", devices):
+            applied["jax_num_cpu_devices"] = devices
+        else:
+            _warn_if_fewer_devices(devices)
     if inline_dispatch and "JAX_CPU_ENABLE_ASYNC_DISPATCH" not in os.environ and _update(
             "jax_cpu_enable_async_dispatch", False):
         applied["jax_cpu_enable_async_dispatch"] = False
@@ -69,6 +74,19 @@ def configure_at_import() -> dict[str, object]:
     if os.environ.get(NO_CONFIGURE_VARIABLE, "").strip() not in ("", "0"):
         return {}
     return configure_cpu()
+
+
+def _warn_if_fewer_devices(devices: int) -> None:
+    """Warn when JAX's CPU backend started before jaxavoid could split it and holds fewer than ``devices``
+    devices: ``evaluate`` then shards over fewer cores, silently slower (another library's import, such as
+    gymnax's, or a first JAX computation, came first)."""
+    started = len(jax.devices("cpu"))
+    if started < devices:
+        warnings.warn(
+            f"jaxavoid: JAX's CPU backend was started before jaxavoid was imported, with {started} CPU device(s) "
+            f"instead of {devices}, so evaluate shards over {started}; import jaxavoid before any other JAX library "
+            f"or computation, or set JAXAVOID_CPU_DEVICES={started} to keep this and silence the warning",
+            RuntimeWarning, stacklevel=3)
 
 
 def _update(name: str, value) -> bool:
