@@ -17,7 +17,15 @@ from jaxavoid.core.devices import map_rows  # noqa: E402
 from jaxavoid.core.validation import ValidationError  # noqa: E402
 from jaxavoid.planners.policy import PolicyLayout  # noqa: E402
 from jaxavoid.rl import AvoidEnv, AvoidVectorEnv, legacy, load_policy, save_policy  # noqa: E402
-from jaxavoid.rl.ppo import PPOConfig, device_grid, gae, policy_weights, reward_grid, train_grid  # noqa: E402
+from jaxavoid.rl.ppo import (  # noqa: E402
+    PPOConfig,
+    device_grid,
+    epoch_orders,
+    gae,
+    policy_weights,
+    reward_grid,
+    train_grid,
+)
 from jaxavoid.rl.training import TrainingSpec, run_training  # noqa: E402
 from jaxavoid.sim.carry import initial_carry  # noqa: E402
 
@@ -129,6 +137,24 @@ def test_gae_matches_a_plain_loop():
                               jnp.asarray(last), gamma, lam)
     np.testing.assert_allclose(np.asarray(advantages), expected, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(np.asarray(targets), expected + value, rtol=1e-5, atol=1e-6)
+
+
+def test_every_epoch_shuffles_the_whole_batch_and_the_shuffles_differ():
+    """Each epoch's order is a permutation of the batch (no sample dropped or repeated), the epochs' orders differ
+    from each other and from the unshuffled order, the same key gives the same orders, and over many keys every
+    sample is equally likely at the first position (a chi-squared bound, one-sided at p = 10⁻⁶)."""
+    orders = np.asarray(epoch_orders(jax.random.PRNGKey(3), 4, 1000))
+    assert orders.shape == (4, 1000) and orders.dtype == np.int32
+    for order in orders:
+        np.testing.assert_array_equal(np.sort(order), np.arange(1000))
+    assert len({tuple(order) for order in orders}) == 4 and not (orders == np.arange(1000)).all(axis=1).any()
+    np.testing.assert_array_equal(orders, np.asarray(epoch_orders(jax.random.PRNGKey(3), 4, 1000)))
+    size, draws = 10, 20_000
+    first = np.asarray(jax.vmap(lambda key: epoch_orders(key, 1, size)[0, 0])(
+        jax.random.split(jax.random.PRNGKey(4), draws)))
+    counts = np.bincount(first, minlength=size)
+    chi_squared = np.sum((counts - draws / size) ** 2 / (draws / size))
+    assert chi_squared < 46.0, counts  # the 1 − 10⁻⁶ quantile of chi-squared with 9 degrees of freedom is 44.8
 
 
 def test_ppo_trains_reward_settings_by_seeds_in_one_call():

@@ -270,6 +270,15 @@ def _loss(network, batch, config: PPOConfig):
     return total, {"value_loss": value_loss, "entropy": entropy, "approx_kl": jnp.mean((ratio - 1.0) - jnp.log(ratio))}
 
 
+def epoch_orders(key, epochs: int, size: int):
+    """Every epoch's shuffle of a batch of ``size`` samples, (epochs, size) int32, each row a permutation of
+    0 … size − 1: the stable argsort of 32-bit random keys, one batched sort for all epochs. Ties between keys
+    keep index order, a bias of about size²/2³³ tied pairs per epoch (0.03 at the default 16,384). It replaced
+    ``jax.random.permutation`` per epoch, whose two rounds of sorting (against ties) took about half of PPO's
+    learning phase on the CPU (XLA's sort is slow there; measured in docs/learning.md)."""
+    return jnp.argsort(jax.random.bits(key, (epochs, size), jnp.uint32), axis=-1).astype(jnp.int32)
+
+
 def _learn(network, opt_state, batch, key, optimizer, config: PPOConfig):
     """``update_epochs`` epochs of shuffled minibatches; returns (network, opt_state, mean loss diagnostics)."""
     grad = jax.value_and_grad(_loss, has_aux=True)
@@ -280,14 +289,13 @@ def _learn(network, opt_state, batch, key, optimizer, config: PPOConfig):
         updates, opt_state = optimizer.update(grads, opt_state, network)
         return (optax.apply_updates(network, updates), opt_state), aux
 
-    def epoch(state, epoch_key):
-        order = jax.random.permutation(epoch_key, config.batch_size)
+    def epoch(state, order):
         shuffled = jax.tree_util.tree_map(
             lambda x: x[order].reshape((config.num_minibatches, -1, *x.shape[1:])), batch)
         return jax.lax.scan(minibatch_step, state, shuffled)
 
-    (network, opt_state), aux = jax.lax.scan(epoch, (network, opt_state),
-                                             jax.random.split(key, config.update_epochs))
+    orders = epoch_orders(key, config.update_epochs, config.batch_size)
+    (network, opt_state), aux = jax.lax.scan(epoch, (network, opt_state), orders)
     return network, opt_state, jax.tree_util.tree_map(jnp.mean, aux)
 
 
