@@ -154,7 +154,7 @@ def test_every_epoch_shuffles_the_whole_batch_and_the_shuffles_differ():
         jax.random.split(jax.random.PRNGKey(4), draws)))
     counts = np.bincount(first, minlength=size)
     chi_squared = np.sum((counts - draws / size) ** 2 / (draws / size))
-    assert chi_squared < 46.0, counts  # the 1 − 10⁻⁶ quantile of chi-squared with 9 degrees of freedom is 44.8
+    assert chi_squared < 44.8, counts  # the 1 − 10⁻⁶ quantile of chi-squared with 9 degrees of freedom
 
 
 def test_ppo_trains_reward_settings_by_seeds_in_one_call():
