@@ -13,13 +13,18 @@ PROBE = ("import json, jax, jaxavoid; "
 FLAGS_PROBE = "import os, jax, jaxavoid; jax.devices(); print(repr(os.environ.get('XLA_FLAGS')))"
 
 
-def _probe(probe=PROBE, **environment):
+def _run(probe, *options, **environment):
+    """``probe`` in a fresh interpreter (``options`` before ``-c``), without this process's device, dispatch and
+    flag settings, plus ``environment``."""
     env = {k: v for k, v in os.environ.items()
            if k not in ("JAXAVOID_CPU_DEVICES", "JAX_CPU_ENABLE_ASYNC_DISPATCH", "XLA_FLAGS", "JAX_NUM_CPU_DEVICES",
                          "JAXAVOID_XLA_CLASSIC_EMITTERS")}
     env.update(environment)
-    output = subprocess.run([sys.executable, "-c", probe], env=env, check=True, capture_output=True, text=True)
-    last = output.stdout.strip().splitlines()[-1]
+    return subprocess.run([sys.executable, *options, "-c", probe], env=env, check=True, capture_output=True, text=True)
+
+
+def _probe(probe=PROBE, **environment):
+    last = _run(probe, **environment).stdout.strip().splitlines()[-1]
     return json.loads(last) if probe == PROBE else last
 
 
@@ -63,12 +68,10 @@ def test_a_backend_started_first_with_fewer_devices_is_warned_of():
     """JAX's CPU backend started before ``import jaxavoid`` (a first computation here; gymnax's import does the
     same) keeps its one device: a RuntimeWarning names the count, and none is given when jaxavoid came first, when
     one device was asked for, or when the user chose the count."""
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
     warning = "RuntimeWarning: jaxavoid: JAX's CPU backend was started before jaxavoid was imported"
 
     def run(code, devices):
-        done = subprocess.run([sys.executable, "-W", "always", "-c", f"{code}; print(len(jax.devices()))"],
-                              check=True, capture_output=True, text=True, env=dict(env, JAXAVOID_CPU_DEVICES=devices))
+        done = _run(f"{code}; print(len(jax.devices()))", "-W", "always", JAXAVOID_CPU_DEVICES=devices)
         return int(done.stdout.strip().splitlines()[-1]), done.stderr
 
     started_first = "import jax; jax.devices(); import jaxavoid"

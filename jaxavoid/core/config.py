@@ -4,7 +4,7 @@ Importing ``jaxavoid`` calls :func:`configure_cpu` once with its defaults, unles
 ``JAXAVOID_NO_CONFIGURE=1`` is set; nothing else in the package touches ``jax.config`` or ``XLA_FLAGS``. The
 command line calls :func:`configure_cpu` itself. The settings only matter on the CPU and are skipped once JAX has
 started its backends (jaxavoid imported after a first JAX computation, or after a library that starts them): the
-user's own choice always wins. When that leaves fewer CPU devices than cores, a ``RuntimeWarning`` says so once.
+user's own choice always wins. When that leaves fewer CPU devices than it would make, a ``RuntimeWarning`` says so.
 """
 
 from __future__ import annotations
