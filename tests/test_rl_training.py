@@ -140,6 +140,47 @@ def test_gae_matches_a_plain_loop():
     np.testing.assert_allclose(np.asarray(targets), expected + value, rtol=1e-5, atol=1e-6)
 
 
+def test_the_shared_critic_is_a_head_on_the_actors_hidden_layers():
+    """shared_torso: the value is w_c·h + b_c on the actor's last hidden layer h (NumPy, float64), the value loss
+    moves the actor's hidden layers but not its output layer; without it the critic is an MLP of its own, and the
+    policy loss cannot reach it."""
+    from jaxavoid.rl.ppo import _evaluate, init_network
+
+    wide = dataclasses.replace(TINY.layout, hidden=(8, 5))
+    obs = np.asarray(jax.random.normal(jax.random.PRNGKey(1), (4, wide.observation_size)))
+    for shared in (True, False):
+        config = TINY.replace(layout=wide, shared_torso=shared)
+        network = init_network(jax.random.PRNGKey(0), config)
+        mean, value = _evaluate(network, jnp.asarray(obs, jnp.float32), config)
+        (w0, w1, w2), (b0, b1, b2) = (tuple(np.asarray(x, np.float64) for x in part) for part in network["actor"])
+        hidden = np.tanh(np.tanh(obs @ w0 + b0) @ w1 + b1)
+        np.testing.assert_allclose(np.asarray(mean), hidden @ w2 + b2, rtol=1e-5, atol=1e-6)
+        critic = [tuple(np.asarray(x, np.float64) for x in part) for part in network["critic"]]
+        if shared:
+            assert [k.shape for k in critic[0]] == [(5, 1)]
+            expected = hidden @ critic[0][0] + critic[1][0]
+        else:
+            assert [k.shape for k in critic[0]] == [(wide.observation_size, 8), (8, 5), (5, 1)]
+            (c0, c1, c2), (d0, d1, d2) = critic
+            expected = np.tanh(np.tanh(obs @ c0 + d0) @ c1 + d1) @ c2 + d2
+        np.testing.assert_allclose(np.asarray(value), expected[:, 0], rtol=1e-5, atol=1e-6)
+        def summed(network, part, config=config):
+            return jnp.sum(_evaluate(network, jnp.asarray(obs, jnp.float32), config)[part])
+
+        value_grad = jax.grad(summed)(network, 1)
+        hidden_moved = [float(np.abs(np.asarray(g)).max()) for g in value_grad["actor"][0][:-1]]
+        assert (min(hidden_moved) > 0.0) == shared, hidden_moved
+        assert float(np.abs(np.asarray(value_grad["actor"][0][-1])).max()) == 0.0
+        policy_grad = jax.grad(summed)(network, 0)
+        assert all(float(np.abs(np.asarray(g)).max()) == 0.0 for g in jax.tree_util.tree_leaves(policy_grad["critic"]))
+
+
+def test_ppo_options_that_are_switches_refuse_other_values():
+    for name in ("shared_torso", "anneal_lr"):
+        with pytest.raises(ValidationError, match=f"ppo.{name} must be true or false"):
+            PPOConfig(**{name: 1})
+
+
 def test_every_epoch_shuffles_the_whole_batch_and_the_shuffles_differ():
     """Each epoch's order is a permutation of the batch (no sample dropped or repeated), the epochs' orders differ
     from each other and from the unshuffled order, the same key gives the same orders, and over many keys every

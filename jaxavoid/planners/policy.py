@@ -124,12 +124,22 @@ def observation_names(layout: PolicyLayout) -> list[str]:
     return [*EGO_FEATURES, *TARGET_FEATURES, *obstacles, *EDGE_FEATURES]
 
 
+def hidden_layers(kernels, biases, x):
+    """x (..., D) through tanh layers h ← tanh(h·W + b), one per (W, b): the features (..., width of the last)."""
+    lead = (None,) * (jnp.ndim(x) - 1)  # explicit broadcasting of the biases over a batch of observations
+    for kernel, bias in zip(kernels, biases, strict=True):
+        x = jnp.tanh(x @ kernel + bias[lead])
+    return x
+
+
+def linear(kernel, bias, x):
+    """x (..., F) · W + b (..., out)."""
+    return x @ kernel + bias[(None,) * (jnp.ndim(x) - 1)]
+
+
 def mlp(kernels, biases, x):
     """The network: x (..., D) → tanh hidden layers → linear output (..., out)."""
-    lead = (None,) * (jnp.ndim(x) - 1)  # explicit broadcasting of the biases over a batch of observations
-    for kernel, bias in zip(kernels[:-1], biases[:-1], strict=True):
-        x = jnp.tanh(x @ kernel + bias[lead])
-    return x @ kernels[-1] + biases[-1][lead]
+    return linear(kernels[-1], biases[-1], hidden_layers(kernels[:-1], biases[:-1], x))
 
 
 def path_frame(path, position, heading):

@@ -14,7 +14,9 @@ clipped surrogate,
 
 Â normalised per minibatch; optax adam with global-norm clipping and a linear learning-rate schedule. The policy
 is a diagonal Gaussian whose mean is :func:`jaxavoid.planners.policy.mlp` (the planner acts on the mean) and whose
-log standard deviation is a free vector; the critic is a separate MLP.
+log standard deviation is a free vector. The critic is a linear head on the actor's last hidden layer
+(``shared_torso``, the default), or a separate MLP of the same widths: sharing halves the learning phase's matrix
+products, the compute-bound part of an update on a CPU (docs/learning.md).
 
 Why not rejax: it installs with this JAX (0.1.3, through distrax and a nightly TensorFlow Probability) and its
 ``env_params`` are traced, but its ``train`` runs the whole training with no resumable state between chunks, and its
@@ -36,7 +38,7 @@ from jaxavoid.core.pytree import pytree_dataclass
 from jaxavoid.core.validation import NON_NEGATIVE, POSITIVE, Interval, ValidationError, check_float, check_int
 from jaxavoid.model.padding import scene_sizes
 from jaxavoid.model.params import Params, RewardParams, SimConfig
-from jaxavoid.planners.policy import PolicyLayout, PolicyWeights, mlp
+from jaxavoid.planners.policy import PolicyLayout, PolicyWeights, hidden_layers, linear, mlp
 from jaxavoid.rl.bank import DEFAULT_BANK, build_bank, parse_bank
 from jaxavoid.rl.env import AvoidEnv
 
@@ -53,6 +55,7 @@ class PPOConfig:
         update_epochs, num_minibatches: passes over each batch and minibatches per pass.
         gamma, gae_lambda: γ and λ of GAE.  clip_eps: ε.  vf_coef, ent_coef: c_v, c_e.
         learning_rate, anneal_lr: adam's rate, decayed linearly to 0 when ``anneal_lr``.  max_grad_norm: global norm.
+        shared_torso: the critic is a linear head on the actor's hidden layers (True) or an MLP of its own (False).
         reward_scale: rewards are multiplied by this before GAE (the guided return is O(100)).
         init_log_std: the policy's initial log σ.  layout: :class:`~jaxavoid.planners.policy.PolicyLayout`.
         bank: the training scenario bank, a tuple of sources (:mod:`jaxavoid.rl.bank`: ``"random[:N]"``,
@@ -77,6 +80,7 @@ class PPOConfig:
     learning_rate: float = 3e-4
     anneal_lr: bool = True
     max_grad_norm: float = 0.5
+    shared_torso: bool = True
     reward_scale: float = 0.1
     init_log_std: float = -1.0
     layout: PolicyLayout = dataclasses.field(default_factory=PolicyLayout)
@@ -102,6 +106,9 @@ class PPOConfig:
         for name in ("vf_coef", "ent_coef"):
             check_float(f"ppo.{name}", getattr(self, name), NON_NEGATIVE)
         check_float("ppo.init_log_std", self.init_log_std, Interval(-5.0, 2.0))
+        for name in ("anneal_lr", "shared_torso"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValidationError(f"ppo.{name} must be true or false, got {getattr(self, name)!r}")
         if not isinstance(self.layout, PolicyLayout):
             raise ValidationError(f"ppo.layout must be a PolicyLayout, got {type(self.layout).__name__}")
 
@@ -161,13 +168,15 @@ def _init_mlp(key, sizes, last_scale):
 
 def init_network(key, config: PPOConfig):
     """The actor-critic: actor D → hidden → A (output scale 0.01: a ≈ 0 at first, the direct planner in the
-    ``"direction"`` mode), log σ = ``init_log_std``, critic D → hidden → 1."""
+    ``"direction"`` mode), log σ = ``init_log_std``; the critic a head hidden[−1] → 1 on the actor's hidden layers
+    (``shared_torso``) or its own MLP D → hidden → 1."""
     layout = config.layout
     actor_key, critic_key = jax.random.split(key)
     sizes = (layout.observation_size, *layout.hidden)
+    critic_sizes = (layout.hidden[-1], 1) if config.shared_torso else (*sizes, 1)
     return {"actor": _init_mlp(actor_key, (*sizes, layout.action_size), 0.01),
             "log_std": jnp.full((layout.action_size,), config.init_log_std, jnp.float32),
-            "critic": _init_mlp(critic_key, (*sizes, 1), 1.0)}
+            "critic": _init_mlp(critic_key, critic_sizes, 1.0)}
 
 
 def policy_weights(network, layout: PolicyLayout) -> PolicyWeights:
@@ -183,10 +192,14 @@ def _log_prob(mean, log_std, action):
     return jnp.sum(-0.5 * z * z - log_std - 0.5 * math.log(2.0 * math.pi), axis=-1)
 
 
-def _evaluate(network, obs):
-    mean = mlp(*network["actor"], obs)
-    value = mlp(*network["critic"], obs)[..., 0]
-    return mean, value
+def _evaluate(network, obs, config: PPOConfig):
+    """(the policy's mean (..., A), the value (...)) of observations (..., D)."""
+    if not config.shared_torso:
+        return mlp(*network["actor"], obs), mlp(*network["critic"], obs)[..., 0]
+    kernels, biases = network["actor"]
+    # the same operations as mlp, so that the planner's mean is the one trained here
+    hidden = hidden_layers(kernels[:-1], biases[:-1], obs)
+    return linear(kernels[-1], biases[-1], hidden), mlp(*network["critic"], hidden)[..., 0]
 
 
 def _optimizer(config: PPOConfig):
@@ -218,14 +231,14 @@ def _rollout(env: AvoidEnv, env_params, network, runner: Runner, config: PPOConf
     def body(carry, _):
         env_state, obs, returns, key = carry
         key, action_key, step_key = jax.random.split(key, 3)
-        mean, value = _evaluate(network, obs)
+        mean, value = _evaluate(network, obs, config)
         std = jnp.broadcast_to(jnp.exp(network["log_std"]), mean.shape)
         action = mean + std * jax.random.normal(action_key, mean.shape)
         new_obs, env_state, reward, terminated, truncated, info = step(
             jax.random.split(step_key, config.num_envs), env_state, action, env_params)
         done = terminated | truncated
         # the time limit is not the task's end: bootstrap a truncated step from its final observation
-        _, final_value = _evaluate(network, info["final_observation"])
+        _, final_value = _evaluate(network, info["final_observation"], config)
         bootstrap = jnp.where(truncated & ~terminated, config.gamma * final_value, 0.0)
         returns = returns + reward
         outcome = {"done": done, "success": done & info["reached"] & ~info["collided"] & ~info["off_road"],
@@ -258,7 +271,7 @@ def gae(transitions: Transition, last_value, gamma, lam):
 def _loss(network, batch, config: PPOConfig):
     """The clipped surrogate, value and entropy terms (module docstring) of one minibatch."""
     obs, action, old_log_prob, advantage, target = batch
-    mean, value = _evaluate(network, obs)
+    mean, value = _evaluate(network, obs, config)
     log_std = network["log_std"]
     ratio = jnp.exp(_log_prob(mean, log_std, action) - old_log_prob)
     advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
@@ -360,7 +373,7 @@ def make_train(config: PPOConfig, env: AvoidEnv | None = None):
 
     def update(runner: Runner, reward=None, env_params=None):
         runner, transitions = _rollout(env, env_params_of(reward, env_params), runner.network, runner, config)
-        _, last_value = _evaluate(runner.network, runner.obs)
+        _, last_value = _evaluate(runner.network, runner.obs, config)
         advantages, targets = gae(transitions, last_value, config.gamma, config.gae_lambda)
         flat = jax.tree_util.tree_map(lambda x: x.reshape((config.batch_size, *x.shape[2:])),
                                       (transitions.obs, transitions.action, transitions.log_prob, advantages,
