@@ -1485,6 +1485,40 @@ DWA_PARAMS = {
 }
 
 
+def _dwa_gaps(p, heading, q, r, ok, parked, still, phi_t, edges, prm, margin):
+    """DWA on a road (spec "Road edges", DWA, step 5): the rows its curve clearance counts (positions, radii, whether
+    each counts) -- the sensed rows at rest, then for each valid row at rest and each side where it leaves a gap g in
+    (0, 2 r_v + d_safe) to that edge a wall, a disc of radius g about the edge point q +- e_side(q) n (n the left
+    normal of the road's direction at q), sensed like any row -- and the bearing the heading term aims at: the middle
+    of the gap (g >= 2 r_v + d_safe, the smaller shift first) beside the nearest sensed row at rest ahead whose centre
+    is within r + r_v + d_safe of the line along the road through p, phi_t when there is none."""
+    veh, rng = prm["vehicle"], prm["planner"]["sensing_range"]
+    rooms = np.array([_side_distances(q_i, *edges) for q_i in q]).reshape(-1, 2)  # (N, 2): left, right
+    gap = rooms - r[:, None]
+    theta = np.array([_road_direction(q_i, *edges, 0.0) for q_i in q])
+    normal = np.stack([-np.sin(theta), np.cos(theta)], axis=-1)
+    with np.errstate(invalid="ignore"):  # a side without segments: an infinite room, and no wall
+        centres = [q + rooms[:, :1] * normal, q - rooms[:, 1:] * normal]
+    walls = [ok & still & (gap[:, side] > 0.0) & (gap[:, side] < 2.0 * veh["radius"] + margin) for side in range(2)]
+    wall_q = np.concatenate([np.where(w[:, None], c, 0.0) for w, c in zip(walls, centres, strict=True)])
+    wall_r = np.concatenate([np.where(w, gap[:, side], 0.0) for side, w in enumerate(walls)])
+    wall_ok = np.concatenate(walls) & (_norm(wall_q - p) - wall_r <= rng)
+    direction = _road_direction(p, *edges, heading)
+    axis, left = np.array([math.cos(direction), math.sin(direction)]), np.array([-math.sin(direction),
+                                                                                 math.cos(direction)])
+    along, side = (q - p) @ axis, (q - p) @ left
+    in_way = parked & (along > 0.0) & (np.abs(side) < r + veh["radius"] + margin)
+    if np.any(in_way):
+        i = int(np.argmin(np.where(in_way, along, np.inf)))
+        fits = gap[i] >= 2.0 * veh["radius"] + margin
+        shift = side[i] + np.array([1.0, -1.0]) * (r[i] + 0.5 * gap[i])
+        if np.any(fits):
+            lateral = shift[0] if fits[0] and (not fits[1] or abs(shift[0]) <= abs(shift[1])) else shift[1]
+            aim = along[i] * axis + lateral * left
+            phi_t = math.atan2(aim[1], aim[0])
+    return (np.concatenate([q, wall_q]), np.concatenate([r, wall_r]), np.concatenate([parked, wall_ok]), phi_t)
+
+
 def dwa_samples(x, y, heading, speed, steer, position, velocity, radius, valid, target, edge_start=None,
                 edge_end=None, edge_valid=None, prm=None, dwa=None, samples=(5, 9), steps=10, dt=0.05):
     """Every DWA sample of the spec's "Road edges", DWA, and the decision.
@@ -1522,6 +1556,11 @@ def dwa_samples(x, y, heading, speed, steer, position, velocity, radius, valid, 
     v_ref = min(max(trk["speed_gain"] * rho * math.cos(_delta(heading, phi_t)), 0.0), veh["max_speed"])
     edges = _edges(edge_start, edge_end, edge_valid)
     road = edges is not None and bool(np.any(edges[2]))
+    still = np.all(u == 0.0, axis=-1)
+    q_at_rest, r_at_rest, at_rest_ok = q, r, sensed & still
+    if road:  # the gap walls (the curve clearance's rows) and the pass aim, judged with the road's own edges
+        q_at_rest, r_at_rest, at_rest_ok, phi_t = _dwa_gaps(p0, heading, q, r, ok, sensed & still, still, phi_t, edges,
+                                                          prm, d["safety_margin"])
     if road and d["gap_acceptance"] > 0.0:  # step 7: kept to its lane, the lane line is the left edge
         keep_lane, _, _ = _lane_rules(p0, heading, speed, q, u, r, ok, *edges, prm, margin=d["safety_margin"],
                                       closure=False)
@@ -1556,8 +1595,18 @@ def dwa_samples(x, y, heading, speed, steer, position, velocity, radius, valid, 
                 dist = _norm(e0 + s[:, None] * de)
             surface = dist - r - veh["radius"]
             clearance = min(clearance, float(np.min(np.where(sensed, surface, np.inf), initial=np.inf)))
-            still = sensed & np.all(u == 0.0, axis=-1)
-            at_rest = min(at_rest, float(np.min(np.where(still, surface, np.inf), initial=np.inf)))
+            e1 = q_at_rest - points[k - 1]
+            if steps == 1:
+                dist = _norm(e1)
+            else:
+                e0 = q_at_rest - points[k - 2]
+                de = e1 - e0
+                length = np.sum(de * de, axis=-1)
+                s = np.where(length > 1e-12, np.clip(-np.sum(e0 * de, axis=-1) / np.where(length > 1e-12, length,
+                                                                                            1.0), 0.0, 1.0), 0.0)
+                dist = _norm(e0 + s[:, None] * de)
+            surface = dist - r_at_rest - veh["radius"]
+            at_rest = min(at_rest, float(np.min(np.where(at_rest_ok, surface, np.inf), initial=np.inf)))
         window, off_time = math.inf, 0.0
         if road:
             v_next = min(max(speed + dt * a_m, 0.0), veh["max_speed"])
@@ -1576,6 +1625,7 @@ def dwa_samples(x, y, heading, speed, steer, position, velocity, radius, valid, 
     own = np.minimum(rows["clearance"], cap)
     if road:
         curve = np.repeat(rows["at_rest"].reshape(count_a, count_b).min(axis=0)[None], count_a, axis=0).ravel()
+        curve = np.where(curve < d["safety_margin"], -veh["radius"], curve)  # a blocked curve, whatever its depth
         own = (1.0 - d["curve_share"]) * own + d["curve_share"] * np.minimum(own, np.minimum(curve, cap))
     rows["score"] = rows["score"] + d["clearance_weight"] * own
     rows["admissible"] = (rows["clearance"] >= d["safety_margin"]) & (rows["window"] >= 0.0)

@@ -86,9 +86,9 @@ K = ``config.dwa_prediction_steps``, T = ``params.dwa.prediction_time`` and h = 
    3.0 / 1.3 / 38.1 → 62.7 / 3.4 / 1.0 / 32.9 %, without 92.4 / 1.1 / 0 / 6.5 → 94.1 / 0.7 / 0 / 5.2 %.
 
    On a road (edges given, step 6) the score also loses w_e·t^e_m (``edge_weight``), t^e_m the sample's predicted
-   time off the road. Colliding samples score −inf; the best sample wins (``argmax``: among exact ties the first
-   in sample order, i.e. the lowest acceleration and then the leftmost steering rate, like the paper planner's
-   left bias).
+   time off the road, and its heading term aims past a parked car in the way (:func:`pass_aim`). Colliding samples
+   score −inf; the best wins (``argmax``: among exact ties the first in sample order, i.e. the lowest acceleration
+   and then the leftmost steering rate, like the paper planner's left bias).
 5. **No free sample.** When every sample collides the planner brakes in a straight line: a = −a_max, ω = 0,
    ``has_candidate`` = False, and the reported direction is the sub-target bearing φ_T (the loop counts any
    braking step as avoiding whatever the direction). On a road it follows the least bad sample instead
@@ -155,9 +155,9 @@ from jaxavoid.model.dynamics import Control, VehicleState, bicycle_step, clip_co
 from jaxavoid.model.obstacles import Obstacles, sensed_mask
 from jaxavoid.model.params import Params, SimConfig
 from jaxavoid.model.path import tracking_law
-from jaxavoid.model.road import RoadEdges, road_heading, signed_edge_distance
+from jaxavoid.model.road import RoadEdges, road_heading, side_edge_distances, signed_edge_distance
 from jaxavoid.planners.base import CLEARANCE_CAP, Context, Decision, Planner, Situation, soft_argmin
-from jaxavoid.planners.road_rules import lane_view, restricted_edges, soft_restriction
+from jaxavoid.planners.road_rules import gap_walls, lane_view, restricted_edges, soft_restriction
 
 
 def _unit_grid(count: int) -> np.ndarray:
@@ -319,30 +319,48 @@ def keeps_lane(state: VehicleState, obstacles: Obstacles, params: Params, edges:
     position = jnp.stack([state.x, state.y])
     view = lane_view(position, state.speed, obstacles, params, edges, road_heading(edges, position, state.heading),
                      margin=params.dwa.safety_margin)
-    if relaxed:
-        kept = soft_restriction(view, params, closure=False)
-    else:
-        kept = (view.in_lane & ~view.allowed).astype(jnp.result_type(state.x))
+    kept = (soft_restriction(view, params, closure=False) if relaxed
+            else (view.in_lane & ~view.allowed).astype(jnp.result_type(state.x)))
     return params.dwa.gap_acceptance * kept
 
 
-def curve_blend(xs, ys, state: VehicleState, obstacles: Obstacles, clearance, params: Params, config: SimConfig):
+def curve_blend(xs, ys, state: VehicleState, obstacles: Obstacles, clearance, params: Params, config: SimConfig,
+                edges: RoadEdges):
     """On a road, the clearance that enters the score (M,): (1 − λ)·ĉ_m + λ·min(ĉ_m, ĉ^curve_m), λ =
     ``dwa.curve_share``, ĉ = min(·, c_cap). c^curve_m is the clearance to the obstacles at rest (zero velocity) of the
     sample's curve, the least over every sample of the same steering rate (a held steering angle draws the same curve
     at any acceleration; the fastest sample follows it furthest): Fox et al.'s dist, the distance to the first
     obstacle on the curve whatever the speed. With λ = 0 a sample that brakes short of a parked car in its lane
     keeps the full clearance c_cap and braking outscores every swerve; with λ = 1 the lane behind the parked car
-    scores as blocked. Refusal always uses c_m itself."""
-    cap = params.dwa.clearance_cap
-    at_rest = Obstacles(obstacles.position, obstacles.velocity, obstacles.radius,
-                        obstacles.valid & jnp.all(obstacles.velocity == 0.0, axis=-1))
+    scores as blocked. Refusal always uses c_m itself. The walls of :func:`~jaxavoid.planners.road_rules.gap_walls`
+    fill the gaps narrower than 2·r_v + d_safe (a curve through one scored free, and the car drove in and stopped); a
+    blocked curve (c^curve_m < d_safe) scores −r_v whatever its depth (the depth favoured grazing over passing)."""
+    cap, margin, radius = params.dwa.clearance_cap, params.dwa.safety_margin, params.vehicle.radius
+    at_rest = gap_walls(obstacles, edges, 2.0 * radius + margin)  # the rows at rest, then the walls
     count_accel, count_steer = config.dwa_samples
     curve = jnp.reshape(predicted_clearance(xs, ys, state, at_rest, params, config), (count_accel, count_steer))
     curve = jnp.reshape(jnp.broadcast_to(jnp.min(curve, axis=0), curve.shape), clearance.shape)
-    own = jnp.minimum(clearance, cap)
-    share = params.dwa.curve_share
+    curve = jnp.where(curve < margin, -radius, curve)
+    own, share = jnp.minimum(clearance, cap), params.dwa.curve_share
     return (1.0 - share) * own + share * jnp.minimum(own, jnp.minimum(curve, cap))
+
+
+def pass_aim(state: VehicleState, obstacles: Obstacles, edges: RoadEdges, target_direction, params: Params):
+    """On a road, the bearing the heading term aims at: the middle of the gap g ≥ 2·r_v + d_safe needing the smaller
+    shift beside the nearest sensed row at rest ahead within r_i + r_v + d_safe of the line along the road; else φ_T."""
+    position, margin, radius = jnp.stack([state.x, state.y]), params.dwa.safety_margin, params.vehicle.radius
+    direction = road_heading(edges, position, state.heading)
+    ux, uy, dx, dy = jnp.cos(direction), jnp.sin(direction), *(obstacles.position - position[None]).T
+    along, side = ux * dx + uy * dy, ux * dy - uy * dx
+    gap = jax.vmap(lambda point: side_edge_distances(edges, point))(obstacles.position) - obstacles.radius[:, None]
+    in_way = (sensed_mask(obstacles, position, params.planner.sensing_range) & jnp.all(obstacles.velocity == 0.0, -1)
+              & (along > 0.0) & (jnp.abs(side) < obstacles.radius + radius + margin))
+    first = jnp.argmin(jnp.where(in_way, along, jnp.inf))
+    fits, shift = gap[first] >= 2.0 * radius + margin, side[first] + jnp.array([1.0, -1.0]) * (
+        obstacles.radius[first] + 0.5 * gap[first])  # (left, right)
+    lateral = jnp.where(fits[0] & (~fits[1] | (jnp.abs(shift[0]) <= jnp.abs(shift[1]))), shift[0], shift[1])
+    aim = safe_atan2(along[first] * uy + lateral * ux, along[first] * ux - lateral * uy, fallback=state.heading)
+    return jnp.where(jnp.any(in_way) & jnp.any(fits), aim, target_direction)
 
 
 def dwa_scores(state: VehicleState, obstacles: Obstacles, target, target_direction, params: Params,
@@ -355,8 +373,8 @@ def dwa_scores(state: VehicleState, obstacles: Obstacles, target, target_directi
     w_e·t^e_m; ``edge_clearance`` is then the stopping-window edge clearance (+inf without edges)."""
     dtype = jnp.result_type(state.x)
     dwa = params.dwa
-    if edges is not None:
-        edges = restricted_edges(edges, keeps_lane(state, obstacles, params, edges) > 0.0, params)
+    if edges is not None:  # road: the road's edges, edges: the lane's while gap acceptance keeps the lane
+        road, edges = edges, restricted_edges(edges, keeps_lane(state, obstacles, params, edges) > 0.0, params)
     controls = sample_controls(params, config, dtype)
     xs, ys, speeds, end = predict(state, controls, params, config)
     clearance = predicted_clearance(xs, ys, state, obstacles, params, config)
@@ -365,8 +383,9 @@ def dwa_scores(state: VehicleState, obstacles: Obstacles, target, target_directi
     stays = edge_clearance >= 0.0
     collides = (clearance < dwa.safety_margin) | ~stays
     v_ref = reference_speed(state, target, target_direction, params)
-    scored = clearance if edges is None else curve_blend(xs, ys, state, obstacles, clearance, params, config)
-    score = jnp.where(collides, -jnp.inf, sample_score(end, scored, target_direction, v_ref, dwa, off_time))
+    scored = clearance if edges is None else curve_blend(xs, ys, state, obstacles, clearance, params, config, road)
+    aim = target_direction if edges is None else pass_aim(state, obstacles, road, target_direction, params)
+    score = jnp.where(collides, -jnp.inf, sample_score(end, scored, aim, v_ref, dwa, off_time))
     unobstructed_score = sample_score(end, dwa.clearance_cap, target_direction, v_ref, dwa, off_time)
     return controls, score, clearance, collides, end.x, end.y, unobstructed_score, edge_clearance
 
@@ -440,9 +459,9 @@ def soft_dwa(state: VehicleState, obstacles: Obstacles, target, target_direction
                           + kept * jnp.minimum(lane_clearance, CLEARANCE_CAP))
         off_time = (1.0 - kept) * off_time + kept * lane_time
     off_time = None if edges is None else off_time
-    scored = clearance if edges is None else curve_blend(xs, ys, state, obstacles, clearance, params, config)
-    # colliding samples are down-weighted below
-    score = sample_score(end, scored, target_direction, v_ref, dwa, off_time)
+    scored = clearance if edges is None else curve_blend(xs, ys, state, obstacles, clearance, params, config, edges)
+    aim = target_direction if edges is None else pass_aim(state, obstacles, edges, target_direction, params)
+    score = sample_score(end, scored, aim, v_ref, dwa, off_time)  # colliding samples are down-weighted below
     edge_clearance = jnp.minimum(edge_clearance, CLEARANCE_CAP)
     safe = jnp.minimum(clearance - dwa.safety_margin, edge_clearance) / relax.clearance_softness
     probability = soft_argmin(-score, jax.nn.sigmoid(safe), relax.dwa_temperature)

@@ -473,6 +473,22 @@ def lane_rules(situation: Situation, params: Params, edges, geometry: LaneGeomet
     return lane, dataclasses.replace(situation, obstacles=seen)
 
 
+def gap_walls(obstacles: Obstacles, edges: RoadEdges, width) -> Obstacles:
+    """The rows at rest (N rows, the others invalid), then walls in the gaps too narrow to pass (2N rows, left then
+    right): for each row at rest, on each side where it leaves a gap g ∈ (0, ``width``) to that edge, a disc of radius
+    g about the edge point beside it (along the road's normal), which fills the gap; the other rows invalid. What
+    DWA's curve clearance sees (``dwa.curve_blend``)."""
+    q = obstacles.position
+    heading = jax.vmap(road_heading, in_axes=(None, 0, None))(edges, q, 0.0)
+    normal = jnp.stack([-jnp.sin(heading), jnp.cos(heading)], axis=-1)  # (N, 2), to the left
+    rooms = jax.vmap(lambda point: side_edge_distances(edges, point))(q)  # (N, 2): left, right
+    gap, parked = rooms - obstacles.radius[:, None], obstacles.valid & jnp.all(obstacles.velocity == 0.0, axis=-1)
+    walls = [Obstacles(q, obstacles.velocity, obstacles.radius, parked)] + [
+        Obstacles(q + sign * rooms[:, side, None] * normal, jnp.zeros_like(q), gap[:, side],
+                  parked & (gap[:, side] > 0.0) & (gap[:, side] < width)) for side, sign in ((0, 1.0), (1, -1.0))]
+    return jax.tree_util.tree_map(lambda *rows: jnp.concatenate(rows), *walls)
+
+
 def with_margin(params: Params, margin) -> Params:
     """``params`` with the planner's safety margin replaced by ``margin`` ((N,): one per obstacle row)."""
     return dataclasses.replace(params, planner=dataclasses.replace(params.planner, safety_margin=margin))
