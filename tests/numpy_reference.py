@@ -1519,6 +1519,15 @@ def _dwa_gaps(p, heading, q, r, ok, parked, still, phi_t, edges, prm, margin):
     return (np.concatenate([q, wall_q]), np.concatenate([r, wall_r]), np.concatenate([parked, wall_ok]), phi_t)
 
 
+def _swept_distance(e0, e1):
+    """(N,) least distance of the offsets e0 → e1 (N, 2) swept linearly between two prediction steps."""
+    de = e1 - e0
+    length = np.sum(de * de, axis=-1)
+    s = np.where(length > 1e-12, np.clip(-np.sum(e0 * de, axis=-1) / np.where(length > 1e-12, length, 1.0), 0.0,
+                                         1.0), 0.0)
+    return _norm(e0 + s[:, None] * de)
+
+
 def dwa_samples(x, y, heading, speed, steer, position, velocity, radius, valid, target, edge_start=None,
                 edge_end=None, edge_valid=None, prm=None, dwa=None, samples=(5, 9), steps=10, dt=0.05):
     """Every DWA sample of the spec's "Road edges", DWA, and the decision.
@@ -1581,31 +1590,16 @@ def dwa_samples(x, y, heading, speed, steer, position, velocity, radius, valid, 
         points = np.array(points)
         clearance = at_rest = math.inf
         for k in range(1, steps + 1):  # obstacle offsets at t_k = k h, swept between consecutive steps
-            e1 = q + k * h * u - points[k - 1]
             if steps == 1:
-                dist = _norm(e1)
+                dist, dist_at_rest = _norm(q + h * u - points[0]), _norm(q_at_rest - points[0])
             elif k == 1:
                 continue
             else:
-                e0 = q + (k - 1) * h * u - points[k - 2]
-                de = e1 - e0
-                length = np.sum(de * de, axis=-1)
-                s = np.where(length > 1e-12, np.clip(-np.sum(e0 * de, axis=-1) / np.where(length > 1e-12, length,
-                                                                                            1.0), 0.0, 1.0), 0.0)
-                dist = _norm(e0 + s[:, None] * de)
+                dist = _swept_distance(q + (k - 1) * h * u - points[k - 2], q + k * h * u - points[k - 1])
+                dist_at_rest = _swept_distance(q_at_rest - points[k - 2], q_at_rest - points[k - 1])
             surface = dist - r - veh["radius"]
             clearance = min(clearance, float(np.min(np.where(sensed, surface, np.inf), initial=np.inf)))
-            e1 = q_at_rest - points[k - 1]
-            if steps == 1:
-                dist = _norm(e1)
-            else:
-                e0 = q_at_rest - points[k - 2]
-                de = e1 - e0
-                length = np.sum(de * de, axis=-1)
-                s = np.where(length > 1e-12, np.clip(-np.sum(e0 * de, axis=-1) / np.where(length > 1e-12, length,
-                                                                                            1.0), 0.0, 1.0), 0.0)
-                dist = _norm(e0 + s[:, None] * de)
-            surface = dist - r_at_rest - veh["radius"]
+            surface = dist_at_rest - r_at_rest - veh["radius"]
             at_rest = min(at_rest, float(np.min(np.where(at_rest_ok, surface, np.inf), initial=np.inf)))
         window, off_time = math.inf, 0.0
         if road:
