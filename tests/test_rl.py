@@ -10,12 +10,19 @@ import pytest
 
 pytest.importorskip("gymnax")
 
-from jaxavoid import Params, SimConfig, evaluate, random_road  # noqa: E402
+from jaxavoid import Params, SimConfig, evaluate, from_arrays, random_road, stack_scenarios  # noqa: E402
 from jaxavoid.model.scenarios import paper_road  # noqa: E402
 from jaxavoid.model.scene_rules import SceneLimits, scene_params  # noqa: E402
 from jaxavoid.planners import decide as planner_decide  # noqa: E402
-from jaxavoid.planners import get_planner  # noqa: E402
-from jaxavoid.planners.policy import PolicyLayout, PolicyWeights, act, observe, policy_action  # noqa: E402
+from jaxavoid.planners import free_sectors, get_planner  # noqa: E402
+from jaxavoid.planners.policy import (  # noqa: E402
+    PolicyLayout,
+    PolicyWeights,
+    act,
+    nearest_free_direction,
+    observe,
+    policy_action,
+)
 from jaxavoid.rl.env import AvoidEnv, EnvState  # noqa: E402
 from jaxavoid.sim.carry import initial_carry  # noqa: E402
 from jaxavoid.sim.loop import context_of, sense, step  # noqa: E402
@@ -221,6 +228,88 @@ def test_a_residual_action_adds_its_share_of_the_bounds_to_the_planner_command(r
         assert float(got.control.steer_rate) == pytest.approx(steer_rate, abs=1e-6)
         assert float(got.direction) == float(rule.direction)
         assert bool(got.has_candidate) == bool(rule.has_candidate)
+
+
+def _constant_policy(layout, value):
+    """Weights whose output is ``value`` (A,) everywhere: zero kernels, the value in the last bias."""
+    weights = _random_weights(jax.random.key(0), layout)
+    kernels = tuple(jnp.zeros_like(k) for k in weights.kernels)
+    biases = (*weights.biases[:-1], jnp.asarray(value, jnp.float32))
+    return dataclasses.replace(weights, kernels=kernels, biases=biases)
+
+
+def test_a_chosen_direction_given_the_planners_own_choice_is_the_planners_decision(roads):
+    """``hard_decision(..., chosen=φ)`` replaces only eq 18–20's choice: given the free-sector planner's own φ_s
+    it is that planner's decision bit for bit, along whole episodes (every 25th step of 200, six roads)."""
+    config, params = SimConfig(record=True), Params()
+    paper = get_planner("paper")
+
+    @jax.jit
+    def both(carry, scenario):
+        sim = scene_params(params, scenario.limits, scenario.vehicle.speed)
+        situation, _, _ = sense(carry.state, scenario, sim, config)
+        context = context_of(scenario)
+        own = paper.hard(situation, sim.planner, sim, context, config)
+        again = paper.hard(situation, sim.planner, sim, context, config, choose=lambda sectors: sectors.direction)
+        return own, again
+
+    compared = 0
+    for index in range(6):
+        scenario = roads[index]
+        carry = initial_carry(scenario, config)
+        one = jax.jit(lambda c, s=scenario: step(c, s, params, config))
+        for n in range(200):
+            if n % 25 == 0:
+                own, again = both(carry, scenario)
+                for got, want in zip(jax.tree_util.tree_leaves(again), jax.tree_util.tree_leaves(own), strict=True):
+                    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+                compared += 1
+            carry, _ = one(carry)
+    assert compared == 48
+
+
+def test_the_nearest_free_direction_is_the_aim_clipped_into_the_nearest_free_gap():
+    """Hand-computed, heading 0.3 rad (so that the vehicle frame matters): free gaps [−1, −0.5] and [0.2, 0.6]
+    and a gap too narrow to be free, [0.7, 0.72] (vehicle frame)."""
+    slots = 3
+    empty = jnp.zeros(slots)
+    sectors = free_sectors.SectorAnalysis(
+        gap_right=jnp.array([-1.0, 0.2, 0.7]), gap_left=jnp.array([-0.5, 0.6, 0.72]),
+        free=jnp.array([True, True, False]), narrow=empty > 0, wide=empty > 0, selected=empty > 0,
+        candidate_angle=jnp.zeros(3 * slots + 1), candidate_valid=jnp.zeros(3 * slots + 1, bool),
+        cost=jnp.zeros(3 * slots + 1), target_free=jnp.asarray(False), direction=jnp.asarray(2.5),
+        has_candidate=jnp.asarray(True))
+    heading = 0.3
+    nearest = jax.jit(lambda s, aim: nearest_free_direction(s, aim, heading))
+    for aim, expected in ((0.4, 0.4), (0.0, 0.2), (-0.2, -0.5), (0.71, 0.6), (-2.0, -1.0), (0.65, 0.6)):
+        assert float(nearest(sectors, heading + aim)) == pytest.approx(heading + expected, abs=1e-6), aim
+    closed = dataclasses.replace(sectors, free=jnp.zeros(slots, bool))
+    assert float(nearest(closed, heading + 0.4)) == 2.5  # no free gap: the planner's own φ_s
+
+
+def test_in_the_free_direction_mode_the_road_rules_hold_the_speed_and_the_aim_stays_free():
+    """A car parked in the lane 40 m ahead, an oncoming car 80 m ahead at 8 m/s (the lane tests' gap-acceptance
+    scene), and a learner that always aims at the sub-target (a = 0). With the tracking law alone
+    (``"direction"``) the car drives into the parked car. In ``"free_direction"`` the road rules hold it: it stops
+    in its lane behind the parked car while the oncoming car goes by, its aim is moved to the nearest free
+    direction, and it passes and reaches the goal."""
+    path = np.array([[0.0, 0.0], [150.0, 0.0]])
+    scene = from_arrays(path, [[40.0, 0.0], [80.0, 3.5]], [[0.0, 0.0], [-8.0, 0.0]], [1.0, 1.0], capacity=3,
+                        start_speed=10.0, left_edge=path + [0.0, 5.25], right_edge=path - [0.0, 1.75])
+    scenarios = stack_scenarios([scene])
+    config = SimConfig(method="policy", horizon=400, obstacle_capacity=3, record=True)
+    outcomes = {}
+    for mode in ("direction", "free_direction"):
+        weights = _constant_policy(PolicyLayout(action=mode, hidden=(4,)), [0.0])
+        outcomes[mode] = evaluate(scenarios, Params(policy=weights), config)
+    blind = outcomes["direction"].metrics
+    assert bool(blind.collision[0]) and int(blind.collision_obstacle[0]) == 0
+    ruled, trajectory = outcomes["free_direction"].metrics, outcomes["free_direction"].trajectory
+    assert bool(ruled.success[0]) and not bool(ruled.collision[0]) and not bool(ruled.off_road[0])
+    x, y = np.asarray(trajectory.vehicle.x[0]), np.asarray(trajectory.vehicle.y[0])
+    speed = np.asarray(trajectory.vehicle.speed[0])
+    before = np.asarray(trajectory.obstacle_position[0, :, 1, 0]) > x - 3.0  # the oncoming car has not passed
+    assert np.all(y[before] < 1.75) and float(np.min(speed[before])) < 0.5  # it waited in its lane
 
 
 def test_the_policy_method_without_weights_is_refused():

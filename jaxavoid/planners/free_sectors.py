@@ -20,10 +20,9 @@ says *world*. For one vehicle and N obstacle rows:
    ties).
    With no candidate the previous direction is kept and the vehicle brakes.
 
-**Planner (eq 18–20).** The free gaps (θ_r, θ_l) are the hard planner's own
-(:func:`jaxavoid.planners.free_sectors.free_gaps`,
-exact and smooth in the obstacle positions). With w = ``threshold_width`` and σ the logistic function, a gap of
-width θ = θ_l − θ_r > 0 is
+**Planner (eq 18–20).** The free gaps (θ_r, θ_l) are the hard planner's own (:func:`free_gaps`, exact and
+smooth in the obstacle positions). With w = ``threshold_width`` and σ the logistic function, a gap of width
+θ = θ_l − θ_r > 0 is
 
     free f = σ((θ − θ_min)/w),   wide ω = f·σ((θ − θ_mid)/w),   narrow ν = f − ω                  (eq 18–19)
 
@@ -406,13 +405,15 @@ def squeeze_rules(situation: Situation, params: Params, edges):
     return squeeze, squeezing, with_margin(params, jnp.where(squeezing, squeeze.margin, kept)), geometry, plain
 
 
-def hard_decision(situation: Situation, own, params: Params, context: Context, config: SimConfig) -> Decision:
+def hard_decision(situation: Situation, own, params: Params, context: Context, config: SimConfig, *,
+                  choose=None) -> Decision:
     """The paper's decision (eq 18–20, hard argmin), then the tracking law toward φ_s (eq 6–7). ``own`` is
     ``params.planner``. It deviates when φ_s is more than ``config.avoid_tolerance`` from φ_T: with every angle
     free φ_T is a candidate, and eq 20 gives every other candidate a cost at least (k1 − k2 − k3)·Δ(φ_c, φ_T)
     higher, so φ_T is the unobstructed choice whenever k1 ≥ k2 + k3, as in the defaults and VFH+. On a road, where
     gap acceptance refuses to leave the lane, the lane line is the road's left edge (:mod:`~jaxavoid.planners.
-    road_rules`)."""
+    road_rules`). ``choose(sectors) -> φ_s``, when given, replaces eq 19–20's choice and nothing else (a learned
+    policy's aim: :mod:`~jaxavoid.planners.policy`'s ``"free_direction"``)."""
     road, plain_params = context.edges, params
     squeeze, squeezing, params, geometry, plain = squeeze_rules(situation, params, road)
     lane, situation = lane_rules(situation, params, road, geometry, squeeze)
@@ -422,7 +423,7 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
     sectors = analyse_sectors(state.position, state.heading, state.speed, situation.obstacles,
                               situation.target_direction, situation.previous_direction, params,
                               candidates=config.candidates, edges=edges, target_distance=situation.rho, rows=rows)
-    direction, has_candidate = sectors.direction, sectors.has_candidate
+    has_candidate, direction = sectors.has_candidate, sectors.direction if choose is None else choose(sectors)
     limit = road_speed_limit(state.heading, rows, params, edges, lane)
     if squeeze is not None:  # squeezing past a parked obstacle: its pass line replaces the free-sector choice
         direction = jnp.where(squeezing, squeeze.direction, direction)

@@ -20,6 +20,13 @@ trained there drives here unchanged:
 
   - ``"direction"`` (A = 1): the paper's own decision, φ_s = φ_T + a·``direction_range``, which the tracking law
     (eq 6–7) follows exactly as it follows the free-sector planner's choice; a = 0 is the direct planner.
+  - ``"free_direction"`` (A = 1): the learner's aim φ_T + a·``direction_range`` takes the place of eq 19–20's
+    candidate choice in the free-sector planner, everything else of that planner kept
+    (:func:`jaxavoid.planners.free_sectors.hard_decision` with ``chosen``): the aim is moved to the nearest
+    direction inside a free sector (eq 18's gaps, :func:`~jaxavoid.planners.free_sectors.nearest_free_direction`),
+    the car brakes when no sector is free, and on a road its rules keep their say (gap acceptance, car following
+    and the closed-road caps hold the speed; squeezing's pass line steers past a parked car). The learner steers;
+    it cannot aim into an obstacle's blocked interval nor outrun the road's caps, and waiting comes from the rules.
   - ``"control"`` (A = 2): the normalised command (a_1·a_max, a_2·Ω_max), clipped by eq 9; φ_s is reported as the
     heading θ.
   - ``"residual"`` (A = 2): the free-sector planner's command (eq 18–20 and the tracking law, with its road rules)
@@ -38,6 +45,7 @@ serves training and planning.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any
 
@@ -53,7 +61,7 @@ from jaxavoid.model.road import side_edge_distances
 from jaxavoid.planners import free_sectors
 from jaxavoid.planners.base import Context, Decision, Planner, Situation, follow_direction
 
-ACTION_MODES = ("direction", "control", "residual")
+ACTION_MODES = ("direction", "free_direction", "control", "residual")
 EGO_FEATURES = ("lateral_offset", "sin_heading_error", "cos_heading_error", "speed", "steer")
 TARGET_FEATURES = ("target_x", "target_y", "rho", "sin_target_bearing", "cos_target_bearing", "target_rate")
 OBSTACLE_FEATURES = ("x", "y", "vx", "vy", "radius", "valid")
@@ -70,8 +78,9 @@ class PolicyLayout:
     """What a policy's numbers mean (static: hashable, not traced).
 
     Attributes:
-        action: ``"direction"``, ``"control"`` or ``"residual"`` (module docstring).  obstacles: K, obstacle rows
-        observed.  direction_range: rad, φ_s − φ_T at a = ±1 (``"direction"`` only).  residual_scale: r, the
+        action: ``"direction"``, ``"free_direction"``, ``"control"`` or ``"residual"`` (module docstring).
+        obstacles: K, obstacle rows observed.  direction_range: rad, the aim's offset from φ_T at a = ±1
+        (``"direction"`` and ``"free_direction"``).  residual_scale: r, the
         correction at a = ±1 as a share of a_max and Ω_max (``"residual"`` only).  hidden: the hidden layer widths.
     """
 
@@ -99,8 +108,8 @@ class PolicyLayout:
 
     @property
     def action_size(self) -> int:
-        """A: 1 for ``"direction"``, 2 for ``"control"`` and ``"residual"``."""
-        return 1 if self.action == "direction" else 2
+        """A: 1 for ``"direction"`` and ``"free_direction"``, 2 for ``"control"`` and ``"residual"``."""
+        return 1 if self.action in ("direction", "free_direction") else 2
 
 
 @jax.tree_util.register_dataclass
@@ -203,13 +212,18 @@ def observe(situation: Situation, context: Context, params: Params, layout: Poli
 def act(action, situation: Situation, params: Params, layout: PolicyLayout, context: Context,
         config: SimConfig) -> Decision:
     """The :class:`~jaxavoid.planners.base.Decision` of ``action`` (A,) (module docstring), clipped to [−1, 1].
-    ``context`` and ``config`` serve the ``"residual"`` mode's free-sector decision."""
+    ``context`` and ``config`` serve the free-sector decision of the ``"free_direction"`` and ``"residual"``
+    modes."""
     action = jnp.clip(action, -1.0, 1.0)
     always = jnp.ones((), bool)
     vehicle = params.vehicle
     if layout.action == "direction":
         direction = situation.target_direction + layout.direction_range * action[0]
         control = follow_direction(situation, direction, always, params)
+    elif layout.action == "free_direction":
+        aim = situation.target_direction + layout.direction_range * action[0]
+        choose = functools.partial(nearest_free_direction, direction=aim, heading=situation.state.heading)
+        return free_sectors.hard_decision(situation, params.planner, params, context, config, choose=choose)
     elif layout.action == "control":
         control = clip_control(Control(accel=action[0] * vehicle.max_accel,
                                        steer_rate=action[1] * vehicle.max_steer_rate), vehicle)
@@ -223,6 +237,17 @@ def act(action, situation: Situation, params: Params, layout: PolicyLayout, cont
         return Decision(control=control, direction=rule.direction, has_candidate=rule.has_candidate,
                         deviates=rule.deviates)
     return Decision(control=control, direction=direction, has_candidate=always, deviates=~always)
+
+
+def nearest_free_direction(sectors: free_sectors.SectorAnalysis, direction, heading):
+    """The free direction nearest ``direction`` (world angle): its angle in the vehicle frame clipped into each free
+    gap [θ_r, θ_l] (eq 18's gaps), the nearest of the clips (the leftmost of exact ties); the planner's own φ_s
+    (its fallback) when no gap is free. A direction inside a free gap is kept (up to the wrap's rounding)."""
+    wanted = wrap_angle(direction - heading)
+    clipped = jnp.clip(wanted, sectors.gap_right, sectors.gap_left)
+    distance = jnp.where(sectors.free, jnp.abs(clipped - wanted), jnp.inf)
+    nearest = jnp.max(jnp.where(distance == jnp.min(distance), clipped, -jnp.inf))
+    return jnp.where(jnp.any(sectors.free), wrap_angle(heading + nearest), sectors.direction)
 
 
 def policy_action(weights: PolicyWeights, observation):
@@ -253,7 +278,7 @@ def hard_decision(situation: Situation, own: Any, params: Params, context: Conte
         reacts = jnp.any(layout.residual_scale * jnp.abs(action - free_action) > config.avoid_tolerance)
         return dataclasses.replace(decision, deviates=decision.deviates | reacts)
     free = act(free_action, free_situation, params, layout, context, config)
-    if layout.action == "direction":
+    if layout.action in ("direction", "free_direction"):
         deviates = jnp.abs(wrap_angle(decision.direction - free.direction)) > config.avoid_tolerance
     else:
         vehicle = params.vehicle

@@ -3,8 +3,9 @@
 Built on the loop's own step pieces (:func:`jaxavoid.sim.loop.sense` and :func:`jaxavoid.sim.loop.advance`): the
 same sub-target (eq 3–6), bicycle model (eq 8–9, 11), obstacles (eq 10), road edges and reward (eq 12–17 with the
 road penalty) as :func:`jaxavoid.sim.loop.step`; only the decision comes from the action
-(:func:`jaxavoid.planners.policy.act`) instead of a planner (in the ``"residual"`` mode, the free-sector
-planner's decision corrected by the action). The observation is
+(:func:`jaxavoid.planners.policy.act`) instead of a planner (in the ``"free_direction"`` mode, the free-sector
+planner's decision with the action's aim in place of eq 19–20's choice; in the ``"residual"`` mode, its decision
+corrected by the action). The observation is
 :func:`jaxavoid.planners.policy.observe` (D = 13 + 6·K), so a policy trained here is the ``"policy"`` planner of the
 loop unchanged.
 
