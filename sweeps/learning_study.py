@@ -6,6 +6,7 @@
     python sweeps/learning_study.py --quick --out /tmp/study       # a smoke run
     python sweeps/learning_study.py --quick --suite narrow-v2 --level 3 --out /tmp/narrow   # on a suite
     python sweeps/learning_study.py --bank random:1024,paper,suite:dense-v1:2 --out /tmp/mixed  # any bank
+    python sweeps/learning_study.py --action free_direction --updates 100 --threshold 0.6 --out /tmp/free
 
 Reports per setting, with 95 % intervals over seeds (mean ± 1.96·s/√S):
 
@@ -37,6 +38,7 @@ import numpy as np
 import jaxavoid
 from jaxavoid.experiments.stats import mean_interval
 from jaxavoid.experiments.storage import atomic_csv
+from jaxavoid.planners.policy import ACTION_MODES, PolicyLayout
 from jaxavoid.rl.bank import DEFAULT_BANK, SUITE_BANK_COUNT, build_bank
 from jaxavoid.rl.ppo import PPOConfig
 from jaxavoid.rl.training import TrainingSpec, final_value, metrics_rows, policy_metrics, run_training
@@ -79,6 +81,8 @@ def main() -> None:
     parser.add_argument("--envs", type=int, default=256)
     parser.add_argument("--steps", type=int, default=64)
     parser.add_argument("--updates", type=int, default=500)
+    parser.add_argument("--action", default="direction", choices=ACTION_MODES,
+                        help="the policy's action mode (default: direction, the learner of the runs in docs)")
     parser.add_argument("--threshold", type=float, default=0.8)
     parser.add_argument("--heldout", type=int, default=512)
     parser.add_argument("--heldout-seed", type=int, default=1)
@@ -98,7 +102,7 @@ def main() -> None:
     else:
         bank, horizon = DEFAULT_BANK if args.bank is None else tuple(args.bank.split(",")), 400
     ppo = PPOConfig(num_envs=args.envs, num_steps=args.steps, total_timesteps=args.envs * args.steps * args.updates,
-                    num_minibatches=4, bank=bank, horizon=horizon)
+                    num_minibatches=4, bank=bank, horizon=horizon, layout=PolicyLayout(action=args.action))
     spec = TrainingSpec(ppo=ppo, seeds=args.seeds, rewards=SETTINGS, chunk=max(1, args.updates // 10))
     out = Path(args.out)
     start = time.perf_counter()

@@ -11,13 +11,15 @@
 2. PPO (:mod:`jaxavoid.rl.ppo`) at the ``jaxavoid train`` defaults: environment steps per second of whole updates
    (rollout, GAE, the epochs of minibatches), a jitted chunk of ``--updates`` updates: one seed on one device
    (``ppo_steps_per_s``), and the train defaults' seeds laid over the devices as ``jaxavoid train`` runs them
-   (``ppo_train_defaults_steps_per_s``, all runs' steps). Target: 3 × 10⁵.
+   (``ppo_train_defaults_steps_per_s``, all runs' steps). Target: 3 × 10⁵. The same seeds with the
+   ``"free_direction"`` action (``ppo_free_direction_steps_per_s``), which runs a free-sector decision per step.
 Prints a table and a last line with a JSON object of the figures.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import glob
 import json
 import os
@@ -141,21 +143,25 @@ def main() -> None:
         return
     envs, steps, updates, repeats = (64, 10, 1, 1) if args.quick else (args.envs, args.steps, args.updates,
                                                                        args.repeats)
-    config = PPOConfig() if not args.quick else PPOConfig(num_envs=16, num_steps=16, bank_size=16)
+    quick = {"num_envs": 16, "num_steps": 16, "bank_size": 16} if args.quick else {}
+    defaults = PPOConfig(**quick)
+    free = dataclasses.replace(defaults, layout=PolicyLayout(action="free_direction"))
     figures = {"cpu_count": os.cpu_count(), "devices": len(jax.devices()), "envs": envs}
     layouts = [("", 1)] + ([("_devices", len(jax.devices()))] if len(jax.devices()) > 1 else [])
-    for action in ("direction", "control"):
+    for action in ("direction", "free_direction", "control"):
         for suffix, devices in layouts:
             compile_s, rate = env_throughput(envs, steps, repeats, action, devices)
             figures[f"env_{action}{suffix}_steps_per_s"], figures[f"env_{action}{suffix}_compile_s"] = rate, compile_s
             print(f"AvoidEnv ({action}), {envs} envs on {devices} device(s), random actions, road on: {rate:,.0f} "
                   f"steps/s (compile {compile_s:.1f} s; target 2,000,000: {'met' if rate >= 2e6 else 'missed'})")
     seeds = TrainingSpec().seeds
-    for key, count in (("ppo", 1), ("ppo_train_defaults", seeds)):
+    for key, config, count in (("ppo", defaults, 1), ("ppo_train_defaults", defaults, seeds),
+                               ("ppo_free_direction", free, seeds)):
         compile_s, rate = ppo_throughput(config, updates, repeats, count)
         figures[f"{key}_steps_per_s"], figures[f"{key}_compile_s"] = rate, compile_s
-        print(f"PPO, {count} seed(s) on {min(count, len(jax.devices()))} device(s) ({config.num_envs} envs x "
-              f"{config.num_steps} steps, {config.update_epochs} epochs x {config.num_minibatches} minibatches): "
+        print(f"PPO ({config.layout.action}), {count} seed(s) on {min(count, len(jax.devices()))} device(s) "
+              f"({config.num_envs} envs x {config.num_steps} steps, {config.update_epochs} epochs x "
+              f"{config.num_minibatches} minibatches): "
               f"{rate:,.0f} env steps/s incl. updates (compile {compile_s:.1f} s; target 300,000: "
               f"{'met' if rate >= 3e5 else 'missed'})")
     print(json.dumps(figures))

@@ -350,17 +350,16 @@ def test_a_cleanrl_style_loop_runs_on_the_vector_env(env):
     assert np.all(np.isfinite(total))
 
 
-def test_a_training_config_overrides_the_train_defaults_field_by_field(tmp_path):
-    """``jaxavoid train``'s defaults (TRAIN_DEFAULTS: the free-direction action, 2.1 × 10⁷ steps) hold wherever a
-    TOML file is silent, in ``[ppo]`` and in ``[ppo.layout]`` alike; what it gives replaces them."""
-    from jaxavoid.rl.training import TRAIN_DEFAULTS, spec_from_toml
 
-    assert TrainingSpec().ppo == TRAIN_DEFAULTS
-    assert TRAIN_DEFAULTS.layout.action == "free_direction" and TRAIN_DEFAULTS.total_timesteps == 20_971_520
-    path = tmp_path / "partial.toml"
-    path.write_text("[ppo]\nnum_envs = 8\n[ppo.layout]\nobstacles = 2\n")
-    spec = spec_from_toml(path)
-    assert spec.ppo == dataclasses.replace(TRAIN_DEFAULTS, num_envs=8,
-                                           layout=dataclasses.replace(TRAIN_DEFAULTS.layout, obstacles=2))
-    path.write_text("[ppo.layout]\naction = \"direction\"\n")
-    assert spec_from_toml(path).ppo.layout == PolicyLayout(action="direction")
+@pytest.mark.parametrize("name, action, timesteps", [("train_residual.toml", "residual", 4_194_304),
+                                                     ("train_free_direction.toml", "free_direction", 4_194_304)])
+def test_the_shipped_training_configs_parse_to_what_they_say(name, action, timesteps):
+    """The configs under sweeps/ that docs/learning.md's runs name: the action and the length they were measured at,
+    everything else the defaults."""
+    from pathlib import Path
+
+    from jaxavoid.rl.training import spec_from_toml
+
+    spec = spec_from_toml(Path(__file__).resolve().parents[1] / "sweeps" / name)
+    assert spec.ppo.layout.action == action and spec.ppo.total_timesteps == timesteps
+    assert spec.ppo.num_envs == PPOConfig().num_envs and spec.seeds == TrainingSpec().seeds

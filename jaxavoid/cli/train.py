@@ -28,7 +28,7 @@ def add_train_command(commands) -> None:
     parser.add_argument("--seeds", metavar="N", type=integer_option(1), default=None,
                         help="seeds per reward setting (default: the config's, else 2)")
     parser.add_argument("--timesteps", metavar="N", type=integer_option(1), default=None,
-                        help="environment steps per run (default: the config's, else 20971520)")
+                        help="environment steps per run (default: the config's, else 41943040)")
     parser.add_argument("--bank", metavar="SOURCES", default=None,
                         help="the training scenario bank, comma-separated sources: random[:N], paper[:KIND], "
                              "suite:NAME:LEVEL[:COUNT] (default: the config's, else random, the bank_size random "

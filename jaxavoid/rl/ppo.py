@@ -47,8 +47,7 @@ UNIT = Interval(0.0, 1.0)
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
-    """Static training configuration (hashable). Defaults: the learner of the learning study and the notebook, the
-    ``"direction"`` action; ``jaxavoid train`` starts from :data:`jaxavoid.rl.training.TRAIN_DEFAULTS` instead.
+    """Static training configuration (hashable). Defaults: the ``jaxavoid train`` run.
 
     Attributes:
         num_envs, num_steps: environments and steps per update (batch num_envs·num_steps).
@@ -68,8 +67,8 @@ class PPOConfig:
 
     num_envs: int = 256
     num_steps: int = 64
-    # 10 × 2²²: 280–400 s of training for 2 seeds of the "direction" action over both cores of a 2-core machine; a
-    # tenth of it stopped at 22.5 % held-out success, this reached 39–52 %
+    # 10 × 2²²: 300–400 s of training for the default 2 seeds over both cores of a 2-core machine, inside the 15
+    # minutes the defaults may take; a tenth of it stopped at 22.5 % held-out success, this reached 39–52 %
     total_timesteps: int = 41_943_040
     update_epochs: int = 4
     num_minibatches: int = 8

@@ -10,11 +10,11 @@ The run's description comes from :class:`TrainingSpec`, or a TOML file (:func:`s
 
     seeds = 4            # S, seeds 0..S−1
     chunk = 8            # updates per compiled chunk (progress, checkpoints)
-    [ppo]                # any PPOConfig field; what is not given keeps TRAIN_DEFAULTS'
-    total_timesteps = 20971520
+    [ppo]                # any PPOConfig field
+    total_timesteps = 41943040
     bank = ["random", "paper", "suite:narrow-v2:3"]   # the scenario bank (jaxavoid.rl.bank)
     [ppo.layout]         # any PolicyLayout field
-    action = "free_direction"
+    action = "direction"
     [[reward]]           # one table per reward setting (RewardParams fields); none: the defaults
     name = "guided"
     eta = -2.0
@@ -41,10 +41,6 @@ from jaxavoid.planners.policy import PolicyLayout
 from jaxavoid.rl.ppo import PPOConfig, device_grid, grid, make_train, policy_weights, reward_grid
 
 CHECKPOINT = "checkpoint.npz"
-# jaxavoid train's defaults: the learner aims inside the free sectors under the road rules ("free_direction"),
-# 2 × 2.1 × 10⁷ steps in 9–10 minutes here (a third of the plain direction's speed, inside the 15 minutes allowed).
-# A TOML file overrides them field by field.
-TRAIN_DEFAULTS = PPOConfig(total_timesteps=20_971_520, layout=PolicyLayout(action="free_direction"))
 REWARD_FIELDS = {field.name for field in dataclasses.fields(RewardParams)}
 
 
@@ -53,7 +49,7 @@ class TrainingSpec:
     """What one run trains: ``ppo`` (:class:`~jaxavoid.rl.ppo.PPOConfig`), ``seeds`` S, ``rewards`` (named reward
     settings: (name, {field: value}) pairs) and ``chunk`` (updates per compiled call)."""
 
-    ppo: PPOConfig = TRAIN_DEFAULTS
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     seeds: int = 2
     rewards: tuple = (("guided", ()),)
     chunk: int = 8
@@ -98,8 +94,8 @@ def spec_from_toml(path) -> TrainingSpec:
     ppo = dict(data.get("ppo", {}))
     layout = ppo.pop("layout", {})
     try:
-        layout = dataclasses.replace(TRAIN_DEFAULTS.layout, **layout)
-        ppo = dataclasses.replace(TRAIN_DEFAULTS, **ppo, layout=layout)
+        layout = PolicyLayout(**layout)
+        ppo = PPOConfig(**ppo, layout=layout)
     except TypeError as error:
         raise ValidationError(f"training config: {error}") from None
     rewards = []
