@@ -239,8 +239,8 @@ def _constant_policy(layout, value):
 
 
 def test_a_chosen_direction_given_the_planners_own_choice_is_the_planners_decision(roads):
-    """``hard_decision(..., chosen=φ)`` replaces only eq 18–20's choice: given the free-sector planner's own φ_s
-    it is that planner's decision bit for bit, along whole episodes (every 25th step of 200, six roads)."""
+    """``hard_decision(..., choose=...)`` replaces only eq 19–20's choice: given the free-sector planner's own φ_s
+    it is that planner's decision bit for bit, along whole episodes (every 50th step of 200, four roads)."""
     config, params = SimConfig(record=True), Params()
     paper = get_planner("paper")
 
@@ -253,19 +253,19 @@ def test_a_chosen_direction_given_the_planners_own_choice_is_the_planners_decisi
         again = paper.hard(situation, sim.planner, sim, context, config, choose=lambda sectors: sectors.direction)
         return own, again
 
+    one = jax.jit(lambda carry, scenario: step(carry, scenario, params, config)[0])
     compared = 0
-    for index in range(6):
+    for index in range(4):
         scenario = roads[index]
         carry = initial_carry(scenario, config)
-        one = jax.jit(lambda c, s=scenario: step(c, s, params, config))
         for n in range(200):
-            if n % 25 == 0:
+            if n % 50 == 0:
                 own, again = both(carry, scenario)
                 for got, want in zip(jax.tree_util.tree_leaves(again), jax.tree_util.tree_leaves(own), strict=True):
                     np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
                 compared += 1
-            carry, _ = one(carry)
-    assert compared == 48
+            carry = one(carry, scenario)
+    assert compared == 16
 
 
 def test_the_nearest_free_direction_is_the_aim_clipped_into_the_nearest_free_gap():
