@@ -22,8 +22,8 @@ trained there drives here unchanged:
     (eq 6–7) follows exactly as it follows the free-sector planner's choice; a = 0 is the direct planner.
   - ``"free_direction"`` (A = 1): the learner's aim φ_T + a·``direction_range`` takes the place of eq 19–20's
     candidate choice in the free-sector planner, everything else of that planner kept
-    (:func:`jaxavoid.planners.free_sectors.hard_decision` with ``chosen``): the aim is moved to the nearest
-    direction inside a free sector (eq 18's gaps, :func:`~jaxavoid.planners.free_sectors.nearest_free_direction`),
+    (:func:`jaxavoid.planners.free_sectors.hard_decision` with ``choose``): the aim is moved to the nearest
+    direction inside a free sector (eq 18's gaps, :func:`nearest_free_direction`),
     the car brakes when no sector is free, and on a road its rules keep their say (gap acceptance, car following
     and the closed-road caps hold the speed; squeezing's pass line steers past a parked car). The learner steers;
     it cannot aim into an obstacle's blocked interval nor outrun the road's caps, and waiting comes from the rules.
