@@ -350,7 +350,6 @@ def test_a_cleanrl_style_loop_runs_on_the_vector_env(env):
     assert np.all(np.isfinite(total))
 
 
-
 @pytest.mark.parametrize("name, action, timesteps", [("train_residual.toml", "residual", 4_194_304),
                                                      ("train_free_direction.toml", "free_direction", 4_194_304)])
 def test_the_shipped_training_configs_parse_to_what_they_say(name, action, timesteps):
