@@ -605,10 +605,11 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm, margin=None, closure
 
 
 def _pass_line(p, theta, q, u, r, valid, a, b, ok, prm, open_passages=False):
-    """Spec "Squeezing past": (squeezable (N,), fitted (N,), along (N,), phi_q or None) for the vehicle at p,
-    obstacles at their current q, u: the rows at rest whose passage fits the vehicle (and, unless
-    ``open_passages``, closes the road with the safety margin), their fitted margins, the distances along the road
-    and the pass line's direction of the nearest one near ahead (None without one)."""
+    """Spec "Squeezing past": (squeezable (N,), fitted (N,), along (N,), phi_q or None, y* or None) for the vehicle
+    at p, obstacles at their current q, u: the rows at rest whose passage fits the vehicle (and, unless
+    ``open_passages``, closes the road with the safety margin), their fitted margins, the distances along the road,
+    and the pass line's direction and distance from the right edge for the nearest one near ahead (None without
+    one)."""
     veh, pl = prm["vehicle"], prm["planner"]
     r_v, d_safe = veh["radius"], pl["safety_margin"]
     corridor = 2.0 * r_v + pl["edge_margin"]
@@ -649,12 +650,12 @@ def _pass_line(p, theta, q, u, r, valid, a, b, ok, prm, open_passages=False):
             line = float(sides[i + 1, 1]) + r[i] + room_left / 2.0 if room_left >= room_right else room_right / 2.0
             near.append((along[i], line, along[i] - r[i]))
     if not near:
-        return squeezable, fitted, along, None
+        return squeezable, fitted, along, None, None
     nearest = min(row[0] for row in near)
     line = max(row[1] for row in near if row[0] == nearest)
     front = max(row[2] for row in near if row[0] == nearest)
     reach = max(front - pl["squeeze_aim"], pl["squeeze_preview"])
-    return squeezable, fitted, along, road + math.atan2(line - float(sides[0, 1]), reach)
+    return squeezable, fitted, along, road + math.atan2(line - float(sides[0, 1]), reach), line
 
 
 def _pass_line_held(p, theta, v, q, u, r, valid, skip, phi_q, prm):
@@ -681,17 +682,18 @@ def _squeeze(p, theta, v, q, u, r, valid, a, b, ok, prm):
     margin (N,) is the safety margin of each row for this step's planner."""
     veh, pl = prm["vehicle"], prm["planner"]
     d_safe = pl["safety_margin"]
-    squeezable, fitted, along, phi_q = _pass_line(p, theta, q, u, r, valid, a, b, ok, prm)
+    squeezable, fitted, along, phi_q, line = _pass_line(p, theta, q, u, r, valid, a, b, ok, prm)
     keep_plain = np.where(squeezable & (along <= 0.0), np.maximum(fitted, 0.0), d_safe)
     if phi_q is None or _pass_line_held(p, theta, v, q, u, r, valid, squeezable, phi_q, prm):
         return False, None, keep_plain
-    # leaving the lane: gap acceptance with the full margin at a top speed of squeeze_speed, and nothing closed
-    # ahead with the fitted margins
+    # leaving the lane: gap acceptance with the full margin at a top speed of squeeze_speed (not asked when the
+    # pass line keeps the disc in the lane), and nothing closed ahead with the fitted margins
     slow_prm = {**prm, "vehicle": {**veh, "max_speed": min(veh["max_speed"], pl["squeeze_speed"])}}
     in_lane, allowed, _ = _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, slow_prm, parts=True)
     fitted_prm = {**prm, "planner": {**pl, "safety_margin": fitted}}
     _, _, closed = _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, fitted_prm, parts=True)
-    if in_lane and not (allowed and not closed):
+    own_lane = line + veh["radius"] <= pl["lane_width"]
+    if in_lane and (closed or not (allowed or own_lane)):
         return False, None, keep_plain
     return True, phi_q, np.where(squeezable, fitted, d_safe)
 
@@ -700,7 +702,7 @@ def _stuck_pass(p, theta, v, q, u, r, valid, seen, a, b, ok, prm):
     """Spec "Squeezing past", 8: the pass line's direction for a car without a free sector beside a parked row
     whose passage fits it, open with the safety margin or not (None when there is none or another row seen this
     step holds it); ``valid`` the rows' validity, ``seen`` what the planner sees after the lane rules."""
-    squeezable, _, _, phi_q = _pass_line(p, theta, q, u, r, valid, a, b, ok, prm, open_passages=True)
+    squeezable, _, _, phi_q, _ = _pass_line(p, theta, q, u, r, valid, a, b, ok, prm, open_passages=True)
     if phi_q is None or _pass_line_held(p, theta, v, q, u, r, seen, squeezable, phi_q, prm):
         return None
     return phi_q
@@ -1278,7 +1280,7 @@ def simulate(
             squeezing, phi_q, margin = _squeeze(p, theta, v, q, u, r, ok, *edges, prm)
             step_prm = {**prm, "planner": {**pl, "safety_margin": margin}}
             # while squeezing is on, a row the car could squeeze past closes nothing, squeezing now or not
-            squeezable, fitted, along, _ = _pass_line(p, theta, q, u, r, ok, *edges, prm)
+            squeezable, fitted, along, _, _ = _pass_line(p, theta, q, u, r, ok, *edges, prm)
             squeeze_on = pl["squeeze_range"] > 0.0
             keep_lane, follow, returning = _lane_rules(p, theta, v, q, u, r, ok, *edges, step_prm,
                                                        closing_margin=np.where(squeezable & squeeze_on, fitted, margin))

@@ -365,6 +365,37 @@ def test_the_car_squeezes_past_a_margin_closed_parked_car():
     assert reference_metrics["success"] and np.sum(reference["squeezing"]) > 20
 
 
+def _own_lane_scene(start=(0.0, 0.0)):
+    """A parked car (r = 0.7) on the lane line, at e_R = 3.55 m: rooms ϱ = 3.55 − 0.7 = 2.85 m (right) and
+    ℓ = 5.25 − 1.8 − 0.7 = 2.75 m (left), passage 2.85 m, f = 2.85 − 2.25 − 0.5 = 0.10 m below the margin:
+    squeezable on the right, pass line y* = 2.85/2 = 1.425 m from the right edge, y* + r_v = 2.425 m inside the
+    3.5 m lane. An oncoming car on the other lane at 8 m/s reaches the parked car at t = 35/8 = 4.4 s."""
+    return ja.from_arrays(STRAIGHT, [[40.0, 1.8], [75.0, 3.8]], [[0.0, 0.0], [-8.0, 0.0]], [0.7, 1.0], capacity=3,
+                          start_position=list(start), start_speed=10.0, left_edge=LEFT, right_edge=RIGHT)
+
+
+def test_a_squeeze_that_keeps_the_lane_needs_no_gap():
+    """Gap acceptance refuses every pass while the oncoming car comes (50 m ahead at 8 m/s from 25 m: the slack is
+    below 0 with the 10 s margin), but the pass line keeps the car's disc in its lane, so it squeezes: from 15 m
+    before the parked car it aims at the line D = max(15 − 0.7 − 1, 4) = 13.3 m ahead, φ = atan2(1.425 − 1.75,
+    13.3). From 0 m at 10 m/s it passes the parked car beside the oncoming car without waiting (it slows toward
+    the 9 m/s squeeze cap, the low-level loop undershooting to about 7.5 m/s, and never stops), its disc never
+    over the lane line (y ≤ 1.75 − 1), and the NumPy reference drives the same trajectory."""
+    plan, squeezing, _ = _squeeze_rules(_own_lane_scene(start=(25.0, 0.0)))
+    assert bool(plan.active) and bool(plan.own_lane) and bool(squeezing)
+    assert float(plan.direction) == pytest.approx(np.arctan2(1.425 - 1.75, 13.3), abs=1e-5)
+    episode, config = _run(_own_lane_scene(), ja.Params())
+    metrics, trajectory = episode.metrics, episode.trajectory
+    assert bool(metrics.success[0]) and not bool(metrics.collision[0]) and not bool(metrics.off_road[0])
+    steps = int(metrics.steps[0])
+    x, y = np.asarray(trajectory.vehicle.x[0])[:steps], np.asarray(trajectory.vehicle.y[0])[:steps]
+    speed = np.asarray(trajectory.vehicle.speed[0])[:steps]
+    assert float(np.min(speed)) > 7.0 and float(np.max(y)) <= 0.75
+    assert float(x[int(4.4 / config.dt)]) > 40.0  # level with the parked car before the oncoming car is
+    reference, reference_metrics = _float64_matches_reference(_own_lane_scene, ja.Params(), config)
+    assert reference_metrics["success"] and np.sum(reference["squeezing"]) > 20
+
+
 def _stuck_scene():
     """A parked car in the lane, its passage open with the margin, and the car 12 m before it just over the lane line
     at 10 m/s (as random road 134 of key 0 met it)."""

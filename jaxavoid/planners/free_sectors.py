@@ -377,9 +377,9 @@ def squeeze_rules(situation: Situation, params: Params, edges):
     (the full safety margin, no road), which :func:`~jaxavoid.planners.road_rules.stuck_pass` reads too;
     (None, False, params, None, None) off road.
 
-    The car squeezes when a squeezable row is near ahead, the lane rules let it leave its lane (out of its lane, or
-    gap acceptance with the full safety margin and the top speed capped at ``squeeze_speed`` allows the pass and,
-    with the fitted margins, nothing closes the road ahead: :func:`~jaxavoid.planners.road_rules.lane_view`), and no
+    The car squeezes when a squeezable row is near ahead, the lane rules let it leave its lane (out of it, or gap
+    acceptance with the full safety margin and the top speed capped at ``squeeze_speed`` allows the pass, or the
+    pass line keeps it in its lane; and, with the fitted margins, nothing closes the road ahead: lane_view), and no
     other sensed row's step 1 interval (eq 10's prediction, the full safety margin, without the road's widening)
     holds the pass line's direction: a pedestrian or a car in the way is waited for as before. While it squeezes,
     the squeezable rows are seen with their fitted margins (the road rules then find their passages open; the
@@ -399,7 +399,7 @@ def squeeze_rules(situation: Situation, params: Params, edges):
     gap = lane_view(state.position, state.speed, obstacles, slow, edges, road, geometry=geometry)
     fitted = lane_view(state.position, state.speed, obstacles, with_margin(params, squeeze.margin), edges, road,
                        geometry=geometry)
-    leaves = gap.in_lane & ~(gap.allowed & ~fitted.closed)
+    leaves = gap.in_lane & (fitted.closed | (~gap.allowed & ~squeeze.own_lane))
     squeezing = squeeze.active & ~leaves & ~jnp.any(plain.sensed & ~squeeze.squeezable & held)
     kept = jnp.where(squeeze.passed, jnp.maximum(squeeze.margin, 0.0), params.planner.safety_margin)
     return squeeze, squeezing, with_margin(params, jnp.where(squeezing, squeeze.margin, kept)), geometry, plain

@@ -309,6 +309,8 @@ class SqueezePlan:
             (negative for a passage narrower than the corridor plus ``passage_slack``); d_safe for the other rows.
         passed: (N,) bool, squeezable rows not ahead of the vehicle (along ≤ 0): they keep the fitted margin.
         active: bool, a squeezable row is ahead within ``squeeze_range`` (or beside the vehicle).
+        own_lane: bool, active and the pass line keeps the vehicle's disc in its lane (y* + r_v ≤ ``lane_width``):
+            such a squeeze never meets the oncoming traffic, so gap acceptance does not judge it.
         direction: world direction toward the pass line of the nearest such row.
     """
 
@@ -316,6 +318,7 @@ class SqueezePlan:
     margin: Any
     passed: Any
     active: Any
+    own_lane: Any
     direction: Any
 
 
@@ -390,6 +393,7 @@ def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdge
     margin = jnp.where(squeezable, fit - SQUEEZE_OPENING, planner.safety_margin)
     return SqueezePlan(squeezable=squeezable, margin=margin,
                        passed=squeezable & (along <= 0.0), active=active,
+                       own_lane=active & (target + vehicle.radius <= planner.lane_width),
                        direction=direction + jnp.arctan2(offset, preview))
 
 
