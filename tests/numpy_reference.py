@@ -624,30 +624,35 @@ def _pass_line(p, theta, q, u, r, valid, a, b, ok, prm, open_passages=False):
     parked = [bool(valid[j]) and float(np.hypot(*(q[j] - p))) - r[j] <= pl["sensing_range"]
               and u[j][0] == 0.0 and u[j][1] == 0.0 for j in range(len(r))]
 
-    def narrowed(i, to_left):  # spec "Squeezing past" 1: another parked row in row i's passage
-        for j in range(len(r)):
-            if j == i or not (parked[i] and parked[j]):
-                continue
-            if float(np.hypot(*(q[i] - q[j]))) - r[i] - r[j] >= width:
-                continue
-            if (sides[j + 1, 1] > sides[i + 1, 1]) if to_left else (sides[j + 1, 1] < sides[i + 1, 1]):
-                return True
-        return False
+    def chain(i):  # spec "Squeezing past" 1: row i and the parked rows linked to it, directly or through others
+        if not parked[i]:
+            return [i]
+        members, frontier = {i}, [i]
+        while frontier:
+            k = frontier.pop()
+            for j in range(len(r)):
+                if j not in members and parked[j] and float(np.hypot(*(q[k] - q[j]))) - r[k] - r[j] < width:
+                    members.add(j)
+                    frontier.append(j)
+        return sorted(members)
 
     for i in range(len(r)):
         e = q[i] - p
         along[i] = float(e @ unit)
-        room_left, room_right = float(sides[i + 1, 0]) - r[i], float(sides[i + 1, 1]) - r[i]
+        members = chain(i)
+        room_left = min(float(sides[j + 1, 0]) - r[j] for j in members)
+        room_right = min(float(sides[j + 1, 1]) - r[j] for j in members)
         passage = max(room_left, room_right)
         fit = passage - corridor - pl["passage_slack"]
         sensed = bool(valid[i]) and float(np.hypot(*e)) - r[i] <= pl["sensing_range"]
         if not (sensed and u[i][0] == 0.0 and u[i][1] == 0.0 and passage >= width
-                and (open_passages or fit < d_safe) and not narrowed(i, room_left >= room_right)):
+                and (open_passages or fit < d_safe)):
             continue
         squeezable[i] = True
         fitted[i] = fit - 0.05  # the passage left 5 cm open
         if -(r[i] + r_v) < along[i] < pl["squeeze_range"]:
-            line = float(sides[i + 1, 1]) + r[i] + room_left / 2.0 if room_left >= room_right else room_right / 2.0
+            width_here = float(sides[i + 1, 0]) + float(sides[i + 1, 1])
+            line = width_here - room_left / 2.0 if room_left >= room_right else room_right / 2.0
             near.append((along[i], line, along[i] - r[i]))
     if not near:
         return squeezable, fitted, along, None, None

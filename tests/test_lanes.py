@@ -365,6 +365,40 @@ def test_the_car_squeezes_past_a_margin_closed_parked_car():
     assert reference_metrics["success"] and np.sum(reference["squeezing"]) > 20
 
 
+def _chain_of_two_scene(start=(0.0, 0.0)):
+    """Two parked cars (r = 1) 2.5 m apart on the lane, A at (40, 1.0), B at (42.5, 0.9): their discs 0.5 m apart,
+    too close for the vehicle (2.3 m with the squeeze clearance), so one chain. A's rooms ℓ = 5.25 − 1 − 1 = 3.25
+    and ϱ = 1.75; B's 3.35 and 1.65. The chain's: ℓ = 3.25, ϱ = 1.65, passage 3.25 m on the left, f = 3.25 − 2.25
+    − 0.5 = 0.5 m below the margin, so both rows are squeezable with the fitted margin 0.45 m."""
+    return ja.from_arrays(STRAIGHT, [[40.0, 1.0], [42.5, 0.9]], [[0.0, 0.0], [0.0, 0.0]], [1.0, 1.0], capacity=3,
+                          start_position=list(start), start_speed=10.0, left_edge=LEFT, right_edge=RIGHT)
+
+
+def test_a_chain_of_parked_cars_is_squeezed_past_by_its_own_passage():
+    """Both rows of the chain squeezable with the chain's rooms (pass line y* = e_R + e_L − ℓ/2 = 7 − 1.625 =
+    5.375 m from the right edge, the vehicle at 1.75 m, D = max(15 − 1 − 1, 4) = 13 m); the chain's rooms by hand.
+    From 0 m the car passes both and reaches the goal, as the NumPy reference does. (When B's passage counted as
+    narrowed by A, B was not squeezable and closed the road with the 1 m margin: the car waited to the end.)"""
+    scene = _chain_of_two_scene(start=(25.0, 0.0))
+    geometry = road_rules.lane_geometry(scene.vehicle.position, scene.obstacles, ja.Params(), scene.edges,
+                                        jnp.float32(0.0))
+    left, right = road_rules.chain_rooms(scene.obstacles, scene.obstacles.valid,
+                                         geometry.left - scene.obstacles.radius,
+                                         geometry.right - scene.obstacles.radius, 2.3)
+    np.testing.assert_allclose(np.asarray(left)[:2], [3.25, 3.25], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(right)[:2], [1.65, 1.65], atol=1e-5)
+    plan, squeezing, params = _squeeze_rules(scene)
+    np.testing.assert_array_equal(np.asarray(plan.squeezable), [True, True, False])
+    assert bool(squeezing) and not bool(plan.own_lane)
+    assert float(plan.direction) == pytest.approx(np.arctan2(5.375 - 1.75, 13.0), abs=1e-5)
+    np.testing.assert_allclose(np.asarray(params.planner.safety_margin)[:2], [0.45, 0.45], atol=1e-5)
+    episode, config = _run(_chain_of_two_scene(), ja.Params())
+    metrics = episode.metrics
+    assert bool(metrics.success[0]) and not bool(metrics.collision[0]) and not bool(metrics.off_road[0])
+    _, reference_metrics = _float64_matches_reference(_chain_of_two_scene, ja.Params(), config)
+    assert reference_metrics["success"]
+
+
 def _own_lane_scene(start=(0.0, 0.0)):
     """A parked car (r = 0.7) on the lane line, at e_R = 3.55 m: rooms ϱ = 3.55 − 0.7 = 2.85 m (right) and
     ℓ = 5.25 − 1.8 − 0.7 = 2.75 m (left), passage 2.85 m, f = 2.85 − 2.25 − 0.5 = 0.10 m below the margin:

@@ -5,7 +5,7 @@ free-sector search (:mod:`jaxavoid.planners.free_sectors`, eq 18–20) cannot se
 - :func:`target_reachable`: the sub-target direction is judged as far as the sub-target, not the edges' look-ahead;
 - :func:`passage_speed_limit`: the speed from which the vehicle can still stop before a closed road;
 - :func:`squeeze_plan`: a lateral plan past a parked obstacle beside which the vehicle fits, but not with the margin
-  (and no other parked obstacle stands in that passage, :func:`narrowed_passage`);
+  (the rooms of a chain of parked obstacles that stand in each other's way, :func:`chain_rooms`);
   :func:`stuck_pass`: the same plan past any parked obstacle it fits beside, for a car that finds no free sector;
 - :func:`lane_view`: gap acceptance (the lane is left to pass only when the oncoming traffic leaves time: else the
   lane line is the road's left edge, :func:`restricted_edges`) and car following (a speed cap behind a car ahead).
@@ -327,22 +327,22 @@ class SqueezePlan:
 SQUEEZE_OPENING = 0.05
 
 
-def narrowed_passage(obstacles: Obstacles, geometry: LaneGeometry, parked, width):
-    """Whether another parked row stands in each row's passage (N,): a row j ≠ i, both ``parked`` (sensed, at
-    rest), whose disc comes within ``width`` of row i's (‖q_i − q_j‖ − r_i − r_j < width) on the side of i's
-    passage (e_R(q_j) > e_R(q_i) when i's room to the left edge is the larger, else e_R(q_j) < e_R(q_i)). Each row's
-    room is measured to the edges alone, so without this a wall of parked cars across the road was squeezable row by
-    row, the squeeze's approach cap let the car come at ``squeeze_speed``, and the rows that close the road only
-    together were seen too late to stop (``tests/test_road.py``'s blocked carriageway, from 8 m/s)."""
+def chain_rooms(obstacles: Obstacles, parked, left_room, right_room, width):
+    """The rooms (N,), (N,) that a chain of parked rows leaves: rows i ≠ j, both ``parked`` (sensed, at rest), are
+    linked when their discs are closer than ``width`` (‖q_i − q_j‖ − r_i − r_j < width: the vehicle cannot pass
+    between them), and every row gets the least ``left_room`` and the least ``right_room`` over its chain (its
+    linked rows, theirs, and so on: N rounds reach every member of a chain of N). A passage beside the chain is a
+    passage beside each of its members. Measured to the edges alone, each row of a wall of parked cars across the
+    road had a passage of its own, the squeeze's approach cap let the car come at ``squeeze_speed``, and the rows
+    that close the road only together were seen too late to stop (``tests/test_road.py``'s blocked carriageway)."""
     px, py = obstacles.position[:, 0], obstacles.position[:, 1]
     gap = (safe_hypot(px[:, None] - px[None, :], py[:, None] - py[None, :])
            - obstacles.radius[:, None] - obstacles.radius[None, :])
-    others = ~jnp.eye(px.shape[0], dtype=bool)
-    linked = parked[:, None] & parked[None, :] & others & (gap < width)
-    to_left = (geometry.left - obstacles.radius) >= (geometry.right - obstacles.radius)
-    beside = jnp.where(to_left[:, None], geometry.right[None, :] > geometry.right[:, None],
-                       geometry.right[None, :] < geometry.right[:, None])
-    return jnp.any(linked & beside, axis=1)
+    linked = parked[:, None] & parked[None, :] & (gap < width)
+    for _ in range(px.shape[0]):
+        left_room = jnp.minimum(left_room, jnp.min(jnp.where(linked, left_room[None, :], jnp.inf), axis=1))
+        right_room = jnp.minimum(right_room, jnp.min(jnp.where(linked, right_room[None, :], jnp.inf), axis=1))
+    return left_room, right_room
 
 
 def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdges, direction,
@@ -351,15 +351,16 @@ def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdge
     road's world direction at the vehicle (:func:`~jaxavoid.model.road.road_heading`), obstacles at their current
     positions q_i (N rows).
 
-    With e_L, e_R the signed distances to the left and right edge, a row's rooms are ℓ_i = e_L(q_i) − r_i and
-    ϱ_i = e_R(q_i) − r_i, its passage g_i = max(ℓ_i, ϱ_i). It is *squeezable* when it is sensed, at rest (u_i = 0),
-    g_i ≥ 2·(r_v + ``squeeze_clearance``), no other parked row narrows its passage (:func:`narrowed_passage`) and
+    With e_L, e_R the signed distances to the left and right edge, a row's rooms are ℓ_i and ϱ_i, the least
+    e_L(q_j) − r_j and e_R(q_j) − r_j over its chain of parked rows (:func:`chain_rooms`; the row alone when none
+    stands within 2·(r_v + ``squeeze_clearance``) of it), its passage g_i = max(ℓ_i, ϱ_i). It is *squeezable* when
+    it is sensed, at rest (u_i = 0), g_i ≥ 2·(r_v + ``squeeze_clearance``) and
     f_i = g_i − (2·r_v + ``edge_margin``) − ``passage_slack`` < d_safe:
     with d_safe the closed-road rule closes it, with the margin m_i = f_i − ``SQUEEZE_OPENING`` its passage is
     open (m_i < 0 where the passage is narrower than the corridor and the slack: it still fits the vehicle). The
     nearest squeezable row B ahead (along the road, −(r_B + r_v) < a_B < ``squeeze_range``) sets the pass line,
-    the middle of its passage as a distance from the right edge: y* = e_R(q_B) + r_B + ℓ_B/2 when ℓ_B ≥ ϱ_B, else
-    ϱ_B/2. The vehicle at e_R(p) steers toward it as a pure pursuit of a point D ahead on that line,
+    the middle of its passage as a distance from the right edge: y* = e_R(q_B) + e_L(q_B) − ℓ_B/2 when ℓ_B ≥ ϱ_B,
+    else ϱ_B/2. The vehicle at e_R(p) steers toward it as a pure pursuit of a point D ahead on that line,
 
         φ = d + atan2(y* − e_R(p), D),   D = max(a_B − r_B − ``squeeze_aim``, ``squeeze_preview``),
 
@@ -373,18 +374,19 @@ def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdge
     if geometry is None:
         geometry = lane_geometry(position, obstacles, params, edges, direction)
     along, sensed = geometry.along, geometry.sensed
-    left_room, right_room = geometry.left - obstacles.radius, geometry.right - obstacles.radius
-    passage = jnp.maximum(left_room, right_room)
     still = (obstacles.velocity[:, 0] == 0.0) & (obstacles.velocity[:, 1] == 0.0)
-    fit = passage - corridor - planner.passage_slack
     width = 2.0 * (vehicle.radius + planner.squeeze_clearance)
-    squeezable = sensed & still & (passage >= width) & ~narrowed_passage(obstacles, geometry, sensed & still, width)
+    left_room, right_room = chain_rooms(obstacles, sensed & still, geometry.left - obstacles.radius,
+                                        geometry.right - obstacles.radius, width)
+    passage = jnp.maximum(left_room, right_room)
+    fit = passage - corridor - planner.passage_slack
+    squeezable = sensed & still & (passage >= width)
     if not open_passages:
         squeezable = squeezable & (fit < planner.safety_margin)
     near = squeezable & (along > -(obstacles.radius + vehicle.radius)) & (along < planner.squeeze_range)
     first = near & (along == jnp.min(jnp.where(near, along, jnp.inf)))
     active = jnp.any(near)
-    line = jnp.where(left_room >= right_room, geometry.right + obstacles.radius + 0.5 * left_room, 0.5 * right_room)
+    line = jnp.where(left_room >= right_room, geometry.right + geometry.left - 0.5 * left_room, 0.5 * right_room)
     # Finite stand-ins where no row is chosen keep the unused branch's gradients finite.
     target = jnp.max(jnp.where(first, line, -CLEARANCE_CAP))
     front = jnp.max(jnp.where(first, along - obstacles.radius, -CLEARANCE_CAP))
