@@ -109,6 +109,18 @@ def test_an_obstacle_less_never_delays_the_arrival(random_roads):
         assert np.array_equal(times[~valid[:, row]], base[~valid[:, row]])
 
 
+def test_batches_share_one_compilation_per_grid(random_roads):
+    """Chunks of one call, and further calls with an equal grid (another radius too: it is traced), compile nothing
+    new."""
+    grid = reachability.make_grid(160.0, 10.44, 20.0, margin=1.0, static_margin=0.15)
+    first = reachability.arrival_times(random_roads, grid, RADIUS, FINISH, chunk=4)
+    compiled = reachability._batched_arrivals._cache_size()
+    reachability.arrival_times(random_roads, grid, 1.1, FINISH, chunk=4)
+    again = reachability.arrival_times(random_roads, dataclasses.replace(grid), RADIUS, FINISH, chunk=4)
+    assert reachability._batched_arrivals._cache_size() == compiled
+    np.testing.assert_array_equal(first, again)
+
+
 def test_a_larger_margin_never_gives_an_earlier_arrival(random_roads):
     times = []
     for margin in (0.0, 0.5, 1.0):

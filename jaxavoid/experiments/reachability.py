@@ -37,13 +37,14 @@ levels, T steps.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxavoid.core.validation import ValidationError
+from jaxavoid.core.validation import NON_NEGATIVE, POSITIVE, ValidationError, check_float, check_int
 from jaxavoid.model.path import extended_point
 from jaxavoid.model.road import side_edge_distances
 from jaxavoid.model.scenarios import Scenario
@@ -112,11 +113,6 @@ class Grid:
             np.float32)
 
 
-def _positive(name, value):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise ValidationError(f"{name} must be a finite number > 0, got {value!r}")
-
-
 def make_grid(path_length: float, speed: float, duration: float, *, accel: float = 4.0,
               lateral_speed: float = 1.0, margin: float = 0.5, static_margin: float | None = None,
               dt: float = 0.2, lateral_cells_per_step: int = 1,
@@ -125,15 +121,12 @@ def make_grid(path_length: float, speed: float, duration: float, *, accel: float
     ``margin``). Refused on the host (:class:`~jaxavoid.core.validation.ValidationError`, naming the field) when a
     value is out of range."""
     static_margin = margin if static_margin is None else static_margin
-    for name, value in (("path_length", path_length), ("speed", speed), ("duration", duration), ("accel", accel),
-                        ("lateral_speed", lateral_speed), ("dt", dt)):
-        _positive(name, value)
+    for name, value, unit in (("path_length", path_length, "m"), ("speed", speed, "m/s"), ("duration", duration, "s"),
+                              ("accel", accel, "m/s²"), ("lateral_speed", lateral_speed, "m/s"), ("dt", dt, "s")):
+        check_float(name, value, POSITIVE, unit=unit)
     for name, value in (("margin", margin), ("static_margin", static_margin)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-            raise ValidationError(f"{name} must be a finite number >= 0, got {value!r}")
-    if isinstance(lateral_cells_per_step, bool) or not isinstance(lateral_cells_per_step, int) \
-            or lateral_cells_per_step < 1:
-        raise ValidationError(f"lateral_cells_per_step must be an integer >= 1, got {lateral_cells_per_step!r}")
+        check_float(name, value, NON_NEGATIVE, unit="m")
+    check_int("lateral_cells_per_step", lateral_cells_per_step, 1)
     if not (len(lateral_range) == 2 and lateral_range[0] <= 0.0 <= lateral_range[1]):
         raise ValidationError(f"lateral_range must be (low, high) with low <= 0 <= high, got {lateral_range!r}")
     grid = Grid(speed=float(speed), accel=float(accel), lateral_speed=float(lateral_speed), margin=float(margin),
@@ -229,17 +222,25 @@ def arrival_time(scenario: Scenario, grid: Grid, vehicle_radius, finish_half_wid
     return jnp.where(jnp.any(arrived), (jnp.argmax(arrived) + 1).astype(jnp.float32) * grid.dt, jnp.inf)
 
 
+# One compilation per grid and chunk shape, shared by every call: the grid is static (a frozen, hashable dataclass),
+# the vehicle's radius and the finish line's reach are traced.
+@functools.partial(jax.jit, static_argnums=1)
+def _batched_arrivals(scenarios: Scenario, grid: Grid, vehicle_radius, finish_half_width):
+    return jax.vmap(lambda scenario: arrival_time(scenario, grid, vehicle_radius, finish_half_width))(scenarios)
+
+
 def arrival_times(scenarios: Scenario, grid: Grid, vehicle_radius: float, finish_half_width: float,
                   chunk: int = 128, progress=None) -> np.ndarray:
     """(S,) the earliest arrival of each scenario of a batch (:func:`arrival_time`), in chunks of ``chunk``
     scenarios under one compilation (the last chunk padded with its final scenario). ``progress``: called with
     the number of scenarios done after each chunk."""
     count = int(scenarios.path.points.shape[0])
-    run = jax.jit(jax.vmap(lambda scenario: arrival_time(scenario, grid, vehicle_radius, finish_half_width)))
+    radius, reach = jnp.float32(vehicle_radius), jnp.float32(finish_half_width)
     out = np.empty(count, np.float32)
     for begin in range(0, count, chunk):
         index = np.minimum(np.arange(begin, begin + chunk), count - 1)
-        times = np.asarray(run(jax.tree_util.tree_map(lambda leaf, rows=index: leaf[rows], scenarios)))
+        part = jax.tree_util.tree_map(lambda leaf, rows=index: leaf[rows], scenarios)
+        times = np.asarray(_batched_arrivals(part, grid, radius, reach))
         done = min(chunk, count - begin)
         out[begin:begin + done] = times[:done]
         if progress is not None:
