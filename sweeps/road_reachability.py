@@ -50,6 +50,8 @@ def parse(argv):
     args = parser.parse_args(argv)
     if args.scenarios < 1:
         parser.error(f"--scenarios must be >= 1, got {args.scenarios}")
+    if args.key < 0:
+        parser.error(f"--key must be >= 0, got {args.key}")
     chosen = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = sorted(set(chosen) - set(jaxavoid.planners.METHODS))
     if unknown:

@@ -133,7 +133,8 @@ def test_a_larger_margin_never_gives_an_earlier_arrival(random_roads):
 def test_the_script_refuses_bad_options_in_one_line(capsys):
     script = load_sweep("road_reachability")
     for argv, field in ((["--margin", "-1"], "margin"), (["--speed", "fast"], "--speed"),
-                        (["--methods", "paper,warp"], "--methods"), (["--scenarios", "0"], "--scenarios")):
+                        (["--methods", "paper,warp"], "--methods"), (["--scenarios", "0"], "--scenarios"),
+                        (["--key", "-1"], "--key"), (["--accel", "nan"], "accel")):
         with pytest.raises(SystemExit) as stop:
             script.main(argv)
         assert stop.value.code == 2
