@@ -45,6 +45,16 @@ def road_parser(description: str, scenarios: int, methods: str, horizon: int | N
     return parser
 
 
+def chosen_methods(parser, text: str, allow_none: bool = False) -> list[str]:
+    """The planners of a comma-separated ``--methods`` value; unknown ones (or none, unless ``allow_none``) end
+    the script with one line and exit 2 (argparse)."""
+    chosen = [m.strip() for m in text.split(",") if m.strip()]
+    unknown = sorted(set(chosen) - set(jaxavoid.planners.METHODS))
+    if unknown or not (chosen or allow_none):
+        parser.error(f"--methods must list known planners {list(jaxavoid.planners.METHODS)}, got {text!r}")
+    return chosen
+
+
 def road_options(parser, argv):
     """(args, methods): ``argv`` parsed, S ≥ 1, H ≥ 1 and known planners checked; a bad value ends the script
     with one line and exit 2 (argparse)."""
@@ -53,11 +63,7 @@ def road_options(parser, argv):
         parser.error(f"--scenarios must be >= 1, got {args.scenarios}")
     if args.horizon < 1:
         parser.error(f"--horizon must be >= 1, got {args.horizon}")
-    chosen = [m.strip() for m in args.methods.split(",") if m.strip()]
-    unknown = sorted(set(chosen) - set(jaxavoid.planners.METHODS))
-    if unknown or not chosen:
-        parser.error(f"--methods must list known planners {list(jaxavoid.planners.METHODS)}, got {args.methods!r}")
-    return args, chosen
+    return args, chosen_methods(parser, args.methods)
 
 
 def road_arguments(argv, description: str, scenarios: int, methods: str) -> tuple[int, list[str], int]:

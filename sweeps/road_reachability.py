@@ -24,6 +24,7 @@ import time
 
 import jax
 import numpy as np
+from road_outcomes import chosen_methods  # the sibling script (sweeps/ on sys.path)
 
 import jaxavoid
 from jaxavoid.experiments import reachability
@@ -52,10 +53,7 @@ def parse(argv):
         parser.error(f"--scenarios must be >= 1, got {args.scenarios}")
     if args.key < 0:
         parser.error(f"--key must be >= 0, got {args.key}")
-    chosen = [m.strip() for m in args.methods.split(",") if m.strip()]
-    unknown = sorted(set(chosen) - set(jaxavoid.planners.METHODS))
-    if unknown:
-        parser.error(f"--methods must list known planners {list(jaxavoid.planners.METHODS)}, got {args.methods!r}")
+    chosen = chosen_methods(parser, args.methods, allow_none=True)
     params = jaxavoid.Params()
     if args.speed in ("cruise", "max"):
         speed = (reachability.cruise_speed(params.tracking) if args.speed == "cruise"
