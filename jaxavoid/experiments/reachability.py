@@ -45,6 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxavoid.core.validation import NON_NEGATIVE, POSITIVE, ValidationError, check_float, check_int
+from jaxavoid.model.params import SimConfig
 from jaxavoid.model.path import extended_point
 from jaxavoid.model.road import side_edge_distances
 from jaxavoid.model.scenarios import Scenario
@@ -193,7 +194,7 @@ def reach_step(reach, free, lateral_cells: int):
     return jnp.stack(rows)
 
 
-def arrival_time(scenario: Scenario, grid: Grid, vehicle_radius, finish_half_width, sim_dt: float = 0.05):
+def arrival_time(scenario: Scenario, grid: Grid, vehicle_radius, finish_half_width, sim_dt: float = SimConfig.dt):
     """The idealised car's earliest arrival at the path's end, s (+inf when it does not arrive within
     ``grid.steps``·Δt): one scenario, traceable (vmap over a batch). ``sim_dt``: the closed loop's Δt, by which
     lane cars' positions are indexed (``grid.dt`` is a whole number of them)."""
