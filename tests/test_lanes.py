@@ -11,7 +11,7 @@ import pytest
 
 import jaxavoid as ja
 from jaxavoid.model.obstacles import Obstacles
-from jaxavoid.model.road import edges_from_polylines
+from jaxavoid.model.road import chain_rooms, edges_from_polylines
 from jaxavoid.planners import free_sectors, road_rules
 from jaxavoid.planners.road_rules import lane_line, lane_view, pass_time
 from tests import numpy_reference
@@ -382,9 +382,8 @@ def test_a_chain_of_parked_cars_is_squeezed_past_by_its_own_passage():
     scene = _chain_of_two_scene(start=(25.0, 0.0))
     geometry = road_rules.lane_geometry(scene.vehicle.position, scene.obstacles, ja.Params(), scene.edges,
                                         jnp.float32(0.0))
-    left, right = road_rules.chain_rooms(scene.obstacles, scene.obstacles.valid,
-                                         geometry.left - scene.obstacles.radius,
-                                         geometry.right - scene.obstacles.radius, 2.3)
+    left, right = chain_rooms(scene.obstacles.position, scene.obstacles.radius, scene.obstacles.valid,
+                              geometry.left - scene.obstacles.radius, geometry.right - scene.obstacles.radius, 2.3)
     np.testing.assert_allclose(np.asarray(left)[:2], [3.25, 3.25], atol=1e-5)
     np.testing.assert_allclose(np.asarray(right)[:2], [1.65, 1.65], atol=1e-5)
     plan, squeezing, params = _squeeze_rules(scene)

@@ -308,3 +308,21 @@ def closed_by_parked(edges: RoadEdges, position, radius, static, vehicle_radius)
     for _ in range(position.shape[0]):  # N rounds of spreading reach every member of a chain of N discs
         reach = reach | jnp.any(linked & reach[:, None], axis=0)
     return jnp.any(reach & right)
+
+
+def chain_rooms(position, radius, parked, left_room, right_room, width):
+    """The rooms (N,), (N,) that a chain of parked discs leaves (``position`` (N, 2), ``radius`` (N,)): discs i ≠ j,
+    both ``parked`` (sensed, at rest), are linked when they are closer than ``width`` (‖q_i − q_j‖ − r_i − r_j <
+    width: the vehicle cannot pass between them), and every disc gets the least ``left_room`` and the least
+    ``right_room`` over its chain (its linked discs, theirs, and so on: N rounds reach every member of a chain of N),
+    as :func:`closed_by_parked` links them. A passage beside the chain is a passage beside each of its members.
+    Measured to the edges alone, each row of a wall of parked cars across the road had a passage of its own, the
+    squeeze's approach cap let the car come at ``squeeze_speed``, and the rows that close the road only together
+    were seen too late to stop (``tests/test_road.py``'s blocked carriageway)."""
+    px, py = position[:, 0], position[:, 1]
+    gap = safe_hypot(px[:, None] - px[None, :], py[:, None] - py[None, :]) - radius[:, None] - radius[None, :]
+    linked = parked[:, None] & parked[None, :] & (gap < width)
+    for _ in range(px.shape[0]):
+        left_room = jnp.minimum(left_room, jnp.min(jnp.where(linked, left_room[None, :], jnp.inf), axis=1))
+        right_room = jnp.minimum(right_room, jnp.min(jnp.where(linked, right_room[None, :], jnp.inf), axis=1))
+    return left_room, right_room

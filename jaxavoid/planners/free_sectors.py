@@ -430,7 +430,7 @@ def hard_decision(situation: Situation, own, params: Params, context: Context, c
         has_candidate = has_candidate | squeezing
         limit = jnp.where(squeezing, jnp.minimum(limit, params.planner.squeeze_speed), limit)
         stuck, passes = stuck_pass(state.position, state.heading, situation.obstacles, plain_params, road, geometry,
-                                   lane, plain)
+                                   lane, plain, (squeeze.left_room, squeeze.right_room))
         passes = passes & ~has_candidate
         direction = jnp.where(passes, stuck.direction, direction)
         has_candidate = has_candidate | passes
@@ -485,7 +485,7 @@ def relaxed_decision(situation: Situation, own, params: Params, context: Context
         soft = dataclasses.replace(soft, direction=jnp.where(squeezing, squeeze.direction, soft.direction),
                                    has_weight=jnp.where(squeezing, 1.0, soft.has_weight))
         stuck, passes = stuck_pass(state.position, state.heading, situation.obstacles, plain_params, edges,
-                                   geometry, lane, plain)
+                                   geometry, lane, plain, (squeeze.left_room, squeeze.right_room))
         passes = passes & (soft.has_weight <= 0.5)  # the hard rule's "no candidate": a switch, as squeezing
         passing = follow_direction(situation, stuck.direction, True, params, speed_limit=limit)
         control = jax.tree_util.tree_map(lambda own, past: jnp.where(passes, past, own), control, passing)

@@ -5,7 +5,8 @@ free-sector search (:mod:`jaxavoid.planners.free_sectors`, eq 18–20) cannot se
 - :func:`target_reachable`: the sub-target direction is judged as far as the sub-target, not the edges' look-ahead;
 - :func:`passage_speed_limit`: the speed from which the vehicle can still stop before a closed road;
 - :func:`squeeze_plan`: a lateral plan past a parked obstacle beside which the vehicle fits, but not with the margin
-  (the rooms of a chain of parked obstacles that stand in each other's way, :func:`chain_rooms`);
+  (the rooms of a chain of parked obstacles that stand in each other's way,
+  :func:`~jaxavoid.model.road.chain_rooms`);
   :func:`stuck_pass`: the same plan past any parked obstacle it fits beside, for a car that finds no free sector;
 - :func:`lane_view`: gap acceptance (the lane is left to pass only when the oncoming traffic leaves time: else the
   lane line is the road's left edge, :func:`restricted_edges`) and car following (a speed cap behind a car ahead).
@@ -29,6 +30,7 @@ from jaxavoid.model.obstacles import Obstacles, sensed_mask
 from jaxavoid.model.params import Params
 from jaxavoid.model.road import (
     RoadEdges,
+    chain_rooms,
     closed_distance,
     edge_lookahead,
     edge_rows,
@@ -132,7 +134,6 @@ def target_reachable(position, heading, speed, rows: ObstacleRows, target, targe
     covered = functools.reduce(jnp.logical_or, [(low <= angle) & (angle <= high)
                                                 for angle in (target, target + TWO_PI, target - TWO_PI)])
     return ~jnp.any(sensed & covered) & (jnp.abs(target) <= 0.5 * params.planner.fov)
-
 
 
 @pytree_dataclass
@@ -296,7 +297,6 @@ def soft_restriction(view: LaneView, params: Params, closure: bool = True):
     return jnp.where(view.in_lane, 1.0 - allowed, 0.0)
 
 
-
 @pytree_dataclass
 class SqueezePlan:
     """A lateral plan past parked obstacles beside which the vehicle fits, but not with the safety margin
@@ -312,6 +312,8 @@ class SqueezePlan:
         own_lane: bool, active and the pass line keeps the vehicle's disc in its lane (y* + r_v ≤ ``lane_width``):
             such a squeeze never meets the oncoming traffic, so gap acceptance does not judge it.
         direction: world direction toward the pass line of the nearest such row.
+        left_room, right_room: (N,) each row's rooms ℓ_i, ϱ_i over its chain (:func:`~jaxavoid.model.road.
+            chain_rooms`), whatever the plan's rows: :func:`stuck_pass`'s plan of the same scene reads them.
     """
 
     squeezable: Any
@@ -320,6 +322,8 @@ class SqueezePlan:
     active: Any
     own_lane: Any
     direction: Any
+    left_room: Any
+    right_room: Any
 
 
 # The fitted margin leaves a squeezed passage this much open (m): the road rules compare the same rooms with the
@@ -327,34 +331,17 @@ class SqueezePlan:
 SQUEEZE_OPENING = 0.05
 
 
-def chain_rooms(obstacles: Obstacles, parked, left_room, right_room, width):
-    """The rooms (N,), (N,) that a chain of parked rows leaves: rows i ≠ j, both ``parked`` (sensed, at rest), are
-    linked when their discs are closer than ``width`` (‖q_i − q_j‖ − r_i − r_j < width: the vehicle cannot pass
-    between them), and every row gets the least ``left_room`` and the least ``right_room`` over its chain (its
-    linked rows, theirs, and so on: N rounds reach every member of a chain of N). A passage beside the chain is a
-    passage beside each of its members. Measured to the edges alone, each row of a wall of parked cars across the
-    road had a passage of its own, the squeeze's approach cap let the car come at ``squeeze_speed``, and the rows
-    that close the road only together were seen too late to stop (``tests/test_road.py``'s blocked carriageway)."""
-    px, py = obstacles.position[:, 0], obstacles.position[:, 1]
-    gap = (safe_hypot(px[:, None] - px[None, :], py[:, None] - py[None, :])
-           - obstacles.radius[:, None] - obstacles.radius[None, :])
-    linked = parked[:, None] & parked[None, :] & (gap < width)
-    for _ in range(px.shape[0]):
-        left_room = jnp.minimum(left_room, jnp.min(jnp.where(linked, left_room[None, :], jnp.inf), axis=1))
-        right_room = jnp.minimum(right_room, jnp.min(jnp.where(linked, right_room[None, :], jnp.inf), axis=1))
-    return left_room, right_room
-
-
 def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdges, direction,
-                 geometry: LaneGeometry | None = None, *, open_passages: bool = False) -> SqueezePlan:
+                 geometry: LaneGeometry | None = None, *, open_passages: bool = False,
+                 rooms: tuple | None = None) -> SqueezePlan:
     """The pass line past the nearest squeezable row for one vehicle (:class:`SqueezePlan`); ``direction`` the
     road's world direction at the vehicle (:func:`~jaxavoid.model.road.road_heading`), obstacles at their current
     positions q_i (N rows).
 
     With e_L, e_R the signed distances to the left and right edge, a row's rooms are ℓ_i and ϱ_i, the least
-    e_L(q_j) − r_j and e_R(q_j) − r_j over its chain of parked rows (:func:`chain_rooms`; the row alone when none
-    stands within 2·(r_v + ``squeeze_clearance``) of it), its passage g_i = max(ℓ_i, ϱ_i). It is *squeezable* when
-    it is sensed, at rest (u_i = 0), g_i ≥ 2·(r_v + ``squeeze_clearance``) and
+    e_L(q_j) − r_j and e_R(q_j) − r_j over its chain of parked rows (:func:`~jaxavoid.model.road.chain_rooms`;
+    the row alone when none stands within 2·(r_v + ``squeeze_clearance``) of it), its passage g_i = max(ℓ_i, ϱ_i).
+    It is *squeezable* when it is sensed, at rest (u_i = 0), g_i ≥ 2·(r_v + ``squeeze_clearance``) and
     f_i = g_i − (2·r_v + ``edge_margin``) − ``passage_slack`` < d_safe:
     with d_safe the closed-road rule closes it, with the margin m_i = f_i − ``SQUEEZE_OPENING`` its passage is
     open (m_i < 0 where the passage is narrower than the corridor and the slack: it still fits the vehicle). The
@@ -367,7 +354,8 @@ def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdge
     so that, approaching, it aims at the line just before the obstacle and, beside it, holds the line.
     ``geometry``: the scene's :func:`lane_geometry` when already measured. ``open_passages``: rows whose passage
     is open with d_safe count too (f_i ≥ d_safe; their ``margin`` is then f_i − ``SQUEEZE_OPENING`` as well): the
-    pass line for a car that has no free sector beside such a row (spec "Squeezing past", 8).
+    pass line for a car that has no free sector beside such a row (spec "Squeezing past", 8). ``rooms``: the
+    scene's chain rooms (``SqueezePlan.left_room``, ``right_room`` of a plan of the same scene) when already linked.
     """
     planner, vehicle = params.planner, params.vehicle
     corridor = 2.0 * vehicle.radius + planner.edge_margin
@@ -376,8 +364,10 @@ def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdge
     along, sensed = geometry.along, geometry.sensed
     still = (obstacles.velocity[:, 0] == 0.0) & (obstacles.velocity[:, 1] == 0.0)
     width = 2.0 * (vehicle.radius + planner.squeeze_clearance)
-    left_room, right_room = chain_rooms(obstacles, sensed & still, geometry.left - obstacles.radius,
-                                        geometry.right - obstacles.radius, width)
+    if rooms is None:
+        rooms = chain_rooms(obstacles.position, obstacles.radius, sensed & still, geometry.left - obstacles.radius,
+                            geometry.right - obstacles.radius, width)
+    left_room, right_room = rooms
     passage = jnp.maximum(left_room, right_room)
     fit = passage - corridor - planner.passage_slack
     squeezable = sensed & still & (passage >= width)
@@ -396,7 +386,7 @@ def squeeze_plan(position, obstacles: Obstacles, params: Params, edges: RoadEdge
     return SqueezePlan(squeezable=squeezable, margin=margin,
                        passed=squeezable & (along <= 0.0), active=active,
                        own_lane=active & (target + vehicle.radius <= planner.lane_width),
-                       direction=direction + jnp.arctan2(offset, preview))
+                       direction=direction + jnp.arctan2(offset, preview), left_room=left_room, right_room=right_room)
 
 
 def holds_direction(rows: ObstacleRows, angle):
@@ -407,7 +397,7 @@ def holds_direction(rows: ObstacleRows, angle):
 
 
 def stuck_pass(position, heading, obstacles: Obstacles, params: Params, edges: RoadEdges, geometry: LaneGeometry,
-               lane: LaneView, plain: ObstacleRows):
+               lane: LaneView, plain: ObstacleRows, rooms: tuple | None = None):
     """Spec "Squeezing past", 8: the pass line for a car on a road that has no free sector while a parked row
     whose passage fits it is near ahead, open with the safety margin or not (:func:`squeeze_plan` with
     ``open_passages``); (plan, passes). A passage open with d_safe can still leave no free sector: the disc grown by
@@ -417,8 +407,10 @@ def stuck_pass(position, heading, obstacles: Obstacles, params: Params, edges: R
     (``plain``: the full safety margin, without the road's widening) holds the pass line's direction, as for
     squeezing. ``obstacles``: as the planner sees them after the lane rules; ``params``: before the squeeze's
     margins; ``geometry``: the decision's :func:`lane_geometry`; ``plain`` may be the rows of the obstacles before
-    the lane rules (returning only hides rows: a row's interval does not depend on its validity)."""
-    plan = squeeze_plan(position, obstacles, params, edges, geometry.direction, geometry, open_passages=True)
+    the lane rules (returning only hides rows: a row's interval does not depend on its validity). ``rooms``: the
+    decision's chain rooms, from its squeeze plan (the chains link rows by their discs, whatever their validity)."""
+    plan = squeeze_plan(position, obstacles, params, edges, geometry.direction, geometry, open_passages=True,
+                        rooms=rooms)
     held = jnp.any(plain.sensed & obstacles.valid & ~plan.squeezable & holds_direction(plain, plan.direction - heading))
     return plan, plan.active & ~lane.restrict & ~held
 
