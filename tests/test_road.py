@@ -10,10 +10,12 @@ import pytest
 
 import jaxavoid as ja
 from jaxavoid.model.road import (
+    chains,
     clip_to_disc,
     closed_by_parked,
     edge_rows,
     edges_from_polylines,
+    linked_discs,
     pad_segments,
     passage_stop_distance,
     road_heading,
@@ -178,6 +180,40 @@ def test_parked_cars_close_the_road_only_as_a_chain_without_a_gap():
     assert closed([[20.0, 1.0], [20.0, 4.2]])
     assert not closed([[20.0, 1.0], [40.0, 4.2]])
     assert not closed([[20.0, 1.0], [20.0, 4.2]], static=(True, False))
+
+
+def _components(linked: np.ndarray) -> np.ndarray:
+    """[i, j]: j reached from i through linked pairs, by breadth-first search (the test's own reference)."""
+    count = len(linked)
+    reached = np.eye(count, dtype=bool)
+    for start in range(count):
+        frontier = [start]
+        while frontier:
+            node = frontier.pop()
+            for other in np.flatnonzero(linked[node] & ~reached[start]):
+                reached[start, other] = True
+                frontier.append(other)
+    return reached
+
+
+@pytest.mark.parametrize("count", [1, 2, 3, 8, 17, 33])
+def test_a_line_of_discs_linked_to_their_neighbours_only_is_one_chain(count):
+    """The longest path a chain of N can hold, N − 1 links: the bit-set squaring must reach its far end, also past one
+    32-bit word (N = 33)."""
+    position = jnp.stack([jnp.arange(count, dtype=jnp.float32) * 3.0, jnp.zeros(count)], axis=-1)
+    linked = linked_discs(position, jnp.ones(count), jnp.ones(count, dtype=bool), 1.5)  # gaps of 1 m link
+    np.testing.assert_array_equal(np.asarray(linked), np.abs(np.subtract.outer(range(count), range(count))) <= 1)
+    assert np.asarray(chains(linked)).all()
+
+
+@pytest.mark.parametrize("count", [8, 16, 40])
+def test_chains_are_the_connected_components_of_the_links(count):
+    rng = np.random.default_rng(count)
+    for spread in (15.0, 60.0, 250.0):
+        position = rng.uniform([0.0, 0.0], [spread, 5.0], size=(count, 2)).astype(np.float32)
+        member = rng.random(count) < 0.7
+        linked = np.asarray(linked_discs(jnp.asarray(position), jnp.ones(count), jnp.asarray(member), 2.3))
+        np.testing.assert_array_equal(np.asarray(chains(jnp.asarray(linked))), _components(linked))
 
 
 def test_rigid_motion_moves_the_trajectory_with_the_road():

@@ -13,6 +13,7 @@ both sides, +inf without edges. The vehicle's disc has left the road when e(p) �
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import jax
@@ -292,6 +293,44 @@ def closed_distance(offset_x, offset_y, room, enlarged, sensed, corridor):
     return jnp.min(jnp.where(closed, distance, jnp.inf))
 
 
+def linked_discs(position, radius, member, width):
+    """(N, N) bool: discs i and j (``position`` (N, 2), ``radius`` (N,)), both ``member``, stand closer than
+    ``width``, ‖q_i − q_j‖ − r_i − r_j < width: a disc of diameter ``width`` cannot pass between them."""
+    px, py = position[:, 0], position[:, 1]
+    gap = safe_hypot(px[:, None] - px[None, :], py[:, None] - py[None, :]) - radius[:, None] - radius[None, :]
+    return member[:, None] & member[None, :] & (gap < width)
+
+
+def _union(mask, sets):
+    """(N, W) uint32: row i the union of the bit sets ``sets`` (N, W) of the j with ``mask`` (N, N) [i, j]."""
+    chosen = jnp.where(mask[:, :, None], sets[None, :, :], jnp.uint32(0))
+    return jax.lax.reduce(chosen, jnp.uint32(0), jax.lax.bitwise_or, (1,))
+
+
+def chains(linked):
+    """(N, N) bool: j belongs to i's chain, the transitive closure of the symmetric relation ``linked`` (N, N) and
+    the identity (j reached from i through linked pairs, i itself included).
+
+    Each row's members are a bit set of ⌈N/32⌉ uint32 words. Starting from the linked pairs (paths of one link), each
+    round replaces a row's set by the union of its members' sets, doubling the longest path covered, so
+    ⌈log₂(N − 1)⌉ rounds reach every member of a chain of N. Spreading one link per round took N rounds of N² work:
+    at N = 16 (the planner's rows in crowded scenes) 12× the time of this, measured."""
+    count = linked.shape[0]
+    words = -(-count // 32)
+    index = np.arange(count)
+    bits = np.uint32(1) << (index % 32).astype(np.uint32)
+    single = jnp.asarray(np.where(index[:, None] // 32 == np.arange(words)[None, :], bits[:, None], 0), jnp.uint32)
+    sets = _union(linked | jnp.eye(count, dtype=bool), single)
+    shift = jnp.asarray(index % 32, jnp.uint32)
+
+    def members(sets):  # [i, j]: bit j of row i's set
+        return ((jnp.repeat(sets, 32, axis=1)[:, :count] >> shift[None, :]) & 1) == 1
+
+    for _ in range(math.ceil(math.log2(count - 1)) if count > 2 else 0):
+        sets = _union(members(sets), sets)
+    return members(sets)
+
+
 def closed_by_parked(edges: RoadEdges, position, radius, static, vehicle_radius):
     """Whether obstacles at rest close the road to the vehicle's disc: true when a chain of them joins the two
     edges with no gap of 2·r_v (the vehicle's width) anywhere along it: between the first and the left edge,
@@ -302,27 +341,18 @@ def closed_by_parked(edges: RoadEdges, position, radius, static, vehicle_radius)
     width = 2.0 * vehicle_radius
     rooms = obstacle_room(edges, position, radius)
     left, right = static & (rooms[:, 0] < width), static & (rooms[:, 1] < width)
-    apart = safe_hypot(position[:, None, 0] - position[None, :, 0], position[:, None, 1] - position[None, :, 1])
-    linked = static[:, None] & static[None, :] & (apart - radius[:, None] - radius[None, :] < width)
-    reach = left
-    for _ in range(position.shape[0]):  # N rounds of spreading reach every member of a chain of N discs
-        reach = reach | jnp.any(linked & reach[:, None], axis=0)
+    reach = jnp.any(left[:, None] & chains(linked_discs(position, radius, static, width)), axis=0)
     return jnp.any(reach & right)
 
 
 def chain_rooms(position, radius, parked, left_room, right_room, width):
     """The rooms (N,), (N,) that a chain of parked discs leaves (``position`` (N, 2), ``radius`` (N,)): discs i ≠ j,
-    both ``parked`` (sensed, at rest), are linked when they are closer than ``width`` (‖q_i − q_j‖ − r_i − r_j <
-    width: the vehicle cannot pass between them), and every disc gets the least ``left_room`` and the least
-    ``right_room`` over its chain (its linked discs, theirs, and so on: N rounds reach every member of a chain of N),
-    as :func:`closed_by_parked` links them. A passage beside the chain is a passage beside each of its members.
-    Measured to the edges alone, each row of a wall of parked cars across the road had a passage of its own, the
-    squeeze's approach cap let the car come at ``squeeze_speed``, and the rows that close the road only together
-    were seen too late to stop (``tests/test_road.py``'s blocked carriageway)."""
-    px, py = position[:, 0], position[:, 1]
-    gap = safe_hypot(px[:, None] - px[None, :], py[:, None] - py[None, :]) - radius[:, None] - radius[None, :]
-    linked = parked[:, None] & parked[None, :] & (gap < width)
-    for _ in range(px.shape[0]):
-        left_room = jnp.minimum(left_room, jnp.min(jnp.where(linked, left_room[None, :], jnp.inf), axis=1))
-        right_room = jnp.minimum(right_room, jnp.min(jnp.where(linked, right_room[None, :], jnp.inf), axis=1))
-    return left_room, right_room
+    both ``parked`` (sensed, at rest), are linked when they are closer than ``width`` (:func:`linked_discs`: the
+    vehicle cannot pass between them), and every disc gets the least ``left_room`` and the least ``right_room`` over
+    its chain (:func:`chains`), as :func:`closed_by_parked` links them. A passage beside the chain is a passage
+    beside each of its members. Measured to the edges alone, each row of a wall of parked cars across the road had
+    a passage of its own, the squeeze's approach cap let the car come at ``squeeze_speed``, and the rows that close
+    the road only together were seen too late to stop (``tests/test_road.py``'s blocked carriageway)."""
+    members = chains(linked_discs(position, radius, parked, width))
+    return (jnp.min(jnp.where(members, left_room[None, :], jnp.inf), axis=1),
+            jnp.min(jnp.where(members, right_room[None, :], jnp.inf), axis=1))
