@@ -604,6 +604,21 @@ def _lane_rules(p, theta, v, q, u, r, valid, a, b, ok, prm, margin=None, closure
     return in_lane and not (allowed and not (closed and closure)), follow, returning
 
 
+def linked_components(linked: np.ndarray) -> np.ndarray:
+    """[i, j]: j reached from i through the pairs of the symmetric relation ``linked`` (N, N), i itself included,
+    by breadth-first search: the chains of parked discs, written independently of ``model.road.chains``."""
+    count = len(linked)
+    reached = np.eye(count, dtype=bool)
+    for start in range(count):
+        frontier = [start]
+        while frontier:
+            node = frontier.pop()
+            for other in np.flatnonzero(linked[node] & ~reached[start]):
+                reached[start, other] = True
+                frontier.append(other)
+    return reached
+
+
 def _pass_line(p, theta, q, u, r, valid, a, b, ok, prm, open_passages=False):
     """Spec "Squeezing past": (squeezable (N,), fitted (N,), along (N,), phi_q or None, y* or None) for the vehicle
     at p, obstacles at their current q, u: the rows at rest whose passage fits the vehicle (and, unless
@@ -624,17 +639,12 @@ def _pass_line(p, theta, q, u, r, valid, a, b, ok, prm, open_passages=False):
     parked = [bool(valid[j]) and float(np.hypot(*(q[j] - p))) - r[j] <= pl["sensing_range"]
               and u[j][0] == 0.0 and u[j][1] == 0.0 for j in range(len(r))]
 
-    def chain(i):  # spec "Squeezing past" 1: row i and the parked rows linked to it, directly or through others
-        if not parked[i]:
-            return [i]
-        members, frontier = {i}, [i]
-        while frontier:
-            k = frontier.pop()
-            for j in range(len(r)):
-                if j not in members and parked[j] and float(np.hypot(*(q[k] - q[j]))) - r[k] - r[j] < width:
-                    members.add(j)
-                    frontier.append(j)
-        return sorted(members)
+    # spec "Squeezing past" 1: row i and the parked rows linked to it, directly or through others
+    chains = linked_components(np.array([[parked[i] and parked[j] and float(np.hypot(*(q[i] - q[j]))) - r[i] - r[j]
+                                          < width for j in range(len(r))] for i in range(len(r))], dtype=bool))
+
+    def chain(i):
+        return list(np.flatnonzero(chains[i]))
 
     for i in range(len(r)):
         e = q[i] - p

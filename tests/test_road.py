@@ -21,6 +21,7 @@ from jaxavoid.model.road import (
     road_heading,
     signed_edge_distance,
 )
+from tests import numpy_reference
 
 STRAIGHT = np.array([[0.0, 0.0], [150.0, 0.0]])
 LEFT = STRAIGHT + [0.0, 5.25]
@@ -182,20 +183,6 @@ def test_parked_cars_close_the_road_only_as_a_chain_without_a_gap():
     assert not closed([[20.0, 1.0], [20.0, 4.2]], static=(True, False))
 
 
-def _components(linked: np.ndarray) -> np.ndarray:
-    """[i, j]: j reached from i through linked pairs, by breadth-first search (the test's own reference)."""
-    count = len(linked)
-    reached = np.eye(count, dtype=bool)
-    for start in range(count):
-        frontier = [start]
-        while frontier:
-            node = frontier.pop()
-            for other in np.flatnonzero(linked[node] & ~reached[start]):
-                reached[start, other] = True
-                frontier.append(other)
-    return reached
-
-
 @pytest.mark.parametrize("count", [1, 2, 3, 8, 17, 33])
 def test_a_line_of_discs_linked_to_their_neighbours_only_is_one_chain(count):
     """The longest path a chain of N can hold, N − 1 links: the bit-set squaring must reach its far end, also past one
@@ -213,7 +200,8 @@ def test_chains_are_the_connected_components_of_the_links(count):
         position = rng.uniform([0.0, 0.0], [spread, 5.0], size=(count, 2)).astype(np.float32)
         member = rng.random(count) < 0.7
         linked = np.asarray(linked_discs(jnp.asarray(position), jnp.ones(count), jnp.asarray(member), 2.3))
-        np.testing.assert_array_equal(np.asarray(chains(jnp.asarray(linked))), _components(linked))
+        expected = numpy_reference.linked_components(linked)
+        np.testing.assert_array_equal(np.asarray(chains(jnp.asarray(linked))), expected)
 
 
 def test_rigid_motion_moves_the_trajectory_with_the_road():
